@@ -1,0 +1,1 @@
+"""One module per ``testbed`` command; see :mod:`testbed.cli` for the protocol."""

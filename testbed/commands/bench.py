@@ -1,0 +1,66 @@
+"""``testbed bench NAME [--json FILE] [--out DIR]``: speed and memory figures, measured in one run."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import pkgutil
+from pathlib import Path
+from types import ModuleType
+
+from testbed import benchmarks
+from testbed.commands._common import add_out
+from testbed.runs import open_run, to_jsonable
+
+NAME = "bench"
+HELP = "run a benchmark (or 'all') and print its figures side by side"
+
+
+def benchmark_modules() -> dict[str, ModuleType]:
+    mods = {}
+    for info in pkgutil.iter_modules(benchmarks.__path__):
+        if info.name.startswith("_"):
+            continue
+        mod = importlib.import_module(f"{benchmarks.__name__}.{info.name}")
+        if hasattr(mod, "run"):
+            mods[mod.NAME] = mod
+    return dict(sorted(mods.items()))
+
+
+def register(parser: argparse.ArgumentParser) -> None:
+    mods = benchmark_modules()
+    parser.add_argument("name", choices=[*mods, "all"], help="which benchmark")
+    parser.add_argument("--json", type=Path, default=None, help="write the figures as flat JSON")
+    parser.add_argument("--quick", action="store_true", help="fewer repetitions (a smoke run)")
+    add_out(parser)
+    for mod in mods.values():
+        if hasattr(mod, "add_arguments"):
+            mod.add_arguments(parser)
+
+
+def format_figures(figures: dict[str, object]) -> str:
+    width = max((len(k) for k in figures), default=0)
+    lines = []
+    for key, value in figures.items():
+        shown = f"{value:,.4g}" if isinstance(value, float) else str(value)
+        lines.append(f"  {key:<{width}}  {shown}")
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    mods = benchmark_modules()
+    chosen = list(mods.values()) if args.name == "all" else [mods[args.name]]
+    figures: dict[str, object] = {}
+    with open_run(args.out, f"bench-{args.name}") as run_folder:
+        for mod in chosen:
+            print(f"bench {mod.NAME}: {mod.HELP}")
+            result = to_jsonable(mod.run(args))
+            print(format_figures(result))
+            figures.update(result)
+            run_folder.summary["figures"] = figures
+            run_folder.save_summary()
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(figures, indent=2) + "\n")
+    return 0
