@@ -1,0 +1,1 @@
+"""The discrete coverage game of the paper and the distributed CE-Q agents (no physics)."""
