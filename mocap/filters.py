@@ -1,0 +1,392 @@
+"""Kalman filters that turn mocap frames into state estimates: one filterpy filter per body.
+
+State per body, ENU world frame, yaw about +z: ``[x, y, z, yaw, vx, vy, vz, yaw_rate]`` for
+the constant-velocity model (``cv``), followed by ``[ax, ay, az, yaw_acc]`` for the
+constant-acceleration model (``ca``). Measured: position and yaw (from the frame's
+quaternion); the yaw innovation is wrapped to [-pi, pi) so that a heading crossing +-pi is
+not a 2 pi jump.
+
+Each frame is applied at its capture time (irregular intervals are fine: the transition and
+the process noise are those of a continuous white-noise model over the actual interval), and
+:meth:`FilterBank.estimate` predicts to the current time without changing the filter: the
+latency of the stream is compensated. A frame whose squared Mahalanobis distance (NIS)
+exceeds ``gate_chi2`` is rejected and counted. A body re-initialises on the next frame after
+``reinit_after_s`` without an accepted frame, or after :data:`REINIT_AFTER_REJECTIONS`
+rejections in a row (the filter locked onto a wrong pose, or the body really jumped).
+
+filterpy 2.0.0 pitfalls (``shared/reference/ardrone2-and-lab.md``): ``kinematic_kf`` builds a
+wrong H, so H is built here by hand; a 1-D ``z`` broadcasts silently in ``update``, so ``z``
+is always passed as a (4, 1) column.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from math import factorial
+
+import numpy as np
+from filterpy.kalman import KalmanFilter
+
+from mocap.frames import FloatArray, Frame, FrameBatch, IntArray, wrap_angle, yaw_from_quaternion
+from scenarios import Scenario
+from scenarios.sensing import Filter, Mocap
+
+log = logging.getLogger(__name__)
+
+AXES = 4  # x, y, z, yaw
+DIM_Z = 4
+# The estimate's covariance always covers [x, y, z, yaw, vx, vy, vz, yaw_rate].
+DIM_OUT = 8
+# A measurement noise of zero (an ideal emulator) would make S singular at start-up.
+MIN_POSITION_STD_M = 1e-5
+MIN_YAW_STD_RAD = 1e-5
+REINIT_AFTER_REJECTIONS = 5
+
+
+@dataclass(frozen=True)
+class NoiseModel:
+    """The numbers one filter runs with (resolved from ``[filter]`` and ``[mocap]``).
+
+    Attributes:
+        order: 2 for constant velocity, 3 for constant acceleration (derivatives kept).
+        q: (4,) spectral densities of the white noise on the highest derivative, per axis
+            x, y, z, yaw (m^2/s^3 and rad^2/s^3 for cv; m^2/s^5 and rad^2/s^5 for ca):
+            ``std**2 / rate_hz`` of the ``[filter]`` process stds.
+        r: (4,) measurement variances x, y, z (m^2), yaw (rad^2).
+        p0: (4 * order,) initial state variances.
+        gate_chi2: NIS threshold (4 degrees of freedom).
+        reinit_after_s: a gap without accepted frames longer than this re-initialises.
+        rate_hz: the stream's nominal rate, to count lost frames from gaps.
+    """
+
+    order: int
+    q: FloatArray
+    r: FloatArray
+    p0: FloatArray
+    gate_chi2: float
+    reinit_after_s: float
+    rate_hz: float
+
+    @property
+    def dim_x(self) -> int:
+        return AXES * self.order
+
+    @staticmethod
+    def from_sections(filt: Filter, mocap: Mocap) -> NoiseModel:
+        """Resolve the filter's noise; unset measurement noise takes the emulator's."""
+        order = 2 if filt.model == "cv" else 3
+        if order == 2:
+            std = [filt.process_accel_std_m_s2] * 3 + [filt.process_yaw_accel_std_rad_s2]
+        else:
+            std = [filt.process_jerk_std_m_s3] * 3 + [filt.process_yaw_jerk_std_rad_s3]
+        # A white derivative of this std held over one nominal frame interval, as a
+        # spectral density: consistent over irregular intervals (see scenarios.sensing.Filter).
+        q = [sd**2 / mocap.rate_hz for sd in std]
+        sp = filt.measurement_position_std_m
+        sy = filt.measurement_yaw_std_rad
+        sp = max(mocap.position_noise_m if sp is None else sp, MIN_POSITION_STD_M)
+        sy = max(mocap.orientation_noise_rad if sy is None else sy, MIN_YAW_STD_RAD)
+        r = [sp**2] * 3 + [sy**2]
+        p0 = list(r)
+        p0 += [filt.initial_velocity_std_m_s**2] * 3 + [filt.initial_yaw_rate_std_rad_s**2]
+        if order == 3:
+            p0 += [filt.initial_accel_std_m_s2**2] * 3 + [filt.initial_yaw_rate_std_rad_s**2]
+        return NoiseModel(
+            order,
+            np.array(q),
+            np.array(r),
+            np.array(p0),
+            filt.gate_chi2,
+            filt.reinit_after_s,
+            float(mocap.rate_hz),
+        )
+
+
+class Kinematics:
+    """Transition F(dt) and process noise Q(dt) of the n-th order kinematic model, per axis.
+
+    ``F(dt) = sum_k dt^k F_k`` and ``Q(dt) = sum_k dt^k Q_k`` with constant matrices built once:
+    cheaper than building them per frame, and vectorised over a batch of intervals.
+    """
+
+    def __init__(self, order: int, q: FloatArray) -> None:
+        m = order
+        self.order = m
+        eye = np.eye(AXES)
+        # F_1d(dt)[i, j] = dt^(j-i) / (j-i)!  for j >= i.
+        self._f_terms = np.zeros((m, AXES * m, AXES * m))
+        for i in range(m):
+            for j in range(i, m):
+                block = np.zeros((m, m))
+                block[i, j] = 1.0 / factorial(j - i)
+                self._f_terms[j - i] += np.kron(block, eye)
+        # Continuous white noise on derivative m-1, spectral density q: the (i, j) entry is
+        # q dt^(2m-1-i-j) / ((m-1-i)! (m-1-j)! (2m-1-i-j)).
+        self._q_terms = np.zeros((2 * m, AXES * m, AXES * m))
+        qd = np.diag(q)
+        for i in range(m):
+            for j in range(m):
+                p = 2 * m - 1 - i - j
+                block = np.zeros((m, m))
+                block[i, j] = 1.0 / (factorial(m - 1 - i) * factorial(m - 1 - j) * p)
+                self._q_terms[p] += np.kron(block, qd)
+
+    def transition(self, dt: float) -> FloatArray:
+        out = self._f_terms[0].copy()
+        for k in range(1, self.order):
+            out += dt**k * self._f_terms[k]
+        return out
+
+    def process_noise(self, dt: float) -> FloatArray:
+        out = np.zeros_like(self._q_terms[0])
+        for k in range(1, 2 * self.order):
+            out += dt**k * self._q_terms[k]
+        return out
+
+    def transition_batch(self, dt: FloatArray) -> FloatArray:
+        """(n,) intervals to (n, d, d) transitions."""
+        powers = np.asarray(dt)[:, None] ** np.arange(self.order)[None, :]
+        return np.einsum("nk,kij->nij", powers, self._f_terms)
+
+    def process_noise_batch(self, dt: FloatArray) -> FloatArray:
+        """(n,) intervals to (n, d, d) process noise."""
+        powers = np.asarray(dt)[:, None] ** np.arange(2 * self.order)[None, :]
+        powers[:, 0] = 0.0
+        return np.einsum("nk,kij->nij", powers, self._q_terms)
+
+
+def measurement_matrix(order: int) -> FloatArray:
+    """H (4, 4 * order): picks x, y, z, yaw. Built by hand (filterpy's kinematic_kf is wrong)."""
+    H = np.zeros((DIM_Z, AXES * order))
+    H[:, :AXES] = np.eye(AXES)
+    return H
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """The bank's estimates at one time, arrays over the n bodies (vectorised for controllers).
+
+    Attributes:
+        bodies: body names, the order of every array.
+        t_s: the time the estimate is predicted to, seconds.
+        valid: (n,) whether the body has had an accepted frame (else NaN state, inf age).
+        position_m: (n, 3) ENU position, metres.
+        velocity_m_s: (n, 3) ENU velocity, m/s.
+        yaw_rad: (n,) yaw about +z in [-pi, pi), radians.
+        yaw_rate_rad_s: (n,) yaw rate, rad/s.
+        covariance: (n, 8, 8) covariance of ``[x, y, z, yaw, vx, vy, vz, yaw_rate]``.
+        age_s: (n,) time since the capture of the last accepted frame, seconds.
+        frames: (n,) frames received (accepted, rejected and stale).
+        lost: (n,) frames missing from the stream, counted from gaps in capture times.
+        rejected: (n,) frames rejected by the Mahalanobis gate.
+        stale: (n,) frames older than the filter's state (out of order), ignored.
+        reinits: (n,) (re-)initialisations, the first one included.
+    """
+
+    bodies: tuple[str, ...]
+    t_s: float
+    valid: np.ndarray
+    position_m: FloatArray
+    velocity_m_s: FloatArray
+    yaw_rad: FloatArray
+    yaw_rate_rad_s: FloatArray
+    covariance: FloatArray
+    age_s: FloatArray
+    frames: IntArray
+    lost: IntArray
+    rejected: IntArray
+    stale: IntArray
+    reinits: IntArray
+
+
+@dataclass(frozen=True)
+class Innovation:
+    """One processed frame, for consistency checks: NIS, accepted or not."""
+
+    body_index: int
+    capture_time_s: float
+    nis: float
+    accepted: bool
+
+
+class BodyFilter:
+    """One body's filterpy KalmanFilter, its clock and its counters."""
+
+    def __init__(self, model: NoiseModel, kin: Kinematics) -> None:
+        self.model = model
+        self.kin = kin
+        self.kf = KalmanFilter(dim_x=model.dim_x, dim_z=DIM_Z)
+        self.kf.H = measurement_matrix(model.order)
+        self.kf.R = np.diag(model.r)
+        self.initialised = False
+        self.t_state = -np.inf
+        self.t_accepted = -np.inf
+        self.t_seen = -np.inf
+        self.rejected_in_row = 0
+        self.frames = self.lost = self.rejected = self.stale = self.reinits = 0
+
+    def initialise(self, t: float, z: FloatArray) -> None:
+        x = np.zeros((self.model.dim_x, 1))
+        x[:DIM_Z, 0] = z
+        self.kf.x = x
+        self.kf.P = np.diag(self.model.p0)
+        self.t_state = self.t_accepted = t
+        self.initialised = True
+        self.rejected_in_row = 0
+        self.reinits += 1
+
+    def process(self, t: float, z: FloatArray) -> tuple[float, bool]:
+        """Apply one measurement ``z`` = (x, y, z, yaw) captured at ``t``.
+
+        Returns its NIS (nan when the frame initialised the filter or was stale) and
+        whether it was accepted.
+        """
+        self.frames += 1
+        if self.t_seen > -np.inf:
+            gap = round((t - self.t_seen) * self.model.rate_hz) - 1
+            self.lost += max(gap, 0)
+        if t <= self.t_state:
+            self.stale += 1
+            return float("nan"), False
+        self.t_seen = t
+        if (
+            not self.initialised
+            or t - self.t_accepted > self.model.reinit_after_s
+            or self.rejected_in_row >= REINIT_AFTER_REJECTIONS
+        ):
+            self.initialise(t, z)
+            return float("nan"), True
+        kf = self.kf
+        dt = t - self.t_state
+        kf.predict(F=self.kin.transition(dt), Q=self.kin.process_noise(dt))
+        self.t_state = t
+        hx = kf.x[:DIM_Z, 0]
+        y = z - hx
+        y[3] = wrap_angle(y[3])
+        S = kf.P[:DIM_Z, :DIM_Z] + kf.R
+        nis = float(y @ np.linalg.solve(S, y))
+        if nis > self.model.gate_chi2:
+            self.rejected += 1
+            self.rejected_in_row += 1
+            return nis, False
+        zc = (hx + y).reshape(DIM_Z, 1)  # the yaw measurement unwrapped next to the state's
+        kf.update(zc)
+        kf.x[3, 0] = wrap_angle(kf.x[3, 0])
+        self.t_accepted = t
+        self.rejected_in_row = 0
+        return nis, True
+
+
+class FilterBank:
+    """One Kalman filter per body (filterpy), fed with frames, asked for estimates.
+
+    Args:
+        bodies: body names (the order of every output array).
+        model: the resolved noise (see :meth:`NoiseModel.from_sections`).
+    """
+
+    def __init__(self, bodies: Sequence[str], model: NoiseModel) -> None:
+        if not bodies:
+            raise ValueError("expected at least one body")
+        self.bodies: tuple[str, ...] = tuple(bodies)
+        self.model = model
+        self.kin = Kinematics(model.order, model.q)
+        self._filters = [BodyFilter(model, self.kin) for _ in self.bodies]
+        self._lookup = {b: i for i, b in enumerate(self.bodies)}
+        self.innovations: list[Innovation] | None = None
+
+    @classmethod
+    def from_scenario(cls, scenario: Scenario, bodies: Sequence[str] | None = None) -> FilterBank:
+        """The bank for a scenario's UAVs (or the given bodies), ``[filter]`` and ``[mocap]``."""
+        names = [u.name for u in scenario.uavs] if bodies is None else list(bodies)
+        return cls(names, NoiseModel.from_sections(scenario.filter, scenario.mocap))
+
+    def record_innovations(self) -> None:
+        """Keep an :class:`Innovation` per processed frame in ``self.innovations`` (for tests)."""
+        self.innovations = []
+
+    def update(self, frames: FrameBatch | Iterable[Frame]) -> int:
+        """Apply frames in the order given (arrival order); returns how many were accepted.
+
+        A frame of a body the bank does not know is a ValueError.
+        """
+        batch = (
+            frames
+            if isinstance(frames, FrameBatch)
+            else FrameBatch.from_frames(self.bodies, frames)
+        )
+        if not len(batch):
+            return 0
+        if batch.bodies == self.bodies:
+            index = batch.body_index
+        else:
+            try:
+                remap = np.array([self._lookup[b] for b in batch.bodies], dtype=np.int64)
+            except KeyError as exc:
+                raise ValueError(
+                    f"frames of unknown body {exc.args[0]!r}; expected one of {self.bodies}"
+                ) from None
+            index = remap[batch.body_index]
+        yaw = yaw_from_quaternion(batch.quaternion_xyzw)
+        z_all = np.concatenate([batch.position_m, yaw[:, None]], axis=1)
+        accepted = 0
+        for k in range(len(batch)):
+            f = self._filters[int(index[k])]
+            t = float(batch.capture_time_s[k])
+            nis, ok = f.process(t, z_all[k].copy())
+            accepted += ok
+            if self.innovations is not None:
+                self.innovations.append(Innovation(int(index[k]), t, nis, ok))
+        return accepted
+
+    def state(self, body: str) -> tuple[float, FloatArray, FloatArray]:
+        """(state time, x (d,), P (d, d)) of one body's filter, copies (nan if not initialised)."""
+        f = self._filters[self._lookup[body]]
+        if not f.initialised:
+            d = self.model.dim_x
+            return float("nan"), np.full(d, np.nan), np.full((d, d), np.nan)
+        return f.t_state, f.kf.x[:, 0].copy(), f.kf.P.copy()
+
+    def estimate(self, t_now_s: float) -> Estimate:
+        """Every body's state predicted to ``t_now_s`` (latency compensation); the filters are unchanged.
+
+        A body whose state is later than ``t_now_s`` is reported at its state time.
+        """
+        n = len(self.bodies)
+        d = self.model.dim_x
+        x = np.full((n, d), np.nan)
+        P = np.full((n, d, d), np.nan)
+        dt = np.zeros(n)
+        valid = np.zeros(n, dtype=bool)
+        age = np.full(n, np.inf)
+        for i, f in enumerate(self._filters):
+            if f.initialised:
+                valid[i] = True
+                x[i] = f.kf.x[:, 0]
+                P[i] = f.kf.P
+                dt[i] = max(t_now_s - f.t_state, 0.0)
+                age[i] = t_now_s - f.t_accepted
+        F = self.kin.transition_batch(dt)
+        Q = self.kin.process_noise_batch(dt)
+        x = np.einsum("nij,nj->ni", F, x)
+        P = np.einsum("nij,njk,nlk->nil", F, P, F) + Q
+        x[:, 3] = wrap_angle(x[:, 3])
+        fs = self._filters
+        return Estimate(
+            bodies=self.bodies,
+            t_s=float(t_now_s),
+            valid=valid,
+            position_m=x[:, 0:3],
+            velocity_m_s=x[:, AXES : AXES + 3],
+            yaw_rad=x[:, 3],
+            yaw_rate_rad_s=x[:, AXES + 3],
+            covariance=P[:, :DIM_OUT, :DIM_OUT],
+            age_s=age,
+            frames=np.array([f.frames for f in fs], dtype=np.int64),
+            lost=np.array([f.lost for f in fs], dtype=np.int64),
+            rejected=np.array([f.rejected for f in fs], dtype=np.int64),
+            stale=np.array([f.stale for f in fs], dtype=np.int64),
+            reinits=np.array([f.reinits for f in fs], dtype=np.int64),
+        )

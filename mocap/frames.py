@@ -1,0 +1,265 @@
+"""Motion-capture frames: one pose of one rigid body, and a batch of them as arrays.
+
+Conventions: ENU world frame, metres, seconds of simulation time, quaternions in
+``(x, y, z, w)`` order (ROS ``geometry_msgs/Quaternion`` order), yaw about +z in radians.
+Times are whole nanoseconds expressed in seconds (``ns / 1e9``), as a mocap driver stamps
+them, so that a frame survives a round trip through a ROS stamp bit for bit.
+
+A lost frame is absent: a batch never holds NaN (real drivers drop a message, they never
+send NaN; ``shared/reference/ardrone2-and-lab.md``, vrpn_client_ros).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+NS_PER_S = 1_000_000_000
+
+
+def to_ns(t_s: float | FloatArray) -> IntArray:
+    """Seconds to whole nanoseconds (rounded), as int64 (array or 0-d)."""
+    return np.rint(np.asarray(t_s, dtype=np.float64) * NS_PER_S).astype(np.int64)
+
+
+def from_ns(t_ns: int | IntArray) -> FloatArray:
+    """Whole nanoseconds to seconds, float64 (array or 0-d)."""
+    return np.asarray(t_ns, dtype=np.int64) / NS_PER_S
+
+
+def quantize_time(t_s: float | FloatArray) -> FloatArray:
+    """Times snapped to whole nanoseconds, so ``from_ns(to_ns(t)) == t`` exactly afterwards."""
+    return from_ns(to_ns(t_s))
+
+
+def _frozen(a: object, shape: tuple[int, ...], name: str) -> FloatArray:
+    arr = np.array(a, dtype=np.float64)  # a copy: the caller's array may change later
+    if arr.shape != shape:
+        raise ValueError(f"{name}: expected shape {shape}, got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name}: expected finite values, got {arr.tolist()}")
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclass(frozen=True, eq=False)
+class Frame:
+    """One mocap pose of one rigid body.
+
+    Attributes:
+        body: the rigid body's name (the scenario's UAV name).
+        capture_time_s: when the cameras saw the pose (the ROS header stamp).
+        arrival_time_s: when the frame reached the ground station (>= capture time;
+            the bag's log time).
+        position_m: (3,) position in the ENU world frame, metres (read-only).
+        quaternion_xyzw: (4,) unit quaternion, body to world, ``(x, y, z, w)`` (read-only).
+    """
+
+    body: str
+    capture_time_s: float
+    arrival_time_s: float
+    position_m: FloatArray
+    quaternion_xyzw: FloatArray
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "capture_time_s", float(self.capture_time_s))
+        object.__setattr__(self, "arrival_time_s", float(self.arrival_time_s))
+        object.__setattr__(self, "position_m", _frozen(self.position_m, (3,), "position_m"))
+        object.__setattr__(
+            self, "quaternion_xyzw", _frozen(self.quaternion_xyzw, (4,), "quaternion_xyzw")
+        )
+        if self.arrival_time_s < self.capture_time_s:
+            raise ValueError(
+                f"frame of {self.body!r}: arrival {self.arrival_time_s} s is before "
+                f"capture {self.capture_time_s} s"
+            )
+
+    @property
+    def yaw_rad(self) -> float:
+        """Yaw about +z in (-pi, pi], radians."""
+        return float(yaw_from_quaternion(self.quaternion_xyzw[None, :])[0])
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Frame):
+            return NotImplemented
+        return (
+            self.body == other.body
+            and self.capture_time_s == other.capture_time_s
+            and self.arrival_time_s == other.arrival_time_s
+            and np.array_equal(self.position_m, other.position_m)
+            and np.array_equal(self.quaternion_xyzw, other.quaternion_xyzw)
+        )
+
+    __hash__ = None  # type: ignore[assignment]  # mutable-looking arrays: not hashable
+
+
+@dataclass(frozen=True, eq=False)
+class FrameBatch:
+    """Frames as arrays (m frames), in the order they arrived (or were captured).
+
+    Attributes:
+        bodies: the names that ``body_index`` points into (all bodies of the stream).
+        body_index: (m,) int64 index into ``bodies``.
+        capture_time_s: (m,) capture times, seconds.
+        arrival_time_s: (m,) arrival times, seconds.
+        position_m: (m, 3) ENU positions, metres.
+        quaternion_xyzw: (m, 4) unit quaternions ``(x, y, z, w)``.
+    """
+
+    bodies: tuple[str, ...]
+    body_index: IntArray
+    capture_time_s: FloatArray
+    arrival_time_s: FloatArray
+    position_m: FloatArray
+    quaternion_xyzw: FloatArray
+    _frames: list[Frame] | None = field(default=None, repr=False, compare=False)
+
+    def __len__(self) -> int:
+        return int(self.body_index.shape[0])
+
+    @staticmethod
+    def empty(bodies: Sequence[str]) -> FrameBatch:
+        """A batch with no frame."""
+        return FrameBatch(
+            tuple(bodies),
+            np.zeros(0, np.int64),
+            np.zeros(0),
+            np.zeros(0),
+            np.zeros((0, 3)),
+            np.zeros((0, 4)),
+        )
+
+    @staticmethod
+    def concatenate(bodies: Sequence[str], batches: Sequence[FrameBatch]) -> FrameBatch:
+        """The batches one after the other (same ``bodies``)."""
+        batches = [b for b in batches if len(b)]
+        if not batches:
+            return FrameBatch.empty(bodies)
+        if len(batches) == 1:
+            return batches[0]
+        return FrameBatch(
+            tuple(bodies),
+            np.concatenate([b.body_index for b in batches]),
+            np.concatenate([b.capture_time_s for b in batches]),
+            np.concatenate([b.arrival_time_s for b in batches]),
+            np.concatenate([b.position_m for b in batches]),
+            np.concatenate([b.quaternion_xyzw for b in batches]),
+        )
+
+    def select(self, mask: NDArray[np.bool_] | IntArray) -> FrameBatch:
+        """The frames where ``mask`` is true (or at the given indices), same order."""
+        return FrameBatch(
+            self.bodies,
+            self.body_index[mask],
+            self.capture_time_s[mask],
+            self.arrival_time_s[mask],
+            self.position_m[mask],
+            self.quaternion_xyzw[mask],
+        )
+
+    def of_body(self, body: str) -> FrameBatch:
+        """Only the frames of one body."""
+        return self.select(self.body_index == self.bodies.index(body))
+
+    def frames(self) -> list[Frame]:
+        """The batch as :class:`Frame` objects (built once, then cached)."""
+        if self._frames is None:
+            out = [
+                Frame(
+                    self.bodies[int(i)],
+                    float(tc),
+                    float(ta),
+                    p,
+                    q,
+                )
+                for i, tc, ta, p, q in zip(
+                    self.body_index,
+                    self.capture_time_s,
+                    self.arrival_time_s,
+                    self.position_m,
+                    self.quaternion_xyzw,
+                    strict=True,
+                )
+            ]
+            object.__setattr__(self, "_frames", out)
+        return list(self._frames or [])
+
+    @staticmethod
+    def from_frames(bodies: Sequence[str], frames: Iterable[Frame]) -> FrameBatch:
+        """Frames (of bodies named in ``bodies``) as a batch; an unknown body is a ValueError."""
+        frames = list(frames)
+        names = tuple(bodies)
+        lookup = {b: i for i, b in enumerate(names)}
+        try:
+            idx = np.array([lookup[f.body] for f in frames], dtype=np.int64)
+        except KeyError as exc:
+            raise ValueError(
+                f"frame of unknown body {exc.args[0]!r}; expected one of {names}"
+            ) from None
+        if not frames:
+            return FrameBatch.empty(names)
+        return FrameBatch(
+            names,
+            idx,
+            np.array([f.capture_time_s for f in frames]),
+            np.array([f.arrival_time_s for f in frames]),
+            np.stack([f.position_m for f in frames]),
+            np.stack([f.quaternion_xyzw for f in frames]),
+        )
+
+
+# --- quaternion helpers, vectorised over the leading axis -------------------------------
+
+
+def yaw_from_quaternion(q_xyzw: FloatArray) -> FloatArray:
+    """(m, 4) quaternions ``(x, y, z, w)`` to (m,) yaw about +z (ZYX Euler), radians in (-pi, pi]."""
+    x, y, z, w = q_xyzw[:, 0], q_xyzw[:, 1], q_xyzw[:, 2], q_xyzw[:, 3]
+    return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def quaternion_from_yaw(yaw: FloatArray) -> FloatArray:
+    """(m,) yaw about +z to (m, 4) quaternions ``(x, y, z, w)`` (level attitude)."""
+    yaw = np.asarray(yaw, dtype=np.float64)
+    out = np.zeros((*yaw.shape, 4))
+    out[..., 2] = np.sin(0.5 * yaw)
+    out[..., 3] = np.cos(0.5 * yaw)
+    return out
+
+
+def quaternion_multiply(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Hamilton product ``a * b`` of (m, 4) ``(x, y, z, w)`` quaternions (rotate by b, then a)."""
+    ax, ay, az, aw = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
+    bx, by, bz, bw = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
+    return np.stack(
+        [
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz,
+        ],
+        axis=-1,
+    )
+
+
+def quaternion_from_rotvec(v: FloatArray) -> FloatArray:
+    """(m, 3) rotation vectors (axis times angle, radians) to (m, 4) ``(x, y, z, w)``."""
+    angle = np.linalg.norm(v, axis=-1)
+    half = 0.5 * angle
+    # sin(half)/angle -> 0.5 as angle -> 0; the series avoids 0/0 for tiny rotations.
+    small = angle < 1e-8
+    scale = np.where(small, 0.5 - angle**2 / 48.0, np.sin(half) / np.where(small, 1.0, angle))
+    out = np.empty((*v.shape[:-1], 4))
+    out[..., :3] = v * scale[..., None]
+    out[..., 3] = np.cos(half)
+    return out
+
+
+def wrap_angle(a: FloatArray | float) -> FloatArray:
+    """Angles wrapped to [-pi, pi), radians."""
+    return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
