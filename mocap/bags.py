@@ -1,0 +1,435 @@
+"""ROS bag I/O with rosbags: a streaming writer (ROS 2 MCAP, ROS 2 sqlite3, ROS 1) and a reader.
+
+Writing::
+
+    with bag_writer(path, "mcap", typestore) as bag:      # always closed readable
+        bag.write("/ardrone1/cmd_vel", "geometry_msgs/msg/Twist", stamp_ns, msg)
+
+Reading (any ROS 1 ``.bag`` or ROS 2 bag folder, whoever wrote it)::
+
+    with open_bag(path) as bag:
+        bag.topics                                   # {topic: TopicInfo}
+        for m in bag.messages(["/vrpn_client_node/ardrone1/pose"]):
+            m.topic, m.stamp_ns, m.message            # message deserialised
+        for m in bag.messages(deserialize=False):
+            m.message                                 # raw bytes, no decoding
+
+Messages are written as ROS 2 typestore objects (``mocap.rosmsg`` / ``mocap.messages``). A ROS 1
+bag stores the ROS 1 definitions (``std_msgs/Header`` with its ``seq``, the md5 sums a ROS 1 tool
+expects); ROS 2 bags store the ROS 2 definitions. Stamps are integer nanoseconds (simulation
+time for the testbed's bags). Both writers stream: rosbags flushes a chunk to disk every 1 MiB
+(MCAP, ROS 1) and sqlite3 spills its transaction to the file, so memory stays flat.
+
+Bad input raises :class:`BagError` subclasses (all :class:`scenarios.InputError`): one line
+naming the bag and what was expected.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal, cast, get_args
+
+from rosbags.highlevel import AnyReader
+from rosbags.interfaces import Connection, Nodetype
+from rosbags.rosbag1 import Writer as Ros1Writer
+from rosbags.rosbag2 import StoragePlugin
+from rosbags.rosbag2 import Writer as Ros2Writer
+from rosbags.typesys import Stores, get_typestore
+from rosbags.typesys.store import Typestore
+
+from scenarios import InputError
+
+log = logging.getLogger(__name__)
+
+BagFormat = Literal["mcap", "sqlite3", "ros1"]
+BAG_FORMATS: tuple[BagFormat, ...] = get_args(BagFormat)
+
+# rosbag2 format version 9 (Jazzy); rosbags 0.11 writes 8 or 9 and needs it named.
+ROS2_BAG_VERSION: Literal[9] = 9
+_HEADER = "std_msgs/msg/Header"
+
+
+class BagError(InputError):
+    """A bag that cannot be used (one line: the bag and what was expected)."""
+
+
+class BagNotFoundError(BagError):
+    """The path does not exist."""
+
+
+class NotABagError(BagError):
+    """The path exists but is not a ROS 1 or ROS 2 bag."""
+
+
+class CorruptBagError(BagError):
+    """A truncated or damaged bag. ``read`` counts the messages read before the damage, per topic."""
+
+    def __init__(self, message: str, read: dict[str, int] | None = None) -> None:
+        super().__init__(message)
+        self.read = dict(read or {})
+
+
+class UndefinedTypeError(BagError):
+    """A topic's message type has no definition in the bag (nor in the standard ROS 2 types)."""
+
+
+def bag_path(folder: Path, fmt: BagFormat, stem: str = "trial") -> Path:
+    """Where a bag of format ``fmt`` goes in ``folder``: ``stem.bag`` (ROS 1) or the folder ``stem``."""
+    return folder / f"{stem}.bag" if fmt == "ros1" else folder / stem
+
+
+def check_format(fmt: str, source: str = "--bag-format") -> BagFormat:
+    """``fmt`` as a :data:`BagFormat`, or a one-line :class:`InputError`."""
+    if fmt not in BAG_FORMATS:
+        raise InputError(f"{source}: {fmt!r}: expected one of {', '.join(BAG_FORMATS)}")
+    return cast(BagFormat, fmt)
+
+
+@dataclass(frozen=True)
+class _Topic:
+    connection: Connection
+    msgtype: str
+    seq_prefix: bool  # ROS 1 only: prepend the Header's uint32 seq (ROS 2 has none)
+
+
+class BagWriter:
+    """A streaming bag writer; topics are added on their first message.
+
+    Use :func:`bag_writer` (a context manager that always closes the bag). ``typestore`` holds
+    the ROS 2 definitions of every message type written (``mocap.messages.TYPESTORE``).
+    """
+
+    def __init__(self, path: Path, fmt: BagFormat, typestore: Typestore) -> None:
+        self.path = Path(path)
+        self.format = check_format(fmt, str(path))
+        self.typestore = typestore
+        self._topics: dict[str, _Topic] = {}
+        self.counts: dict[str, int] = {}
+        self._writer: Ros1Writer | Ros2Writer | None = None
+        self._ros1_store: Typestore | None = None
+
+    # -- life cycle -------------------------------------------------------------------------
+    def open(self) -> None:
+        """Create the bag (its parent folder too). The path must not exist yet."""
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        if self.path.exists():
+            raise InputError(f"{self.path}: exists already; expected a new bag path")
+        if self.format == "ros1":
+            writer: Ros1Writer | Ros2Writer = Ros1Writer(self.path)
+        else:
+            plugin = StoragePlugin.MCAP if self.format == "mcap" else StoragePlugin.SQLITE3
+            writer = Ros2Writer(self.path, version=ROS2_BAG_VERSION, storage_plugin=plugin)
+        writer.open()
+        self._writer = writer
+        log.debug("bag %s opened (%s)", self.path, self.format)
+
+    @property
+    def is_open(self) -> bool:
+        return self._writer is not None
+
+    def close(self) -> None:
+        """Write the index and metadata; the bag is readable afterwards. Safe to call twice."""
+        writer, self._writer = self._writer, None
+        if writer is not None:
+            writer.close()
+            log.info("bag %s closed: %d messages", self.path, sum(self.counts.values()))
+
+    # -- writing ------------------------------------------------------------------------------
+    def _ros1_typestore(self) -> Typestore:
+        if self._ros1_store is None:
+            # ROS 1's standard types (Header with seq); this project's own types are added
+            # on first use from the ROS 2 store (see _add).
+            self._ros1_store = get_typestore(Stores.ROS1_NOETIC)
+        return self._ros1_store
+
+    def _add(self, topic: str, msgtype: str) -> _Topic:
+        writer = self._writer
+        if writer is None:
+            raise RuntimeError(f"bag {self.path} is not open")
+        if isinstance(writer, Ros1Writer):
+            store = self._ros1_typestore()
+            missing = {
+                t: self.typestore.fielddefs[t]
+                for t in _closure(self.typestore, msgtype, known=store.fielddefs.keys())
+            }
+            if missing:
+                store.register(missing)
+            seq_prefix = _header_first_only(self.typestore, msgtype)
+            conn = writer.add_connection(topic, msgtype, typestore=store)
+        else:
+            seq_prefix = False
+            conn = writer.add_connection(topic, msgtype, typestore=self.typestore)
+        entry = _Topic(conn, msgtype, seq_prefix)
+        self._topics[topic] = entry
+        self.counts[topic] = 0
+        return entry
+
+    def serialize(self, message: object, msgtype: str, *, seq_prefix: bool = False) -> bytes:
+        """The bytes of ``message`` in this bag's encoding (CDR for ROS 2, ROS 1 otherwise)."""
+        if self.format != "ros1":
+            return bytes(self.typestore.serialize_cdr(message, msgtype))
+        raw = bytes(self.typestore.serialize_ros1(message, msgtype))
+        # ROS 1's Header is ROS 2's with a leading uint32 seq; for a type whose only Header is
+        # its first field the ROS 1 bytes are the ROS 2 type's ROS 1 bytes behind a zero seq.
+        return b"\0\0\0\0" + raw if seq_prefix else raw
+
+    def write(self, topic: str, msgtype: str, stamp_ns: int, message: object) -> None:
+        """Write one message (a ROS 2 typestore object) at ``stamp_ns`` (integer nanoseconds)."""
+        entry = self._topics.get(topic) or self._add(topic, msgtype)
+        if entry.msgtype != msgtype:
+            raise ValueError(f"topic {topic} carries {entry.msgtype}, not {msgtype}")
+        data = self.serialize(message, msgtype, seq_prefix=entry.seq_prefix)
+        assert self._writer is not None
+        self._writer.write(entry.connection, int(stamp_ns), data)
+        self.counts[topic] += 1
+
+
+def _closure(store: Typestore, msgtype: str, known: Iterable[str] = ()) -> set[str]:
+    """``msgtype`` and every message type it nests, recursively, except those ``known``."""
+    skip = set(known)
+    seen: set[str] = set()
+    todo = [msgtype]
+    while todo:
+        typ = todo.pop()
+        if typ in seen or typ in skip:
+            continue
+        seen.add(typ)
+        for _name, desc in store.fielddefs[typ][1]:
+            todo.extend(_named_types(desc))
+    return seen
+
+
+def _header_first_only(store: Typestore, msgtype: str) -> bool:
+    """True when ``msgtype`` has a Header as first field and nowhere else (checked recursively)."""
+    fields = store.fielddefs[msgtype][1]
+    if not fields:
+        return False
+
+    def headers(typ: str) -> int:
+        if typ == _HEADER:
+            return 1
+        total = 0
+        for _name, desc in store.fielddefs[typ][1]:
+            total += sum(headers(t) for t in _named_types(desc))
+        return total
+
+    first = list(_named_types(fields[0][1]))
+    if first != [_HEADER] or fields[0][1][0] != Nodetype.NAME:
+        if headers(msgtype):
+            raise ValueError(f"{msgtype}: a std_msgs/Header not first is not supported in ROS 1")
+        return False
+    if headers(msgtype) != 1:
+        raise ValueError(f"{msgtype}: more than one std_msgs/Header is not supported in ROS 1")
+    return True
+
+
+def _named_types(desc: Any) -> Iterator[str]:
+    """The message type names inside a rosbags field description (nested, arrays, sequences)."""
+    kind, detail = desc
+    if kind == Nodetype.NAME:
+        yield detail
+    elif kind in (Nodetype.ARRAY, Nodetype.SEQUENCE):  # detail: (element desc, size)
+        yield from _named_types(detail[0])
+
+
+@contextlib.contextmanager
+def bag_writer(path: Path, fmt: BagFormat, typestore: Typestore) -> Iterator[BagWriter]:
+    """Open a bag for streaming writes; it is closed readable on every exit.
+
+    An exception, SIGINT (KeyboardInterrupt) or SIGTERM (``testbed.runs.Interrupted``, a
+    BaseException) still writes the index and metadata before propagating.
+    """
+    writer = BagWriter(path, fmt, typestore)
+    writer.open()
+    try:
+        yield writer
+    finally:
+        writer.close()
+
+
+# -- reading ----------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class TopicInfo:
+    """One topic of a bag: its type, message count and whether its type can be decoded."""
+
+    topic: str
+    msgtype: str
+    count: int
+    decodable: bool
+
+
+@dataclass(frozen=True)
+class BagMessage:
+    """One message: ``message`` is the decoded object, or the raw bytes when not deserialising."""
+
+    topic: str
+    msgtype: str
+    stamp_ns: int
+    message: Any
+
+
+def _default_typestore() -> Typestore:
+    """Standard ROS 2 types, for bags that carry no definitions (rosbag2 before format 4)."""
+    return get_typestore(Stores.LATEST)
+
+
+def _resolve_path(path: Path) -> Path:
+    """Accept a ROS 2 bag's storage file (``x.mcap``, ``x.db3``) for its folder."""
+    if (
+        path.is_file()
+        and path.suffix in (".mcap", ".db3")
+        and (path.parent / "metadata.yaml").exists()
+    ):
+        return path.parent
+    return path
+
+
+class BagReader:
+    """A ROS 1 or ROS 2 bag opened for reading (see :func:`open_bag`)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+        if not self.path.exists():
+            raise BagNotFoundError(
+                f"{self.path}: no such file or folder; expected a ROS 1 .bag file or a ROS 2 bag folder"
+            )
+        resolved = _resolve_path(self.path)
+        if resolved.is_file() and resolved.suffix != ".bag":
+            raise NotABagError(
+                f"{self.path}: not a bag; expected a ROS 1 .bag file or a ROS 2 bag folder (metadata.yaml)"
+            )
+        self._resolved = resolved
+        self.is_ros1 = resolved.suffix == ".bag"
+        try:
+            self._reader = AnyReader([resolved], default_typestore=_default_typestore())
+            self._reader.open()
+        except FileNotFoundError as exc:
+            raise NotABagError(
+                f"{self.path}: not a bag ({exc}); expected a ROS 2 bag folder with metadata.yaml"
+            ) from None
+        except Exception as exc:
+            raise _open_error(self.path, exc) from None
+        self._add_standard_types()
+        self.topics = self._list_topics()
+
+    def _add_standard_types(self) -> None:
+        """Types a connection does not define but ROS 2 standardises (a bag that defines only some)."""
+        store = self._reader.typestore
+        default = _default_typestore()
+        wanted = {
+            c.msgtype
+            for c in self._reader.connections
+            if c.msgtype not in store.fielddefs and c.msgtype in default.fielddefs
+        }
+        extra = {
+            t: default.fielddefs[t]
+            for m in wanted
+            for t in _closure(default, m, known=store.fielddefs.keys())
+        }
+        if extra:
+            store.register(extra)
+
+    def _list_topics(self) -> dict[str, TopicInfo]:
+        known = self._reader.typestore.fielddefs
+        out: dict[str, TopicInfo] = {}
+        for name, info in self._reader.topics.items():
+            msgtype = info.msgtype or "?"
+            out[name] = TopicInfo(name, msgtype, int(info.msgcount), msgtype in known)
+        return dict(sorted(out.items()))
+
+    @property
+    def format(self) -> str:
+        """``ros1``, or the ROS 2 storage: ``mcap`` or ``sqlite3``."""
+        if self.is_ros1:
+            return "ros1"
+        suffixes = {p.suffix for p in self._resolved.iterdir()}
+        return "mcap" if ".mcap" in suffixes else "sqlite3" if ".db3" in suffixes else "ros2"
+
+    @property
+    def message_count(self) -> int:
+        return sum(t.count for t in self.topics.values())
+
+    @property
+    def start_ns(self) -> int:
+        return int(self._reader.start_time) if self.message_count else 0
+
+    @property
+    def end_ns(self) -> int:
+        return int(self._reader.end_time) if self.message_count else 0
+
+    def close(self) -> None:
+        with contextlib.suppress(Exception):
+            self._reader.close()
+
+    def require_decodable(self, topics: Iterable[str]) -> None:
+        """Raise :class:`UndefinedTypeError` if any of ``topics`` has a type the bag does not define."""
+        bad = [t for t in topics if t in self.topics and not self.topics[t].decodable]
+        if bad:
+            listing = ", ".join(f"{t} ({self.topics[t].msgtype})" for t in bad)
+            raise UndefinedTypeError(
+                f"{self.path}: no message definition for {listing}; expected the bag to carry "
+                "its types' definitions (record with rosbag2 format >= 4 or ROS 1)"
+            )
+
+    def messages(
+        self, topics: Iterable[str] | None = None, *, deserialize: bool = True
+    ) -> Iterator[BagMessage]:
+        """Messages in stamp order, of ``topics`` (all when None); decoded unless ``deserialize`` is False.
+
+        Damage met while reading raises :class:`CorruptBagError` with the counts read so far.
+        """
+        wanted = set(self.topics) if topics is None else set(topics)
+        missing = wanted - set(self.topics)
+        if missing:
+            raise BagError(f"{self.path}: no topic {', '.join(sorted(missing))} in the bag")
+        if deserialize:
+            self.require_decodable(wanted)
+        conns = [c for c in self._reader.connections if c.topic in wanted]
+        read: dict[str, int] = dict.fromkeys(wanted, 0)
+        if not conns:
+            return
+        deser = self._reader.deserialize
+        it = self._reader.messages(connections=conns)
+        while True:
+            try:
+                conn, stamp, raw = next(it)
+                message = deser(raw, conn.msgtype) if deserialize else raw
+            except StopIteration:
+                return
+            except Exception as exc:
+                total = sum(read.values())
+                raise CorruptBagError(
+                    f"{self.path}: damaged after {total} messages ({type(exc).__name__}: {exc}); "
+                    "expected a complete bag",
+                    read,
+                ) from None
+            read[conn.topic] += 1
+            yield BagMessage(conn.topic, conn.msgtype, int(stamp), message)
+
+
+def _open_error(path: Path, exc: Exception) -> BagError:
+    text = str(exc) or type(exc).__name__
+    lowered = text.lower()
+    if (
+        "magic is invalid" in lowered and "end" not in lowered
+    ) or "unrecognized storage" in lowered:
+        return NotABagError(f"{path}: not a bag ({text}); expected a ROS 1 or ROS 2 bag")
+    if "no type definitions" in lowered:
+        return UndefinedTypeError(f"{path}: {text}; expected message definitions in the bag")
+    return CorruptBagError(
+        f"{path}: truncated or damaged bag ({text}); expected a bag closed by its recorder"
+    )
+
+
+@contextlib.contextmanager
+def open_bag(path: Path | str) -> Iterator[BagReader]:
+    """Open a ROS 1 ``.bag`` or a ROS 2 bag folder (or its ``.mcap``/``.db3``) for reading."""
+    reader = BagReader(Path(path))
+    try:
+        yield reader
+    finally:
+        reader.close()

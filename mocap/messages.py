@@ -1,0 +1,323 @@
+"""The testbed's ROS messages other than mocap poses, on the typestore of :mod:`mocap.rosmsg`.
+
+Topics (``shared/reference/ardrone2-and-lab.md``, ROS conventions a lab bag follows):
+
+=============================== ============================== =====================================
+topic                           type                           content
+=============================== ============================== =====================================
+``/vrpn_client_node/<b>/pose``  ``geometry_msgs/PoseStamped``  mocap frames (:mod:`mocap.rosmsg`)
+``/<b>/cmd_vel``                ``geometry_msgs/Twist``        the AR.Drone command, each in [-1, 1]
+``/<b>/estimate``               ``nav_msgs/Odometry``          the Kalman filter's estimate
+``/<b>/ground_truth``           ``nav_msgs/Odometry``          the simulator's true state
+``/testbed/decision``           ``covertestbed_msgs/Decision`` one discrete step of the learner
+``/testbed/scenario``           ``std_msgs/String``            the resolved scenario (TOML), once
+=============================== ============================== =====================================
+
+Odometry follows REP 105 / nav_msgs: pose in ``world`` (ENU), twist in the body frame
+(``child_frame_id`` = the body), linear m/s and angular rad/s. The command's Twist follows
+ardrone_autonomy: ``linear.x`` pitch (forward), ``linear.y`` roll (left), ``linear.z`` vertical
+speed, ``angular.z`` yaw rate, each a fraction of the firmware's limit.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from rosbags.typesys import get_types_from_msg
+from rosbags.typesys.store import Typestore
+
+from mocap import rosmsg
+
+FloatArray = NDArray[np.float64]
+
+NS_PER_S = 1_000_000_000
+WORLD_FRAME = "world"
+
+TWIST = "geometry_msgs/msg/Twist"
+ODOMETRY = "nav_msgs/msg/Odometry"
+STRING = "std_msgs/msg/String"
+DECISION = "covertestbed_msgs/msg/Decision"
+
+SCENARIO_TOPIC = "/testbed/scenario"
+DECISION_TOPIC = "/testbed/decision"
+
+# The project's own message: registered in every bag with this definition, so that any
+# reader (rosbags, ros2 bag, rosbag) decodes it without this package.
+DECISION_MSGDEF = """\
+# One discrete step of the CE-Q learner: the joint state it saw, the joint action it took,
+# the global reward and the coverage and overlap counts behind it.
+std_msgs/Header header
+uint32 episode
+uint32 step
+string[] uavs           # UAV names, the order of the arrays below
+int32[] joint_state     # per UAV (x, y, level) cell indices, flattened row-major (m * 3)
+int32[] joint_action    # per UAV action index (m)
+float64 reward          # global reward GR
+int32 coverage          # field cells covered by at least one FOV
+int32 overlap           # field cells covered by more than one FOV
+"""
+
+# The same (cached) typestore as mocap.rosmsg's PoseStamped, with Decision added to it.
+TYPESTORE: Typestore = rosmsg.typestore()
+TYPESTORE.register(get_types_from_msg(DECISION_MSGDEF, DECISION))
+
+
+def typestore() -> Typestore:
+    """The one typestore of the testbed's messages (standard ROS 2 types plus Decision)."""
+    return TYPESTORE
+
+
+_T = TYPESTORE.types
+_Time = _T["builtin_interfaces/msg/Time"]
+_Header = _T["std_msgs/msg/Header"]
+_Vector3 = _T["geometry_msgs/msg/Vector3"]
+_Twist = _T[TWIST]
+_Point = _T["geometry_msgs/msg/Point"]
+_Quaternion = _T["geometry_msgs/msg/Quaternion"]
+_Pose = _T["geometry_msgs/msg/Pose"]
+_PoseCov = _T["geometry_msgs/msg/PoseWithCovariance"]
+_TwistCov = _T["geometry_msgs/msg/TwistWithCovariance"]
+_Odometry = _T[ODOMETRY]
+_String = _T[STRING]
+_Decision = _T[DECISION]
+_ZERO_COV = np.zeros(36)
+
+
+def cmd_topic(body: str) -> str:
+    return f"/{body}/cmd_vel"
+
+
+def estimate_topic(body: str) -> str:
+    return f"/{body}/estimate"
+
+
+def ground_truth_topic(body: str) -> str:
+    return f"/{body}/ground_truth"
+
+
+def header(stamp_ns: int, frame_id: str = WORLD_FRAME) -> object:
+    """A ``std_msgs/Header`` at ``stamp_ns`` (integer nanoseconds)."""
+    sec, nsec = divmod(int(stamp_ns), NS_PER_S)
+    return _Header(stamp=_Time(sec=sec, nanosec=nsec), frame_id=frame_id)
+
+
+def stamp_ns_of(msg_header: object) -> int:
+    """The stamp of a ROS 1 or ROS 2 header as integer nanoseconds."""
+    stamp = msg_header.stamp  # type: ignore[attr-defined]
+    nsec = getattr(stamp, "nanosec", None)
+    if nsec is None:  # ROS 1 time: (sec, nsec)
+        nsec = stamp.nsec
+    return int(stamp.sec) * NS_PER_S + int(nsec)
+
+
+# -- commands ---------------------------------------------------------------------------------
+def twist_from_command(cmd: FloatArray) -> object:
+    """A ``geometry_msgs/Twist`` from one command row ``(roll, pitch, vz, yaw_rate)``."""
+    roll, pitch, vz, yaw_rate = (float(v) for v in cmd)
+    return _Twist(
+        linear=_Vector3(x=pitch, y=-roll, z=vz), angular=_Vector3(x=0.0, y=0.0, z=yaw_rate)
+    )
+
+
+def command_from_twist(msg: object) -> FloatArray:
+    """(4,) command ``(roll, pitch, vz, yaw_rate)`` from a Twist (ROS 1 or ROS 2)."""
+    lin, ang = msg.linear, msg.angular  # type: ignore[attr-defined]
+    return np.array([-lin.y, lin.x, lin.z, ang.z], dtype=np.float64)
+
+
+# -- odometry ---------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Odom:
+    """A state as in ``nav_msgs/Odometry``, with the velocity given in the world frame.
+
+    Attributes:
+        stamp_ns: time of the state, integer nanoseconds.
+        position_m: (3,) ENU position, metres.
+        quaternion_xyzw: (4,) body-to-world unit quaternion.
+        velocity_world_m_s: (3,) ENU velocity, m/s.
+        angular_velocity_body_rad_s: (3,) body rates, rad/s.
+        pose_covariance: (6, 6) over (x, y, z, roll, pitch, yaw), world frame.
+        twist_covariance: (6, 6) over body (vx, vy, vz, wx, wy, wz).
+    """
+
+    stamp_ns: int
+    position_m: FloatArray
+    quaternion_xyzw: FloatArray
+    velocity_world_m_s: FloatArray
+    angular_velocity_body_rad_s: FloatArray
+    pose_covariance: FloatArray
+    twist_covariance: FloatArray
+
+
+def rotation_matrix(q_xyzw: FloatArray) -> FloatArray:
+    """(3, 3) body-to-world rotation of a unit quaternion ``(x, y, z, w)``."""
+    x, y, z, w = (float(v) for v in q_xyzw)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def odometry_msg(
+    body: str,
+    stamp_ns: int,
+    position_m: FloatArray,
+    quaternion_xyzw: FloatArray,
+    velocity_world_m_s: FloatArray,
+    angular_velocity_body_rad_s: FloatArray,
+    pose_covariance: FloatArray | None = None,
+    twist_covariance: FloatArray | None = None,
+) -> object:
+    """A ``nav_msgs/Odometry``: pose in ``world``, twist rotated into the body frame ``body``."""
+    p = np.asarray(position_m, dtype=np.float64)
+    q = np.asarray(quaternion_xyzw, dtype=np.float64)
+    v_body = rotation_matrix(q).T @ np.asarray(velocity_world_m_s, dtype=np.float64)
+    w = np.asarray(angular_velocity_body_rad_s, dtype=np.float64)
+    pcov = _ZERO_COV if pose_covariance is None else np.ascontiguousarray(pose_covariance).ravel()
+    tcov = _ZERO_COV if twist_covariance is None else np.ascontiguousarray(twist_covariance).ravel()
+    return _Odometry(
+        header=header(stamp_ns),
+        child_frame_id=body,
+        pose=_PoseCov(
+            pose=_Pose(
+                position=_Point(x=float(p[0]), y=float(p[1]), z=float(p[2])),
+                orientation=_Quaternion(x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])),
+            ),
+            covariance=pcov.astype(np.float64),
+        ),
+        twist=_TwistCov(
+            twist=_Twist(
+                linear=_Vector3(x=float(v_body[0]), y=float(v_body[1]), z=float(v_body[2])),
+                angular=_Vector3(x=float(w[0]), y=float(w[1]), z=float(w[2])),
+            ),
+            covariance=tcov.astype(np.float64),
+        ),
+    )
+
+
+# The filter's state [x, y, z, yaw, vx, vy, vz, yaw_rate] maps onto Odometry's 6-vectors
+# (x, y, z, roll, pitch, yaw) and (vx, vy, vz, wx, wy, wz) at these indices; roll and pitch
+# are not estimated (their covariance rows stay zero).
+_POSE_IDX = np.array([0, 1, 2, 5])
+_EST_POSE = np.array([0, 1, 2, 3])
+_EST_TWIST = np.array([4, 5, 6, 7])
+
+
+def estimate_odometry(
+    body: str,
+    stamp_ns: int,
+    position_m: FloatArray,
+    quaternion_xyzw: FloatArray,
+    velocity_world_m_s: FloatArray,
+    yaw_rate_rad_s: float,
+    covariance: FloatArray,
+) -> object:
+    """A filter estimate as ``nav_msgs/Odometry``; ``covariance`` (8, 8) over
+    ``[x, y, z, yaw, vx, vy, vz, yaw_rate]`` (world velocity), rotated for the body-frame twist.
+    """
+    c = np.asarray(covariance, dtype=np.float64)
+    pose_cov = np.zeros((6, 6))
+    pose_cov[np.ix_(_POSE_IDX, _POSE_IDX)] = c[np.ix_(_EST_POSE, _EST_POSE)]
+    r4 = np.eye(4)
+    r4[:3, :3] = rotation_matrix(np.asarray(quaternion_xyzw, dtype=np.float64)).T
+    twist_cov = np.zeros((6, 6))
+    twist_cov[np.ix_(_POSE_IDX, _POSE_IDX)] = r4 @ c[np.ix_(_EST_TWIST, _EST_TWIST)] @ r4.T
+    return odometry_msg(
+        body,
+        stamp_ns,
+        position_m,
+        quaternion_xyzw,
+        velocity_world_m_s,
+        np.array([0.0, 0.0, float(yaw_rate_rad_s)]),
+        pose_cov,
+        twist_cov,
+    )
+
+
+def odom_from_msg(msg: object) -> Odom:
+    """An :class:`Odom` (world-frame velocity) from a ROS 1 or ROS 2 ``nav_msgs/Odometry``."""
+    pose = msg.pose.pose  # type: ignore[attr-defined]
+    tw = msg.twist.twist  # type: ignore[attr-defined]
+    p, o = pose.position, pose.orientation
+    q = np.array([o.x, o.y, o.z, o.w], dtype=np.float64)
+    v_body = np.array([tw.linear.x, tw.linear.y, tw.linear.z], dtype=np.float64)
+    return Odom(
+        stamp_ns=stamp_ns_of(msg.header),  # type: ignore[attr-defined]
+        position_m=np.array([p.x, p.y, p.z], dtype=np.float64),
+        quaternion_xyzw=q,
+        velocity_world_m_s=rotation_matrix(q) @ v_body,
+        angular_velocity_body_rad_s=np.array(
+            [tw.angular.x, tw.angular.y, tw.angular.z], dtype=np.float64
+        ),
+        pose_covariance=np.asarray(msg.pose.covariance, dtype=np.float64).reshape(6, 6),  # type: ignore[attr-defined]
+        twist_covariance=np.asarray(msg.twist.covariance, dtype=np.float64).reshape(6, 6),  # type: ignore[attr-defined]
+    )
+
+
+# -- decisions and the scenario ---------------------------------------------------------------
+@dataclass(frozen=True)
+class Decision:
+    """One recorded learner step (see :data:`DECISION_MSGDEF`).
+
+    Attributes:
+        stamp_ns: simulation time of the decision, integer nanoseconds.
+        episode, step: which episode and step of it.
+        uavs: UAV names, the order of the arrays.
+        joint_state: (m, 3) int cell indices (x, y, level) per UAV.
+        joint_action: (m,) int action index per UAV.
+        reward: the global reward.
+        coverage, overlap: field cells covered, and covered more than once.
+    """
+
+    stamp_ns: int
+    episode: int
+    step: int
+    uavs: tuple[str, ...]
+    joint_state: NDArray[np.int64]
+    joint_action: NDArray[np.int64]
+    reward: float
+    coverage: int
+    overlap: int
+
+
+def decision_msg(d: Decision) -> object:
+    """The ``covertestbed_msgs/Decision`` message of ``d``."""
+    return _Decision(
+        header=header(d.stamp_ns),
+        episode=int(d.episode),
+        step=int(d.step),
+        uavs=list(d.uavs),
+        joint_state=np.asarray(d.joint_state, dtype=np.int32).ravel(),
+        joint_action=np.asarray(d.joint_action, dtype=np.int32).ravel(),
+        reward=float(d.reward),
+        coverage=int(d.coverage),
+        overlap=int(d.overlap),
+    )
+
+
+def decision_from_msg(msg: object) -> Decision:
+    """A :class:`Decision` from a decoded message (whoever decoded it, from its msgdef)."""
+    m: Any = msg
+    uavs = tuple(str(u) for u in m.uavs)
+    return Decision(
+        stamp_ns=stamp_ns_of(m.header),
+        episode=int(m.episode),
+        step=int(m.step),
+        uavs=uavs,
+        joint_state=np.asarray(m.joint_state, dtype=np.int64).reshape(len(uavs), 3),
+        joint_action=np.asarray(m.joint_action, dtype=np.int64).reshape(len(uavs)),
+        reward=float(m.reward),
+        coverage=int(m.coverage),
+        overlap=int(m.overlap),
+    )
+
+
+def string_msg(text: str) -> object:
+    """A ``std_msgs/String``."""
+    return _String(data=text)

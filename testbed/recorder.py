@@ -1,0 +1,237 @@
+"""The recorder: everything a flying run sees, streamed into one bag in its run folder.
+
+Usage (a trial, a tuning run, a replay's re-simulation)::
+
+    with open_recorder(run.path, scenario, fmt=args.bag_format) as rec:   # closed on any exit
+        rec.record_frames(batch)                           # mocap frames as they arrive
+        rec.record_commands(t_s, names, cmd)               # (n, 4) commands sent
+        rec.record_estimates(t_s, bank.estimate(t_s))      # filter estimates
+        rec.record_ground_truth(t_s, world.state())        # true state (decimated)
+        rec.record_decision(t_s, step, s, a, gr, cov, ovl) # one learner step
+    rec.path, rec.counts
+
+Topics (``mocap.messages``): ``/vrpn_client_node/<body>/pose``, ``/<body>/cmd_vel``,
+``/<body>/estimate``, ``/<body>/ground_truth``, ``/testbed/decision`` and the resolved
+scenario on ``/testbed/scenario`` at stamp 0. Stamps are simulation time in integer
+nanoseconds; a mocap frame is logged at its arrival time with its capture time in the header.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import logging
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mocap import messages as msgs
+from mocap.bags import BAG_FORMATS, BagFormat, BagWriter, bag_path, check_format
+from mocap.filters import Estimate
+from mocap.frames import FrameBatch, quaternion_from_yaw
+from mocap.rosmsg import POSE_MSGTYPE, batch_to_records
+from scenarios import Scenario, to_toml
+from scenarios.run import Recording
+from testbed.drone.state import WorldState
+
+log = logging.getLogger(__name__)
+
+FloatArray = NDArray[np.float64]
+BAG_STEM = "trial"
+
+
+def add_bag_format(parser: argparse.ArgumentParser) -> None:
+    """``--bag-format {mcap,sqlite3,ros1}`` (default: the scenario's ``recording.bag_format``)."""
+    parser.add_argument(
+        "--bag-format",
+        choices=BAG_FORMATS,
+        default=None,
+        help="bag storage: ROS 2 mcap (default), ROS 2 sqlite3, or ROS 1 .bag",
+    )
+
+
+def resolve_format(recording: Recording, fmt: str | None) -> BagFormat:
+    """The bag format: ``fmt`` when given (``--bag-format``), else the scenario's."""
+    return check_format(fmt if fmt is not None else recording.bag_format)
+
+
+def _to_ns(t_s: float) -> int:
+    return round(float(t_s) * msgs.NS_PER_S)
+
+
+class Recorder:
+    """Writes a run's messages into an open :class:`mocap.bags.BagWriter` (or nothing when None).
+
+    Args:
+        writer: the open bag, or None when recording is disabled (every call is then a no-op).
+        recording: the scenario's ``[recording]`` section (ground truth on/off and its rate).
+    """
+
+    def __init__(self, writer: BagWriter | None, recording: Recording) -> None:
+        self.writer = writer
+        self.recording = recording
+        self._gt_period_ns = msgs.NS_PER_S // recording.ground_truth_hz
+        self._gt_next_ns: int | None = None
+        self._topics: dict[tuple[str, str], str] = {}
+
+    @property
+    def enabled(self) -> bool:
+        return self.writer is not None
+
+    @property
+    def path(self) -> Path | None:
+        return None if self.writer is None else self.writer.path
+
+    @property
+    def counts(self) -> dict[str, int]:
+        """Messages written per topic so far."""
+        return {} if self.writer is None else dict(self.writer.counts)
+
+    def _topic(self, kind: str, body: str) -> str:
+        key = (kind, body)
+        topic = self._topics.get(key)
+        if topic is None:
+            topic = {
+                "cmd": msgs.cmd_topic,
+                "est": msgs.estimate_topic,
+                "gt": msgs.ground_truth_topic,
+            }[kind](body)
+            self._topics[key] = topic
+        return topic
+
+    def record_scenario(self, scenario: Scenario, t_s: float = 0.0) -> None:
+        """The resolved scenario as TOML text on ``/testbed/scenario``."""
+        if self.writer is not None:
+            self.writer.write(
+                msgs.SCENARIO_TOPIC, msgs.STRING, _to_ns(t_s), msgs.string_msg(to_toml(scenario))
+            )
+
+    def record_frames(self, frames: FrameBatch) -> None:
+        """Mocap frames as emitted (lost frames are simply absent), logged at their arrival time."""
+        w = self.writer
+        if w is None or not len(frames):
+            return
+        for topic, stamp, msg in batch_to_records(frames):
+            w.write(topic, POSE_MSGTYPE, stamp, msg)
+
+    def record_commands(self, t_s: float, names: Sequence[str], cmd: FloatArray) -> None:
+        """Commands sent at ``t_s``: ``cmd`` (n, 4) rows ``(roll, pitch, vz, yaw_rate)`` in [-1, 1]."""
+        w = self.writer
+        if w is None:
+            return
+        stamp = _to_ns(t_s)
+        c = np.asarray(cmd, dtype=np.float64).reshape(len(names), 4)
+        for name, row in zip(names, c, strict=True):
+            w.write(self._topic("cmd", name), msgs.TWIST, stamp, msgs.twist_from_command(row))
+
+    def record_estimates(self, t_s: float, estimate: Estimate) -> None:
+        """The filter bank's estimates at ``t_s`` (bodies without an accepted frame skipped)."""
+        w = self.writer
+        if w is None:
+            return
+        stamp = _to_ns(t_s)
+        q = quaternion_from_yaw(estimate.yaw_rad)
+        for i, body in enumerate(estimate.bodies):
+            if not estimate.valid[i]:
+                continue
+            w.write(
+                self._topic("est", body),
+                msgs.ODOMETRY,
+                stamp,
+                msgs.estimate_odometry(
+                    body,
+                    stamp,
+                    estimate.position_m[i],
+                    q[i],
+                    estimate.velocity_m_s[i],
+                    float(estimate.yaw_rate_rad_s[i]),
+                    estimate.covariance[i],
+                ),
+            )
+
+    def record_ground_truth(self, t_s: float, state: WorldState) -> None:
+        """The simulator's true state; written at ``recording.ground_truth_hz`` at most.
+
+        Call it every tick: the recorder keeps one state per ground-truth period.
+        """
+        w = self.writer
+        if w is None or not self.recording.ground_truth:
+            return
+        stamp = _to_ns(t_s)
+        # Half a physics tick of slack: ticks at 240 Hz are not whole nanoseconds.
+        if self._gt_next_ns is not None and stamp < self._gt_next_ns - 2_000_000:
+            return
+        self._gt_next_ns = stamp + self._gt_period_ns
+        for i, body in enumerate(state.names):
+            w.write(
+                self._topic("gt", body),
+                msgs.ODOMETRY,
+                stamp,
+                msgs.odometry_msg(
+                    body,
+                    stamp,
+                    state.position_m[i],
+                    state.quaternion_xyzw[i],
+                    state.velocity_m_s[i],
+                    state.body_rates_rad_s[i],
+                ),
+            )
+
+    def record_decision(
+        self,
+        t_s: float,
+        step: int,
+        joint_state: NDArray[np.int64],
+        joint_action: NDArray[np.int64],
+        reward: float,
+        coverage: int,
+        overlap: int,
+        *,
+        episode: int = 0,
+        uavs: Sequence[str] = (),
+    ) -> None:
+        """One learner step: ``joint_state`` (m, 3) cells, ``joint_action`` (m,), GR, counts."""
+        w = self.writer
+        if w is None:
+            return
+        d = msgs.Decision(
+            stamp_ns=_to_ns(t_s),
+            episode=int(episode),
+            step=int(step),
+            uavs=tuple(uavs),
+            joint_state=np.asarray(joint_state, dtype=np.int64).reshape(-1, 3),
+            joint_action=np.asarray(joint_action, dtype=np.int64).ravel(),
+            reward=float(reward),
+            coverage=int(coverage),
+            overlap=int(overlap),
+        )
+        w.write(msgs.DECISION_TOPIC, msgs.DECISION, d.stamp_ns, msgs.decision_msg(d))
+
+
+@contextlib.contextmanager
+def open_recorder(
+    folder: Path,
+    scenario: Scenario,
+    fmt: str | None = None,
+    stem: str = BAG_STEM,
+) -> Iterator[Recorder]:
+    """A recorder writing ``folder/<stem>[.bag]``; the bag is closed readable on every exit.
+
+    With ``recording.enabled = false`` the recorder writes nothing (``rec.path`` is None).
+    The resolved scenario is written first, at stamp 0.
+    """
+    recording = scenario.recording
+    if not recording.enabled:
+        yield Recorder(None, recording)
+        return
+    bag_format = resolve_format(recording, fmt)
+    writer = BagWriter(bag_path(Path(folder), bag_format, stem), bag_format, msgs.typestore())
+    writer.open()
+    try:
+        rec = Recorder(writer, recording)
+        rec.record_scenario(scenario)
+        yield rec
+    finally:
+        writer.close()

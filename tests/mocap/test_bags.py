@@ -1,0 +1,221 @@
+"""Bag round trips in the three formats, exact field values; reading raw and decoded; bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mocap import messages as msgs
+from mocap.bags import (
+    BAG_FORMATS,
+    BagError,
+    BagNotFoundError,
+    CorruptBagError,
+    NotABagError,
+    UndefinedTypeError,
+    bag_path,
+    bag_writer,
+    open_bag,
+)
+from mocap.frames import Frame, quantize_time
+from mocap.rosmsg import POSE_MSGTYPE, frame_to_record, record_to_frame
+
+
+def _frames(n: int) -> list[Frame]:
+    rng = np.random.default_rng(3)
+    out = []
+    for k in range(n):
+        tc = float(quantize_time(0.01 * k + 1e-9 * k))
+        q = rng.normal(size=4)
+        out.append(
+            Frame(
+                "ardrone1" if k % 2 else "ardrone2",
+                tc,
+                float(quantize_time(tc + 0.0103)),
+                rng.normal(size=3),
+                q / np.linalg.norm(q),
+            )
+        )
+    return out
+
+
+def _write_everything(path, fmt, frames):
+    rng = np.random.default_rng(5)
+    cmds = rng.uniform(-1, 1, size=(5, 4))
+    odo = (
+        rng.normal(size=3),
+        np.array([0.0, 0.0, np.sin(0.3), np.cos(0.3)]),
+        rng.normal(size=3),
+        rng.normal(size=3),
+    )
+    cov = rng.normal(size=(6, 6))
+    dec = msgs.Decision(
+        stamp_ns=2_500_000_001,
+        episode=3,
+        step=17,
+        uavs=("ardrone1", "ardrone2"),
+        joint_state=np.array([[1, 2, 0], [4, 5, 3]]),
+        joint_action=np.array([5, 0]),
+        reward=12.25,
+        coverage=11,
+        overlap=-0 + 2,
+    )
+    with bag_writer(path, fmt, msgs.typestore()) as bag:
+        bag.write(msgs.SCENARIO_TOPIC, msgs.STRING, 0, msgs.string_msg("name = 'x'\n"))
+        for f in frames:
+            topic, stamp, m = frame_to_record(f)
+            bag.write(topic, POSE_MSGTYPE, stamp, m)
+        for k, c in enumerate(cmds):
+            bag.write(msgs.cmd_topic("ardrone1"), msgs.TWIST, 1000 + k, msgs.twist_from_command(c))
+        bag.write(
+            msgs.ground_truth_topic("ardrone1"),
+            msgs.ODOMETRY,
+            7,
+            msgs.odometry_msg("ardrone1", 7, *odo, pose_covariance=cov, twist_covariance=cov.T),
+        )
+        bag.write(msgs.DECISION_TOPIC, msgs.DECISION, dec.stamp_ns, msgs.decision_msg(dec))
+    return cmds, odo, cov, dec
+
+
+@pytest.mark.parametrize("fmt", BAG_FORMATS)
+def test_round_trip_exact(tmp_path, fmt):
+    frames = _frames(40)
+    path = bag_path(tmp_path, fmt)
+    cmds, odo, cov, dec = _write_everything(path, fmt, frames)
+    with open_bag(path) as bag:
+        assert bag.format == fmt
+        assert bag.topics["/vrpn_client_node/ardrone1/pose"].count == 20
+        assert bag.topics[msgs.cmd_topic("ardrone1")].count == 5
+        assert bag.message_count == 1 + 40 + 5 + 1 + 1
+        assert all(t.decodable for t in bag.topics.values())
+        got = [
+            record_to_frame(m.topic, m.stamp_ns, m.message)
+            for m in bag.messages(
+                [msgs.rosmsg.pose_topic("ardrone1"), msgs.rosmsg.pose_topic("ardrone2")]
+            )
+        ]
+        assert sorted(got, key=lambda f: f.capture_time_s) == frames
+        back = np.array(
+            [msgs.command_from_twist(m.message) for m in bag.messages([msgs.cmd_topic("ardrone1")])]
+        )
+        assert np.array_equal(back, cmds)
+        (gt,) = list(bag.messages([msgs.ground_truth_topic("ardrone1")]))
+        o = msgs.odom_from_msg(gt.message)
+        assert gt.stamp_ns == 7 and o.stamp_ns == 7
+        assert np.array_equal(o.position_m, odo[0])
+        assert np.array_equal(o.quaternion_xyzw, odo[1])
+        assert np.allclose(o.velocity_world_m_s, odo[2], rtol=0, atol=1e-15)
+        assert np.array_equal(o.angular_velocity_body_rad_s, odo[3])
+        assert np.array_equal(o.pose_covariance, cov) and np.array_equal(o.twist_covariance, cov.T)
+        (d,) = list(bag.messages([msgs.DECISION_TOPIC]))
+        got_dec = msgs.decision_from_msg(d.message)
+        assert got_dec.uavs == dec.uavs and got_dec.stamp_ns == dec.stamp_ns
+        assert np.array_equal(got_dec.joint_state, dec.joint_state)
+        assert np.array_equal(got_dec.joint_action, dec.joint_action)
+        assert (
+            got_dec.reward,
+            got_dec.coverage,
+            got_dec.overlap,
+            got_dec.step,
+            got_dec.episode,
+        ) == (12.25, 11, 2, 17, 3)
+        (s,) = list(bag.messages([msgs.SCENARIO_TOPIC]))
+        assert s.message.data == "name = 'x'\n"
+        raw = list(bag.messages(deserialize=False))
+        assert len(raw) == bag.message_count and all(
+            isinstance(m.message, bytes | memoryview) for m in raw
+        )
+        stamps = [m.stamp_ns for m in raw]
+        assert stamps == sorted(stamps)
+
+
+def test_ros1_bag_carries_ros1_definitions(tmp_path):
+    """A ROS 1 bag has Header with seq and the md5 sums a ROS 1 tool expects."""
+    from rosbags.typesys import Stores, get_typestore
+
+    noetic = get_typestore(Stores.ROS1_NOETIC)
+    path = bag_path(tmp_path, "ros1")
+    _write_everything(path, "ros1", _frames(4))
+    with open_bag(path) as bag:
+        conns = {c.topic: c for c in bag._reader.connections}
+        pose = conns["/vrpn_client_node/ardrone1/pose"]
+        assert pose.digest == noetic.generate_msgdef(POSE_MSGTYPE)[1]
+        assert (
+            conns[msgs.ground_truth_topic("ardrone1")].digest
+            == noetic.generate_msgdef(msgs.ODOMETRY)[1]
+        )
+        m = next(iter(bag.messages(["/vrpn_client_node/ardrone1/pose"])))
+        assert m.message.header.seq == 0 and m.message.header.frame_id == "world"
+
+
+# -- bad input ---------------------------------------------------------------------------------
+def _small_bag(tmp_path, fmt, n=3000):
+    path = bag_path(tmp_path, fmt, stem=f"small_{fmt}")
+    with bag_writer(path, fmt, msgs.typestore()) as bag:
+        for k in range(n):
+            bag.write(
+                msgs.cmd_topic("d"),
+                msgs.TWIST,
+                k * 1000,
+                msgs.twist_from_command(np.full(4, k / n)),
+            )
+    return path
+
+
+def test_missing_and_not_a_bag(tmp_path):
+    with pytest.raises(BagNotFoundError, match="no such file"):
+        open_bag(tmp_path / "nope.bag").__enter__()
+    (tmp_path / "notes.txt").write_text("hello")
+    (tmp_path / "junk.bag").write_bytes(b"not a bag at all" * 50)
+    (tmp_path / "empty").mkdir()
+    for p in ("notes.txt", "junk.bag", "empty"):
+        with pytest.raises(NotABagError, match="not a bag"), open_bag(tmp_path / p):
+            pass
+
+
+@pytest.mark.parametrize("fmt", ["mcap", "ros1"])
+def test_truncated_bag(tmp_path, fmt):
+    path = _small_bag(tmp_path, fmt)
+    data = path / f"{path.name}.mcap" if fmt == "mcap" else path
+    size = data.stat().st_size
+    with data.open("r+b") as fh:
+        fh.truncate(size // 2)
+    with pytest.raises(CorruptBagError, match="truncated or damaged"), open_bag(path):
+        pass
+
+
+def test_damage_inside_reports_what_was_read(tmp_path):
+    path = _small_bag(tmp_path, "ros1", n=60000)  # several 1 MiB chunks
+    raw = bytearray(path.read_bytes())
+    mid = len(raw) // 2
+    raw[mid : mid + 64] = b"\xff" * 64
+    path.write_bytes(bytes(raw))
+    n = 0
+    with pytest.raises(CorruptBagError) as err, open_bag(path) as bag:
+        for _ in bag.messages():
+            n += 1
+    assert n > 0 and sum(err.value.read.values()) == n
+    assert "damaged after" in str(err.value)
+
+
+def test_type_without_definition(tmp_path):
+    import sqlite3
+
+    path = bag_path(tmp_path, "sqlite3")
+    d = msgs.Decision(1, 0, 0, ("a",), np.zeros((1, 3), int), np.zeros(1, int), 0.0, 0, 0)
+    with bag_writer(path, "sqlite3", msgs.typestore()) as bag:
+        bag.write(msgs.cmd_topic("a"), msgs.TWIST, 1, msgs.twist_from_command(np.zeros(4)))
+        bag.write(msgs.DECISION_TOPIC, msgs.DECISION, 2, msgs.decision_msg(d))
+    db = sqlite3.connect(path / f"{path.name}.db3")
+    db.execute("DELETE FROM message_definitions")  # as rosbag2 before format 4 wrote them
+    db.commit()
+    db.close()
+    with open_bag(path) as bag:
+        assert not bag.topics[msgs.DECISION_TOPIC].decodable
+        assert bag.topics[msgs.cmd_topic("a")].decodable  # a standard type: known anyway
+        assert len(list(bag.messages([msgs.cmd_topic("a")]))) == 1
+        assert len(list(bag.messages(deserialize=False))) == 2
+        with pytest.raises(UndefinedTypeError, match="no message definition for /testbed/decision"):
+            list(bag.messages())
+    with pytest.raises(BagError, match="no topic /nope"), open_bag(path) as bag:
+        list(bag.messages(["/nope"]))
