@@ -20,6 +20,9 @@ class Drone(Section):
 
     # Airframe: OpenMAS objects/ARdrone.m (indoor hull mass), paparazzi simple_ardrone2.xml.
     mass_kg: Pos = 0.436
+    # Indoor hull 0.515 m across (OpenMAS); about 0.127 m tall (Parrot's product sheet).
+    hull_size_m: Pos = 0.515
+    hull_height_m: Pos = 0.127
     arm_length_m: Pos = 0.175
     inertia_kg_m2: tuple[Pos, Pos, Pos] = (0.00678, 0.00678, 0.01356)
     max_thrust_per_motor_n: Pos = 1.557

@@ -1,0 +1,419 @@
+"""The lab world: AR.Drone 2.0s with emulated firmware over the field, in one PyBullet client.
+
+API (all arrays have one row per drone, in the order of ``world.names``)::
+
+    with LabWorld.create(scenario, 2, gui=False, initial_positions=None, airborne=False) as w:
+        w.takeoff()                          # mask=None: every drone; or a (n,) bool mask
+        while w.t_s < 5.0:
+            if w.is_tick("control"):         # "physics", "firmware", "command", "control",
+                s = w.state()                #  "mocap", "ground_truth" (scenario rates)
+                w.send_command(cmd)          # (n, 4) in [-1, 1], see below
+            events = w.step()                # one physics tick; new CrashEvents, if any
+        w.land()
+
+    LabWorld.create(scenario, drones=None | int | Sequence[str], *, gui=False,
+                    initial_positions=None | (n, 3) | (n, 2), airborne=False,
+                    geofence=True, seed=None) -> LabWorld
+    w.step(ticks: int = 1) -> tuple[CrashEvent, ...]
+    w.run_for(seconds: float) -> tuple[CrashEvent, ...]     # step until t_s advanced by seconds
+    w.send_command(command: (n, 4) array, mask: (n,) bool | None = None) -> None
+    w.takeoff(mask=None), w.land(mask=None), w.emergency(mask=None), w.reset(mask=None)
+    w.state() -> WorldState                  # frozen, read-only arrays (testbed.drone.state)
+    w.set_external_force(force_n: (n, 3) | (3,)) -> None   # world frame, held until changed
+    w.show_targets(points_m: (k, 3)) -> None                # GUI only (no-op headless)
+    w.is_tick(loop: str) -> bool             # is the current tick a tick of that loop
+    w.clock: MultiRateClock, w.tick: int, w.t_s: float, w.n: int, w.names: tuple[str, ...]
+    w.client_id: int (own PyBullet client), w.body_ids: tuple[int, ...]
+    w.close()
+
+Command columns (ardrone_autonomy ``cmd_vel``; ENU world, FLU body):
+    0 roll     = linear.y:  +1 tilts to fly left (body +y); roll angle -euler_angle_max
+    1 pitch    = linear.x:  +1 tilts to fly forward (body +x); pitch angle +euler_angle_max
+    2 vz       = linear.z:  +1 climbs at control_vz_max
+    3 yaw rate = angular.z: +1 turns counter-clockwise seen from above at control_yaw
+All zero = hover. A command reaches the firmware at the next command tick plus
+``link.latency_s``, unless lost (``link.loss_prob``). No fresh command for
+``firmware.watchdog_s`` while airborne lands the drone.
+
+Order inside one tick: link (send, deliver), firmware (at its rate), motor lag, forces
+(thrust, drag, external) applied, PyBullet step, state read, safety checks.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from types import TracebackType
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from scenarios import InputError, Scenario
+from testbed.drone import scene
+from testbed.drone.airframe import Airframe, euler_zyx, quaternion_from_yaw, rotation_matrices
+from testbed.drone.clock import MultiRateClock
+from testbed.drone.firmware import FirmwareEmulator
+from testbed.drone.link import (
+    REQUEST_EMERGENCY,
+    REQUEST_LAND,
+    REQUEST_RESET,
+    REQUEST_TAKEOFF,
+    CommandLink,
+)
+from testbed.drone.safety import SafetyLimits, check
+from testbed.drone.state import CrashEvent, Mode, WorldState
+
+log = logging.getLogger(__name__)
+
+pb = scene.pb
+FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+
+# Independent random streams derived from the scenario seed.
+STREAM_LINK = 3001
+
+
+def _drone_names(s: Scenario, drones: int | Sequence[str] | None) -> tuple[str, ...]:
+    scenario_names = tuple(u.name for u in s.uavs_by_rank())
+    if drones is None:
+        return scenario_names
+    if isinstance(drones, int):
+        if drones < 1:
+            raise InputError(f"drones: {drones}; expected at least one drone")
+        extra = tuple(f"drone{i + 1}" for i in range(len(scenario_names), drones))
+        return (scenario_names + extra)[:drones]
+    names = tuple(drones)
+    if not names or len(set(names)) != len(names):
+        raise InputError(f"drones: {list(names)}; expected distinct names, at least one")
+    return names
+
+
+def _default_positions(s: Scenario, names: tuple[str, ...], z: float) -> FloatArray:
+    pads = {u.name: u.pad_m for u in s.uavs}
+    lo = np.asarray(s.world.capture_volume.min_m)
+    hi = np.asarray(s.world.capture_volume.max_m)
+    n = len(names)
+    # Drones without a pad stand in a row across the volume, 0.6 m from its south edge.
+    row_x = np.linspace(lo[0], hi[0], n + 2)[1:-1]
+    out = np.empty((n, 3))
+    for i, name in enumerate(names):
+        pad = pads.get(name)
+        out[i, :2] = pad if pad is not None else (row_x[i], min(lo[1] + 0.6, 0.5 * (lo[1] + hi[1])))
+        out[i, 2] = z
+    return out
+
+
+class LabWorld:
+    """``n`` emulated AR.Drone 2.0s in their own PyBullet client. Build with :meth:`create`."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        names: tuple[str, ...],
+        client_id: int,
+        body_ids: tuple[int, ...],
+        airframe: Airframe,
+        clock: MultiRateClock,
+        firmware: FirmwareEmulator,
+        link: CommandLink,
+        limits: SafetyLimits,
+        overlay: scene.GuiOverlay | None,
+    ) -> None:
+        self.scenario = scenario
+        self.names = names
+        self.n = len(names)
+        self.client_id = client_id
+        self.body_ids = body_ids
+        self.airframe = airframe
+        self.clock = clock
+        self.firmware = firmware
+        self.link = link
+        self.limits = limits
+        self.tick = 0
+        self.motor_thrust_n = np.zeros((self.n, 4))
+        self.external_force_n = np.zeros((self.n, 3))
+        self.crashed = np.zeros(self.n, dtype=bool)
+        self.crash_reason = [""] * self.n
+        self._overlay = overlay
+        self._closed = False
+        self._dt = clock.dt_s()
+        self._decay = airframe.motor_decay(self._dt)
+        self._fw_div = clock.divisor("firmware")
+        self._cmd_div = clock.divisor("command")
+        self._index = {b: i for i, b in enumerate(body_ids)}
+        self._read_state()
+
+    # -- construction ----------------------------------------------------------------------
+    @classmethod
+    def create(
+        cls,
+        scenario: Scenario,
+        drones: int | Sequence[str] | None = None,
+        *,
+        gui: bool = False,
+        initial_positions: ArrayLike | None = None,
+        airborne: bool = False,
+        geofence: bool = True,
+        seed: int | None = None,
+    ) -> LabWorld:
+        """Build the world: floor, field markers, one body per drone, firmware and link.
+
+        Args:
+            drones: None (the scenario's UAVs, by rank), a count, or names.
+            initial_positions: (n, 3) body positions in metres, or (n, 2) floor positions;
+                default the UAVs' ``pad_m`` (others in a row). z defaults to standing on the
+                floor, or ``firmware.takeoff_altitude_m`` when ``airborne``.
+            airborne: start hovering (motors at hover thrust) instead of landed.
+            geofence: False disables the capture-volume check (identification flights).
+            seed: overrides ``scenario.seed`` for the link's packet loss.
+        """
+        names = _drone_names(scenario, drones)
+        n = len(names)
+        clock = MultiRateClock.from_scenario(scenario)
+        airframe = Airframe.from_section(scenario.drone)
+        landed_z = airframe.hull_half_height_m
+        z0 = scenario.firmware.takeoff_altitude_m if airborne else landed_z
+        if initial_positions is None:
+            pos = _default_positions(scenario, names, z0)
+        else:
+            given = np.asarray(initial_positions, dtype=float)
+            if given.ndim != 2 or given.shape[0] != n or given.shape[1] not in (2, 3):
+                raise InputError(
+                    f"initial_positions: shape {given.shape}; expected ({n}, 3) or ({n}, 2)"
+                )
+            pos = np.empty((n, 3))
+            pos[:, : given.shape[1]] = given
+            if given.shape[1] == 2:
+                pos[:, 2] = z0
+            pos[:, 2] = np.maximum(pos[:, 2], landed_z)
+        client = scene.connect(gui)
+        try:
+            scene.configure(client, scenario.physics.rate_hz, scenario.physics.gravity_m_s2)
+            scene.add_floor(client)
+            scene.add_field_markers(client, scenario)
+            quat = quaternion_from_yaw(np.zeros(n))
+            bodies = tuple(scene.add_drone(client, airframe, pos[i], quat[i], i) for i in range(n))
+            firmware = FirmwareEmulator(
+                n,
+                scenario.drone,
+                scenario.firmware,
+                airframe,
+                clock.dt_s("firmware"),
+                scenario.physics.gravity_m_s2,
+                landed_z,
+            )
+            rng = np.random.default_rng(
+                np.random.SeedSequence([scenario.seed if seed is None else seed, STREAM_LINK])
+            )
+            link = CommandLink(n, scenario.link, scenario.physics.rate_hz, rng)
+            limits = SafetyLimits.from_section(scenario.world, geofence)
+            overlay = scene.GuiOverlay(client, scenario, n) if gui else None
+        except BaseException:
+            pb.disconnect(physicsClientId=client)
+            raise
+        world = cls(
+            scenario, names, client, bodies, airframe, clock, firmware, link, limits, overlay
+        )
+        if airborne:
+            everyone = np.ones(n, dtype=bool)
+            firmware.start_airborne(everyone, pos[:, 2], 0.0)
+            world.motor_thrust_n[:] = airframe.hover_thrust_n(scenario.physics.gravity_m_s2)
+        log.info("lab world: %d drones %s, client %d", n, list(names), client)
+        return world
+
+    # -- context manager -------------------------------------------------------------------
+    def __enter__(self) -> LabWorld:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Disconnect the PyBullet client (idempotent)."""
+        if not self._closed:
+            self._closed = True
+            pb.disconnect(physicsClientId=self.client_id)
+
+    # -- time ------------------------------------------------------------------------------
+    @property
+    def t_s(self) -> float:
+        """Simulation time, seconds."""
+        return self.tick * self._dt
+
+    def is_tick(self, loop: str) -> bool:
+        """Whether the current tick (before :meth:`step`) is a tick of ``loop``."""
+        return self.tick % self.clock.divisor(loop) == 0
+
+    # -- ground station --------------------------------------------------------------------
+    def _mask(self, mask: ArrayLike | None) -> BoolArray:
+        if mask is None:
+            return np.ones(self.n, dtype=bool)
+        m = np.asarray(mask, dtype=bool)
+        if m.shape != (self.n,):
+            raise ValueError(f"mask: shape {m.shape}; expected ({self.n},) booleans")
+        return m
+
+    def send_command(self, command: ArrayLike, mask: ArrayLike | None = None) -> None:
+        """Hand the link (n, 4) normalised commands (see the module doc); clipped to [-1, 1]."""
+        cmd = np.asarray(command, dtype=float)
+        if cmd.shape != (self.n, 4):
+            raise ValueError(f"command: shape {cmd.shape}; expected ({self.n}, 4)")
+        if not np.isfinite(cmd).all():
+            raise ValueError("command: expected finite numbers, got NaN or inf")
+        self.link.offer_command(np.clip(cmd, -1.0, 1.0), self._mask(mask))
+
+    def takeoff(self, mask: ArrayLike | None = None) -> None:
+        """ardrone_autonomy ``takeoff``: landed drones climb to ``firmware.takeoff_altitude_m``."""
+        self.link.offer_request(REQUEST_TAKEOFF, self._mask(mask))
+
+    def land(self, mask: ArrayLike | None = None) -> None:
+        """ardrone_autonomy ``land``: descend at ``firmware.landing_speed_m_s`` and stop motors."""
+        self.link.offer_request(REQUEST_LAND, self._mask(mask))
+
+    def emergency(self, mask: ArrayLike | None = None) -> None:
+        """ardrone_autonomy ``reset`` while flying: motors off at once."""
+        self.link.offer_request(REQUEST_EMERGENCY, self._mask(mask))
+
+    def reset(self, mask: ArrayLike | None = None) -> None:
+        """Leave emergency (not for crashed drones): back to landed."""
+        self.link.offer_request(REQUEST_RESET, self._mask(mask))
+
+    def set_external_force(self, force_n: ArrayLike) -> None:
+        """World-frame force on every drone's centre of mass (a gust), (n, 3) or (3,); held."""
+        f = np.broadcast_to(np.asarray(force_n, dtype=float), (self.n, 3))
+        self.external_force_n = np.array(f)
+
+    def show_targets(self, points_m: ArrayLike) -> None:
+        """Draw target points (k, 3) in the GUI; nothing headless."""
+        if self._overlay is not None:
+            self._overlay.draw_targets(np.asarray(points_m, dtype=float))
+
+    # -- simulation ------------------------------------------------------------------------
+    def step(self, ticks: int = 1) -> tuple[CrashEvent, ...]:
+        """Advance ``ticks`` physics ticks; returns the drones newly marked crashed."""
+        events: list[CrashEvent] = []
+        client = self.client_id
+        apply_force = pb.applyExternalForce
+        apply_torque = pb.applyExternalTorque
+        world_frame = pb.WORLD_FRAME
+        a = self._decay
+        for _ in range(ticks):
+            tick = self.tick
+            t = tick * self._dt
+            self.link.transmit(tick, tick % self._cmd_div == 0)
+            delivery = self.link.receive(tick)
+            if delivery is not None:
+                self.firmware.receive(delivery, t)
+            if tick % self._fw_div == 0:
+                self.firmware.update(
+                    t,
+                    self._pos,
+                    self._vel,
+                    self._rot,
+                    self._euler,
+                    self._rates_body,
+                    self.motor_thrust_n,
+                )
+            m = self.motor_thrust_n
+            m *= a
+            m += (1.0 - a) * self.firmware.motor_command
+            wrench = self.airframe.body_wrench(m)
+            force = self._rot[:, :, 2] * wrench[:, :1]
+            force += self.airframe.drag_force(self._vel)
+            force += self.external_force_n
+            torque = np.einsum("nij,nj->ni", self._rot, wrench[:, 1:])
+            for i, body in enumerate(self.body_ids):
+                apply_force(body, -1, force[i], self._pos[i], world_frame, physicsClientId=client)
+                apply_torque(body, -1, torque[i], world_frame, physicsClientId=client)
+            pb.stepSimulation(physicsClientId=client)
+            self.tick = tick + 1
+            impact = self._vel
+            self._read_state()
+            events.extend(self._check_safety(impact))
+        if self._overlay is not None:
+            self._overlay.draw_fov(self._pos)
+        return tuple(events)
+
+    def run_for(self, seconds: float) -> tuple[CrashEvent, ...]:
+        """Step for ``seconds`` of simulation time (rounded to ticks)."""
+        return self.step(max(0, round(seconds / self._dt)))
+
+    def _read_state(self) -> None:
+        client = self.client_id
+        get_pose = pb.getBasePositionAndOrientation
+        get_vel = pb.getBaseVelocity
+        pose = [get_pose(b, physicsClientId=client) for b in self.body_ids]
+        vel = [get_vel(b, physicsClientId=client) for b in self.body_ids]
+        self._pos = np.array([p[0] for p in pose])
+        self._quat = np.array([p[1] for p in pose])
+        self._vel = np.array([v[0] for v in vel])
+        self._omega = np.array([v[1] for v in vel])
+        self._rot = rotation_matrices(self._quat)
+        self._euler = euler_zyx(self._rot)
+        self._rates_body = np.einsum("nji,nj->ni", self._rot, self._omega)
+
+    def _contacts(self) -> tuple[BoolArray, BoolArray]:
+        floor = np.zeros(self.n, dtype=bool)
+        pair = np.zeros((self.n, self.n), dtype=bool)
+        index = self._index
+        for c in pb.getContactPoints(physicsClientId=self.client_id):
+            a, b = index.get(c[1]), index.get(c[2])
+            if a is not None and b is not None:
+                pair[a, b] = pair[b, a] = True
+            elif a is not None:
+                floor[a] = True
+            elif b is not None:
+                floor[b] = True
+        return floor, pair
+
+    def _check_safety(self, impact_velocity: FloatArray) -> list[CrashEvent]:
+        floor, pair = self._contacts()
+        reasons = check(self.limits, self.names, self._pos, self._rot, impact_velocity, floor, pair)
+        new = [i for i, r in enumerate(reasons) if r and not self.crashed[i]]
+        events = []
+        for i in new:
+            self.crashed[i] = True
+            self.crash_reason[i] = reasons[i]
+            events.append(CrashEvent(self.t_s, i, self.names[i], reasons[i]))
+            log.warning("t=%.2f s: %s crashed: %s", self.t_s, self.names[i], reasons[i])
+        if new:
+            mask = np.zeros(self.n, dtype=bool)
+            mask[new] = True
+            self.firmware.lock_emergency(mask)
+        return events
+
+    # -- state -----------------------------------------------------------------------------
+    def state(self) -> WorldState:
+        """The true state after the last tick (frozen, read-only copies)."""
+
+        def ro(a: NDArray) -> NDArray:  # type: ignore[type-arg]
+            a = np.array(a)
+            a.setflags(write=False)
+            return a
+
+        return WorldState(
+            t_s=self.t_s,
+            tick=self.tick,
+            names=self.names,
+            position_m=ro(self._pos),
+            quaternion_xyzw=ro(self._quat),
+            velocity_m_s=ro(self._vel),
+            angular_velocity_rad_s=ro(self._omega),
+            body_rates_rad_s=ro(self._rates_body),
+            euler_rad=ro(self._euler),
+            yaw_rad=ro(self._euler[:, 2]),
+            mode=ro(self.firmware.mode),
+            command=ro(self.firmware.command),
+            crashed=ro(self.crashed),
+            crash_reason=tuple(self.crash_reason),
+            external_force_n=ro(self.external_force_n),
+        )
+
+    def modes(self) -> tuple[Mode, ...]:
+        """The firmware state of each drone."""
+        return tuple(Mode(int(m)) for m in self.firmware.mode)
