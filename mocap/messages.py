@@ -16,7 +16,8 @@ topic                           type                           content
 Odometry follows REP 105 / nav_msgs: pose in ``world`` (ENU), twist in the body frame
 (``child_frame_id`` = the body), linear m/s and angular rad/s. The command's Twist follows
 ardrone_autonomy: ``linear.x`` pitch (forward), ``linear.y`` roll (left), ``linear.z`` vertical
-speed, ``angular.z`` yaw rate, each a fraction of the firmware's limit.
+speed, ``angular.z`` yaw rate, each a fraction of the firmware's limit; a command row (n, 4)
+is in the drone's order ``(linear.y, linear.x, linear.z, angular.z)``.
 """
 
 from __future__ import annotations
@@ -48,16 +49,18 @@ DECISION_TOPIC = "/testbed/decision"
 # reader (rosbags, ros2 bag, rosbag) decodes it without this package.
 DECISION_MSGDEF = """\
 # One discrete step of the CE-Q learner: the joint state it saw, the joint action it took,
-# the global reward and the coverage and overlap counts behind it.
+# the joint state reached, and the global reward and the coverage and overlap counts of
+# the state reached.
 std_msgs/Header header
 uint32 episode
 uint32 step
 string[] uavs           # UAV names, the order of the arrays below
 int32[] joint_state     # per UAV (x, y, level) cell indices, flattened row-major (m * 3)
 int32[] joint_action    # per UAV action index (m)
-float64 reward          # global reward GR
-int32 coverage          # field cells covered by at least one FOV
-int32 overlap           # field cells covered by more than one FOV
+int32[] next_state      # per UAV (x, y, level) cells reached, flattened row-major (m * 3)
+float64 reward          # global reward GR of the state reached
+int32 coverage          # sum over UAVs of field points covered (f_i, paper eq. 6)
+int32 overlap           # sum over UAVs of overlap points shared with another UAV (o_i)
 """
 
 # The same (cached) typestore as mocap.rosmsg's PoseStamped, with Decision added to it.
@@ -115,17 +118,22 @@ def stamp_ns_of(msg_header: object) -> int:
 
 # -- commands ---------------------------------------------------------------------------------
 def twist_from_command(cmd: FloatArray) -> object:
-    """A ``geometry_msgs/Twist`` from one command row ``(roll, pitch, vz, yaw_rate)``."""
-    roll, pitch, vz, yaw_rate = (float(v) for v in cmd)
+    """A ``geometry_msgs/Twist`` from one command row.
+
+    The row is in the drone's command order, ardrone_autonomy's ``cmd_vel`` components
+    (``testbed.drone.firmware``): ``(linear.y, linear.x, linear.z, angular.z)``, i.e. fly
+    left, fly forward, climb, turn counter-clockwise, each in [-1, 1].
+    """
+    left, forward, climb, turn = (float(v) for v in cmd)
     return _Twist(
-        linear=_Vector3(x=pitch, y=-roll, z=vz), angular=_Vector3(x=0.0, y=0.0, z=yaw_rate)
+        linear=_Vector3(x=forward, y=left, z=climb), angular=_Vector3(x=0.0, y=0.0, z=turn)
     )
 
 
 def command_from_twist(msg: object) -> FloatArray:
-    """(4,) command ``(roll, pitch, vz, yaw_rate)`` from a Twist (ROS 1 or ROS 2)."""
+    """(4,) command row ``(linear.y, linear.x, linear.z, angular.z)`` of a Twist (ROS 1 or 2)."""
     lin, ang = msg.linear, msg.angular  # type: ignore[attr-defined]
-    return np.array([-lin.y, lin.x, lin.z, ang.z], dtype=np.float64)
+    return np.array([lin.y, lin.x, lin.z, ang.z], dtype=np.float64)
 
 
 # -- odometry ---------------------------------------------------------------------------------
@@ -271,8 +279,9 @@ class Decision:
         uavs: UAV names, the order of the arrays.
         joint_state: (m, 3) int cell indices (x, y, level) per UAV.
         joint_action: (m,) int action index per UAV.
-        reward: the global reward.
-        coverage, overlap: field cells covered, and covered more than once.
+        next_state: (m, 3) int cells reached.
+        reward: the global reward of ``next_state``.
+        coverage, overlap: sums over UAVs of f_i and o_i (paper eq. 6) of ``next_state``.
     """
 
     stamp_ns: int
@@ -281,6 +290,7 @@ class Decision:
     uavs: tuple[str, ...]
     joint_state: NDArray[np.int64]
     joint_action: NDArray[np.int64]
+    next_state: NDArray[np.int64]
     reward: float
     coverage: int
     overlap: int
@@ -295,6 +305,7 @@ def decision_msg(d: Decision) -> object:
         uavs=list(d.uavs),
         joint_state=np.asarray(d.joint_state, dtype=np.int32).ravel(),
         joint_action=np.asarray(d.joint_action, dtype=np.int32).ravel(),
+        next_state=np.asarray(d.next_state, dtype=np.int32).ravel(),
         reward=float(d.reward),
         coverage=int(d.coverage),
         overlap=int(d.overlap),
@@ -312,6 +323,7 @@ def decision_from_msg(msg: object) -> Decision:
         uavs=uavs,
         joint_state=np.asarray(m.joint_state, dtype=np.int64).reshape(len(uavs), 3),
         joint_action=np.asarray(m.joint_action, dtype=np.int64).reshape(len(uavs)),
+        next_state=np.asarray(m.next_state, dtype=np.int64).reshape(len(uavs), 3),
         reward=float(m.reward),
         coverage=int(m.coverage),
         overlap=int(m.overlap),

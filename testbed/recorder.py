@@ -7,7 +7,7 @@ Usage (a trial, a tuning run, a replay's re-simulation)::
         rec.record_commands(t_s, names, cmd)               # (n, 4) commands sent
         rec.record_estimates(t_s, bank.estimate(t_s))      # filter estimates
         rec.record_ground_truth(t_s, world.state())        # true state (decimated)
-        rec.record_decision(t_s, step, s, a, gr, cov, ovl) # one learner step
+        rec.record_decision(t_s, step, s, a, s1, gr, cov, ovl) # one learner step
     rec.path, rec.counts
 
 Topics (``mocap.messages``): ``/vrpn_client_node/<body>/pose``, ``/<body>/cmd_vel``,
@@ -117,7 +117,11 @@ class Recorder:
             w.write(topic, POSE_MSGTYPE, stamp, msg)
 
     def record_commands(self, t_s: float, names: Sequence[str], cmd: FloatArray) -> None:
-        """Commands sent at ``t_s``: ``cmd`` (n, 4) rows ``(roll, pitch, vz, yaw_rate)`` in [-1, 1]."""
+        """Commands sent at ``t_s``: ``cmd`` (n, 4) rows in the drone's order, each in [-1, 1].
+
+        The order is ardrone_autonomy's ``(linear.y, linear.x, linear.z, angular.z)``
+        (``testbed.drone.firmware``); one ``/<name>/cmd_vel`` Twist per drone.
+        """
         w = self.writer
         if w is None:
             return
@@ -185,6 +189,7 @@ class Recorder:
         step: int,
         joint_state: NDArray[np.int64],
         joint_action: NDArray[np.int64],
+        next_state: NDArray[np.int64],
         reward: float,
         coverage: int,
         overlap: int,
@@ -192,7 +197,17 @@ class Recorder:
         episode: int = 0,
         uavs: Sequence[str] = (),
     ) -> None:
-        """One learner step: ``joint_state`` (m, 3) cells, ``joint_action`` (m,), GR, counts."""
+        """One learner step on ``/testbed/decision``.
+
+        Args:
+            t_s: simulation time of the decision, seconds.
+            step, episode: which step of which episode.
+            joint_state: (m, 3) cells (x, y, level) the UAVs were in, S_k.
+            joint_action: (m,) action indices taken, A_k.
+            next_state: (m, 3) cells reached, S_{k+1}.
+            reward: GR of S_{k+1}; coverage, overlap: sum_i f_i and sum_i o_i of S_{k+1}.
+            uavs: UAV names in the order of the rows (default: none recorded).
+        """
         w = self.writer
         if w is None:
             return
@@ -203,6 +218,7 @@ class Recorder:
             uavs=tuple(uavs),
             joint_state=np.asarray(joint_state, dtype=np.int64).reshape(-1, 3),
             joint_action=np.asarray(joint_action, dtype=np.int64).ravel(),
+            next_state=np.asarray(next_state, dtype=np.int64).reshape(-1, 3),
             reward=float(reward),
             coverage=int(coverage),
             overlap=int(overlap),

@@ -56,6 +56,7 @@ def _write_everything(path, fmt, frames):
         uavs=("ardrone1", "ardrone2"),
         joint_state=np.array([[1, 2, 0], [4, 5, 3]]),
         joint_action=np.array([5, 0]),
+        next_state=np.array([[1, 2, 1], [4, 5, 3]]),
         reward=12.25,
         coverage=11,
         overlap=-0 + 2,
@@ -112,6 +113,7 @@ def test_round_trip_exact(tmp_path, fmt):
         assert got_dec.uavs == dec.uavs and got_dec.stamp_ns == dec.stamp_ns
         assert np.array_equal(got_dec.joint_state, dec.joint_state)
         assert np.array_equal(got_dec.joint_action, dec.joint_action)
+        assert np.array_equal(got_dec.next_state, dec.next_state)
         assert (
             got_dec.reward,
             got_dec.coverage,
@@ -202,7 +204,9 @@ def test_type_without_definition(tmp_path):
     import sqlite3
 
     path = bag_path(tmp_path, "sqlite3")
-    d = msgs.Decision(1, 0, 0, ("a",), np.zeros((1, 3), int), np.zeros(1, int), 0.0, 0, 0)
+    d = msgs.Decision(
+        1, 0, 0, ("a",), np.zeros((1, 3), int), np.zeros(1, int), np.zeros((1, 3), int), 0.0, 0, 0
+    )
     with bag_writer(path, "sqlite3", msgs.typestore()) as bag:
         bag.write(msgs.cmd_topic("a"), msgs.TWIST, 1, msgs.twist_from_command(np.zeros(4)))
         bag.write(msgs.DECISION_TOPIC, msgs.DECISION, 2, msgs.decision_msg(d))
