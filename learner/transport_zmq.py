@@ -1,0 +1,333 @@
+"""The ZeroMQ transport: the :class:`learner.messaging.Transport` protocol over real sockets.
+
+Each endpoint binds one PULL socket (``tcp://host:port`` or ``ipc://path``) and connects one
+PUSH socket to every peer's PULL socket: ZeroMQ keeps the messages of one sender to one
+receiver in order, which is what the protocol asks. A message travels as a multipart message
+``[b"M", *to_frames(msg)]`` (a JSON header and raw array frames; nothing is pickled).
+
+Heartbeats (``[b"H", name]``) are sent every ``heartbeat_s`` by a background thread on its own
+PUSH sockets (a ZeroMQ socket must stay in one thread). Anything received from a peer counts
+as a sign of life; a receive that waits on a peer silent for ``dead_after_s`` raises
+:class:`PeerDead`, so a killed agent process is detected whichever message it owed.
+
+Fault injection (scenario ``[agents]``) applies only to links between agents, never to the
+driver's link: each message sent to an agent is lost with probability ``loss_prob`` (drawn
+from a ``numpy.random.Generator`` derived from the scenario seed), and every message received
+from an agent becomes visible ``delay_s`` after it arrived. Heartbeats are not subject to loss.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import threading
+import time
+from collections import deque
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+
+import numpy as np
+import zmq
+
+from learner.messaging import Message, MessageError, MessageTimeout, from_frames, to_frames
+
+log = logging.getLogger(__name__)
+
+DATA = b"M"
+BEAT = b"H"
+#: Default receive timeout (s) when a caller passes None.
+DEFAULT_TIMEOUT_S = 30.0
+
+
+class PeerDead(MessageError):  # noqa: N818 (a state of a peer, named as such)
+    """A peer stopped sending heartbeats (its process died, or its host is gone)."""
+
+    def __init__(self, receiver: str, peer: str, silent_s: float) -> None:
+        self.peer = peer
+        self.silent_s = silent_s
+        super().__init__(f"{receiver}: agent {peer!r} is dead: no heartbeat for {silent_s:.2f} s")
+
+
+@dataclass(frozen=True)
+class LinkFaults:
+    """Injected faults on the links to and from agents.
+
+    Attributes:
+        delay_s: extra latency of every message received from an agent (s).
+        loss_prob: probability that a message sent to an agent is lost.
+        exempt: endpoints whose links carry no faults (the driver).
+    """
+
+    delay_s: float = 0.0
+    loss_prob: float = 0.0
+    exempt: frozenset[str] = frozenset()
+
+
+@dataclass(frozen=True)
+class Liveness:
+    """Heartbeat period and the silence after which a peer is declared dead (both s)."""
+
+    heartbeat_s: float = 0.2
+    dead_after_s: float = 2.0
+
+
+class ZmqTransport:
+    """One endpoint of the team's ZeroMQ network (an agent, or the driver).
+
+    Create it with the address to bind, then :meth:`connect` the peers' addresses (known at
+    once when ports are fixed, or learnt from the driver when they are ephemeral).
+
+    Args:
+        name: this endpoint's name (the UAV's name, or ``"driver"``).
+        bind: ``tcp://HOST:PORT`` (port ``*`` for an ephemeral one) or ``ipc://PATH``.
+        liveness: heartbeat settings.
+        faults: injected delay and loss on links to and from agents.
+        rng: the generator for message loss (derive it from the scenario seed).
+        context: a ZeroMQ context to share (default: the process's global instance).
+    """
+
+    def __init__(
+        self,
+        name: str,
+        bind: str,
+        *,
+        liveness: Liveness = Liveness(),
+        faults: LinkFaults = LinkFaults(),
+        rng: np.random.Generator | None = None,
+        context: zmq.Context | None = None,
+    ) -> None:
+        self._name = name
+        self._ctx = context if context is not None else zmq.Context.instance()
+        self.liveness = liveness
+        self.faults = faults
+        self._rng = rng if rng is not None else np.random.default_rng(0)
+        self._pull = self._ctx.socket(zmq.PULL)
+        self._pull.setsockopt(zmq.LINGER, 0)
+        self._pull.bind(bind)
+        self.address = self._pull.getsockopt_string(zmq.LAST_ENDPOINT)
+        self._push: dict[str, zmq.Socket] = {}
+        self._addresses: dict[str, str] = {}
+        self._inbox: dict[tuple[str, str, int], deque[tuple[float, Message]]] = {}
+        self._last_seen: dict[str, float] = {}
+        self.sent = 0
+        self.lost = 0
+        self._beats = _Heartbeats(self._ctx, name, liveness.heartbeat_s)
+        self._closed = False
+
+    @property
+    def name(self) -> str:
+        return self._name
+
+    @property
+    def peers(self) -> tuple[str, ...]:
+        return tuple(self._push)
+
+    def connect(self, addresses: Mapping[str, str]) -> None:
+        """Connect to peers (``name -> address``); this endpoint's own entry is ignored."""
+        now = time.monotonic()
+        for peer, address in addresses.items():
+            if peer == self._name or peer in self._push:
+                continue
+            sock = self._ctx.socket(zmq.PUSH)
+            sock.setsockopt(zmq.LINGER, 0)
+            sock.connect(address)
+            self._push[peer] = sock
+            self._addresses[peer] = address
+            # A peer is alive from the moment we know of it until it stays silent too long.
+            self._last_seen.setdefault(peer, now)
+        self._beats.connect(self._addresses)
+
+    def send(self, to: str, msg: Message) -> None:
+        sock = self._push.get(to)
+        if sock is None:
+            raise MessageError(f"{self._name}: no peer {to!r} (peers: {self.peers})")
+        self.sent += 1
+        if (
+            to not in self.faults.exempt
+            and self.faults.loss_prob > 0
+            and self._rng.random() < self.faults.loss_prob
+        ):
+            self.lost += 1
+            return
+        try:
+            sock.send_multipart([DATA, *to_frames(msg)], flags=zmq.NOBLOCK, copy=False)
+        except zmq.Again:
+            # The peer's queue is full (it stopped reading): the message is lost, as on a wire.
+            log.warning("%s: send to %s dropped (queue full)", self._name, to)
+
+    def broadcast(self, msg: Message) -> None:
+        for peer in self._push:
+            self.send(peer, msg)
+
+    def broadcast_to(self, peers: Iterable[str], msg: Message) -> None:
+        """Send ``msg`` to each of ``peers``."""
+        for peer in peers:
+            self.send(peer, msg)
+
+    def _drain(self) -> None:
+        """Take every frame waiting on the socket into the inbox (non-blocking)."""
+        while True:
+            try:
+                frames = self._pull.recv_multipart(flags=zmq.NOBLOCK)
+            except zmq.Again:
+                return
+            now = time.monotonic()
+            if frames[0] == BEAT:
+                self._last_seen[frames[1].decode()] = now
+                continue
+            if frames[0] != DATA:
+                log.warning("%s: frame of unknown type %r ignored", self._name, frames[0][:8])
+                continue
+            msg = from_frames(frames[1:])
+            self._last_seen[msg.sender] = now
+            delay = 0.0 if msg.sender in self.faults.exempt else self.faults.delay_s
+            key = (msg.kind, msg.sender, msg.step)
+            self._inbox.setdefault(key, deque()).append((now + delay, msg))
+
+    def _take(self, key: tuple[str, str, int], now: float) -> Message | float | None:
+        """The visible message for ``key``, or when the next one becomes visible, or None."""
+        q = self._inbox.get(key)
+        if not q:
+            return None
+        visible_at, msg = q[0]
+        if visible_at > now:
+            return visible_at
+        q.popleft()
+        if not q:
+            del self._inbox[key]
+        return msg
+
+    def check_alive(self, peer: str) -> None:
+        """Raise :class:`PeerDead` if ``peer`` has been silent longer than ``dead_after_s``."""
+        self._drain()
+        seen = self._last_seen.get(peer)
+        if seen is None:
+            return
+        silent = time.monotonic() - seen
+        if silent > self.liveness.dead_after_s:
+            raise PeerDead(self._name, peer, silent)
+
+    def dead_peers(self) -> list[str]:
+        """The peers silent longer than ``dead_after_s`` now."""
+        self._drain()
+        now = time.monotonic()
+        return [p for p, t in self._last_seen.items() if now - t > self.liveness.dead_after_s]
+
+    def receive(self, kind: str, sender: str, step: int, timeout: float | None = None) -> Message:
+        """Wait for the message of ``kind`` from ``sender`` for ``step``.
+
+        Raises :class:`MessageTimeout` after ``timeout`` seconds, :class:`PeerDead` as soon as
+        ``sender`` has been silent (no heartbeat) for ``dead_after_s``.
+        """
+        wait_s = DEFAULT_TIMEOUT_S if timeout is None else timeout
+        deadline = time.monotonic() + wait_s
+        key = (kind, sender, step)
+        poll_s = min(self.liveness.heartbeat_s, self.liveness.dead_after_s / 4)
+        while True:
+            self._drain()
+            now = time.monotonic()
+            got = self._take(key, now)
+            if isinstance(got, Message):
+                return got
+            if (
+                sender in self._last_seen
+                and now - self._last_seen[sender] > self.liveness.dead_after_s
+            ):
+                raise PeerDead(self._name, sender, now - self._last_seen[sender])
+            if now >= deadline:
+                raise MessageTimeout(
+                    f"{self._name}: no {kind!r} message from {sender!r} for step {step} "
+                    f"within {wait_s:.3g} s"
+                )
+            until = min(deadline, now + poll_s, got if isinstance(got, float) else deadline)
+            self._pull.poll(max(0, int(np.ceil((until - now) * 1000))))
+
+    def discard_before(self, step: int) -> int:
+        """Forget messages of steps before ``step`` (late ones after a fallback); their count."""
+        self._drain()
+        stale = [k for k in self._inbox if k[2] < step]
+        n = sum(len(self._inbox[k]) for k in stale)
+        for k in stale:
+            del self._inbox[k]
+        return n
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        self._beats.stop()
+        for sock in self._push.values():
+            sock.close(linger=0)
+        self._pull.close(linger=0)
+
+    def __enter__(self) -> ZmqTransport:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class _Heartbeats:
+    """A thread that sends ``[b"H", name]`` to every peer every ``period_s`` on its own sockets."""
+
+    def __init__(self, ctx: zmq.Context, name: str, period_s: float) -> None:
+        self._ctx = ctx
+        self._name = name.encode()
+        self._period_s = period_s
+        self._wanted: dict[str, str] = {}
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=f"heartbeat-{name}", daemon=True)
+        self._thread.start()
+
+    def connect(self, addresses: Mapping[str, str]) -> None:
+        with self._lock:
+            self._wanted.update(addresses)
+
+    def _run(self) -> None:
+        socks: dict[str, zmq.Socket] = {}
+        try:
+            while not self._stop.is_set():
+                with self._lock:
+                    wanted = dict(self._wanted)
+                for peer, address in wanted.items():
+                    if peer not in socks:
+                        sock = self._ctx.socket(zmq.PUSH)
+                        sock.setsockopt(zmq.LINGER, 0)
+                        sock.setsockopt(zmq.SNDHWM, 4)
+                        sock.connect(address)
+                        socks[peer] = sock
+                    with contextlib.suppress(zmq.Again):
+                        socks[peer].send_multipart([BEAT, self._name], flags=zmq.NOBLOCK)
+                self._stop.wait(self._period_s)
+        except zmq.ContextTerminated:
+            pass
+        finally:
+            for sock in socks.values():
+                sock.close(linger=0)
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+
+
+def loss_rng(seed: int, index: int) -> np.random.Generator:
+    """The loss stream of endpoint ``index`` (team order; the driver is -1 -> m) for ``seed``."""
+    return np.random.default_rng([seed, 8, index + 1])
+
+
+def endpoint_address(transport: str, host: str, port: int, ipc_dir: str, name: str) -> str:
+    """The address an endpoint binds: ``tcp://host:port`` (``*`` when port is 0) or ipc."""
+    if transport == "ipc":
+        return f"ipc://{ipc_dir}/{name}.ipc"
+    return f"tcp://{host}:{port if port else '*'}"
+
+
+__all__ = [
+    "LinkFaults",
+    "Liveness",
+    "PeerDead",
+    "ZmqTransport",
+    "endpoint_address",
+    "loss_rng",
+]
