@@ -1,0 +1,210 @@
+"""The runtime PD position controller: estimates and waypoints to AR.Drone commands, all drones at once.
+
+Per drone and control tick (the discrete loop :mod:`controllers.loop` designs for)::
+
+    e      = waypoint - position                     (world ENU, m)
+    vf     = a vf + (1 - a) velocity                 (derivative filter on the measurement)
+    u_xy   = R(-yaw) (kp_xy e_xy - kd_xy vf_xy + ki_xy I_xy)     (body frame: forward, left)
+    u_z    = kp_z e_z - kd_z vf_z + ki_z I_z
+    u_yaw  = kp_yaw wrap(yaw_ref - yaw) - kd_yaw rf + ...
+    cmd    = clip([u_x_body, u_y_body, u_z, u_yaw], -1, 1)
+
+``cmd`` columns are ardrone_autonomy's ``cmd_vel`` (linear.x forward/pitch, linear.y
+left/roll, linear.z climb, angular.z yaw rate counter-clockwise), each a fraction of the
+firmware's ``euler_angle_max``, ``control_vz_max`` and ``control_yaw``. The derivative acts
+on the measured velocity, not on the error, so a waypoint step does not kick the command
+(tum_ardrone ``cfg/AutopilotParams.cfg`` does the same).
+
+The integral (world frame, so a steady wind stays put when the drone turns) has two
+anti-windup guards: it stops integrating on an axis whose command is saturated in the
+direction the error would push it, and ``|ki I|`` is clamped to ``integral_limit``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from scenarios import Scenario
+
+Array = NDArray[np.float64]
+COMMAND_LIMIT = 1.0
+
+
+@dataclass(frozen=True)
+class PDGains:
+    """Gains of the four command channels (x and y share the lateral gains).
+
+    Units: ``kp`` command fraction per m (xy, z) or per rad (yaw); ``kd`` per m/s or rad/s;
+    ``ki`` per m s or rad s. ``filter_tau_s`` is the derivative filter's time constant (0 =
+    none); ``integral_limit`` the largest |integral command| per channel.
+    """
+
+    kp_xy: float
+    kd_xy: float
+    kp_z: float
+    kd_z: float
+    kp_yaw: float
+    kd_yaw: float
+    ki_xy: float = 0.0
+    ki_z: float = 0.0
+    filter_tau_s: float = 0.0
+    integral_limit: float = 0.3
+
+    @classmethod
+    def from_scenario(cls, s: Scenario) -> PDGains:
+        c = s.controller
+        return cls(
+            kp_xy=c.kp_xy,
+            kd_xy=c.kd_xy,
+            kp_z=c.kp_z,
+            kd_z=c.kd_z,
+            kp_yaw=c.kp_yaw,
+            kd_yaw=c.kd_yaw,
+            ki_xy=c.ki_xy,
+            ki_z=c.ki_z,
+            filter_tau_s=c.derivative_filter_tau_s,
+            integral_limit=c.integral_limit,
+        )
+
+
+def wrap_angle(a: Array) -> Array:
+    """Angles (rad) wrapped into [-pi, pi)."""
+    return (a + np.pi) % (2 * np.pi) - np.pi
+
+
+def world_to_body(vec_xy: Array, yaw: Array) -> Array:
+    """Rotate world (east, north) vectors (n, 2) into the body (forward, left) frame by yaw (n,)."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.stack(
+        [c * vec_xy[:, 0] + s * vec_xy[:, 1], -s * vec_xy[:, 0] + c * vec_xy[:, 1]], axis=1
+    )
+
+
+class PositionController:
+    """Discrete PD(+I) position control of ``n`` AR.Drones, vectorised over drones.
+
+    Call :meth:`command` once per control tick (``rate_hz``); between resets it keeps the
+    derivative filter state and the integrals, one row per drone.
+    """
+
+    def __init__(self, gains: PDGains, n_drones: int, rate_hz: float) -> None:
+        if n_drones < 1 or rate_hz <= 0:
+            raise ValueError(f"expected n_drones >= 1 and rate_hz > 0, got {n_drones}, {rate_hz}")
+        self.gains = gains
+        self.n = n_drones
+        self.dt = 1.0 / rate_hz
+        self._kp = np.array([gains.kp_xy, gains.kp_xy, gains.kp_z, gains.kp_yaw])
+        self._kd = np.array([gains.kd_xy, gains.kd_xy, gains.kd_z, gains.kd_yaw])
+        self._ki = np.array([gains.ki_xy, gains.ki_xy, gains.ki_z, 0.0])
+        self.reset()
+
+    @classmethod
+    def from_scenario(cls, s: Scenario, n_drones: int | None = None) -> PositionController:
+        """The controller with the scenario's ``[controller]`` gains and rate; one row per UAV."""
+        n = len(s.uavs) if n_drones is None else n_drones
+        return cls(PDGains.from_scenario(s), n, s.controller.rate_hz)
+
+    def reset(self, which: NDArray[np.bool_] | None = None) -> None:
+        """Forget filter state and integrals of every drone, or of the drones in ``which`` (n,)."""
+        if which is None:
+            self._rate_f = np.zeros((self.n, 4))
+            self._integral = np.zeros((self.n, 4))
+            self._primed = np.zeros(self.n, dtype=bool)
+            self._t_last: float | None = None
+            return
+        which = np.asarray(which, dtype=bool)
+        self._rate_f[which] = 0.0
+        self._integral[which] = 0.0
+        self._primed[which] = False
+
+    @property
+    def integral(self) -> Array:
+        """The integrated errors (n, 4): world x, y, z in m s, yaw unused. A copy."""
+        return self._integral.copy()
+
+    def command(
+        self,
+        t: float,
+        position: Array,
+        velocity: Array | None,
+        yaw: Array,
+        yaw_rate: Array | None,
+        waypoint: Array,
+        yaw_ref: Array | None = None,
+    ) -> Array:
+        """The commands (n, 4) in [-1, 1]: [forward/pitch, left/roll, climb, yaw rate].
+
+        Args:
+            t: time of the estimate (s); its spacing sets the integral's step.
+            position: estimated positions (n, 3), world ENU, m.
+            velocity: estimated velocities (n, 3), m/s; None to difference the positions.
+            yaw: estimated yaw (n,), rad about +z.
+            yaw_rate: estimated yaw rate (n,), rad/s; None to difference the yaw.
+            waypoint: set-points (n, 3), world ENU, m.
+            yaw_ref: yaw set-points (n,), rad; None holds yaw at 0.
+        """
+        position = self._rows(position, 3, "position")
+        waypoint = self._rows(waypoint, 3, "waypoint")
+        yaw = self._rows(yaw, None, "yaw")
+        ref = np.zeros(self.n) if yaw_ref is None else self._rows(yaw_ref, None, "yaw_ref")
+        dt = self.dt if self._t_last is None else max(t - self._t_last, 0.0) or self.dt
+        rate = np.empty((self.n, 4))
+        if velocity is None or yaw_rate is None:
+            prev = getattr(self, "_prev_pose", None)
+            pose = np.column_stack([position, yaw])
+            diff = np.zeros_like(pose) if prev is None else (pose - prev) / dt
+            diff[:, 3] = wrap_angle(diff[:, 3] * dt) / dt
+            diff[~self._primed] = 0.0
+            self._prev_pose = pose
+            rate[:] = diff
+        if velocity is not None:
+            rate[:, :3] = self._rows(velocity, 3, "velocity")
+        if yaw_rate is not None:
+            rate[:, 3] = self._rows(yaw_rate, None, "yaw_rate")
+        a = math.exp(-dt / self.gains.filter_tau_s) if self.gains.filter_tau_s > 0 else 0.0
+        # A drone's first tick starts its filter at the measured rate rather than at zero.
+        self._rate_f = np.where(self._primed[:, None], a * self._rate_f + (1 - a) * rate, rate)
+        self._primed[:] = True
+        err = np.empty((self.n, 4))
+        err[:, :3] = waypoint - position
+        err[:, 3] = wrap_angle(ref - yaw)
+        world = self._kp * err - self._kd * self._rate_f + self._ki * self._integral
+        u = world.copy()
+        u[:, :2] = world_to_body(world[:, :2], yaw)
+        cmd = np.clip(u, -COMMAND_LIMIT, COMMAND_LIMIT)
+        self._integrate(err, u, cmd, yaw, dt)
+        self._t_last = t
+        return cmd
+
+    def _integrate(self, err: Array, u: Array, cmd: Array, yaw: Array, dt: float) -> None:
+        if not self._ki.any():
+            return
+        # Conditional integration: an axis saturated in the direction the error pushes does
+        # not integrate. The lateral test is done in the body frame, where the clip acts.
+        err_body = err.copy()
+        err_body[:, :2] = world_to_body(err[:, :2], yaw)
+        pushing = (u != cmd) & (np.sign(err_body) == np.sign(u))
+        # Map the body-frame verdict back to both world lateral axes (either blocks both).
+        block = pushing.copy()
+        lateral = pushing[:, 0] | pushing[:, 1]
+        block[:, 0] = lateral
+        block[:, 1] = lateral
+        step = np.where(block, 0.0, err * dt)
+        self._integral += step
+        limit = np.where(
+            self._ki > 0, self.gains.integral_limit / np.maximum(self._ki, 1e-300), 0.0
+        )
+        self._integral = np.clip(self._integral, -limit, limit)
+
+    def _rows(self, a: Array, cols: int | None, name: str) -> Array:
+        arr = np.asarray(a, dtype=float)
+        shape = (self.n,) if cols is None else (self.n, cols)
+        if arr.shape != shape:
+            raise ValueError(
+                f"PositionController.command: {name}: expected shape {shape}, got {arr.shape}"
+            )
+        return arr
