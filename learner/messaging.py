@@ -27,6 +27,8 @@ kind                  payload                                                   
 ====================  ==========================================================  =============
 
 A transport must deliver the messages of one sender to one receiver in the order sent. A
+sender hands over its payload: it must not mutate a sent array afterwards (the in-process
+transport passes references; send ``theta.copy()``, not ``theta``). A
 receiver asks for a message by (kind, sender, step); messages of other kinds, senders or steps
 that arrive meanwhile are kept for later asks.
 """
@@ -35,7 +37,6 @@ from __future__ import annotations
 
 import json
 import time
-from collections import deque
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
@@ -156,8 +157,8 @@ class InProcessHub:
     """In-memory delivery between the agents of one process.
 
     ``hub.endpoint(name)`` gives each agent its :class:`InProcessTransport`. Messages are
-    passed by reference (arrays are copied on send, so a sender may keep mutating its own),
-    and a receive of a message that was not sent yet fails at once with
+    passed by reference, so a sender must not mutate an array after sending it (send a copy
+    of anything it keeps changing, such as theta), and a receive of a message that was not sent yet fails at once with
     :class:`MessageTimeout`: in one thread, waiting could never succeed, so the driver must
     step the agents in phase order (every send of a phase before the receives of the next).
 
@@ -171,7 +172,7 @@ class InProcessHub:
             raise MessageError(f"duplicate agent names in {self.names}")
         self.serialise = serialise
         self.count = 0
-        self._boxes: dict[str, dict[tuple[str, str, int], deque[Message]]] = {
+        self._boxes: dict[str, dict[tuple[str, str, int], Message | list[Message]]] = {
             n: {} for n in self.names
         }
 
@@ -187,28 +188,32 @@ class InProcessHub:
         if self.serialise:
             msg = from_frames(to_frames(msg))
         key = (msg.kind, msg.sender, msg.step)
-        q = box.get(key)
-        if q is None:
-            box[key] = deque((msg,))
+        prev = box.get(key)
+        if prev is None:
+            box[key] = msg
+        elif isinstance(prev, list):
+            prev.append(msg)
         else:
-            q.append(msg)
+            box[key] = [prev, msg]
         self.count += 1
 
     def take(self, to: str, kind: str, sender: str, step: int) -> Message:
         box = self._boxes[to]
-        q = box.get((kind, sender, step))
-        if not q:
+        key = (kind, sender, step)
+        got = box.pop(key, None)
+        if got is None:
             raise MessageTimeout(
                 f"{to}: no {kind!r} message from {sender!r} for step {step} (not sent yet)"
             )
-        msg = q.popleft()
-        if not q:
-            del box[(kind, sender, step)]
-        return msg
+        if isinstance(got, list):
+            msg = got.pop(0)
+            box[key] = got if len(got) > 1 else got[0]
+            return msg
+        return got
 
     def pending(self, to: str) -> int:
         """Messages waiting for ``to`` (a clean protocol leaves none behind)."""
-        return sum(len(q) for q in self._boxes[to].values())
+        return sum(len(v) if isinstance(v, list) else 1 for v in self._boxes[to].values())
 
     def clear(self) -> None:
         for box in self._boxes.values():
@@ -234,10 +239,9 @@ class InProcessTransport:
         return self._peers
 
     def send(self, to: str, msg: Message) -> None:
-        self._hub.deliver(to, _copied(msg))
+        self._hub.deliver(to, msg)
 
     def broadcast(self, msg: Message) -> None:
-        msg = _copied(msg)
         for peer in self._peers:
             self._hub.deliver(peer, msg)
 
@@ -246,14 +250,6 @@ class InProcessTransport:
 
     def close(self) -> None:
         pass
-
-
-def _copied(msg: Message) -> Message:
-    payload = msg.payload
-    if any(isinstance(v, np.ndarray) for v in payload.values()):
-        payload = {k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in payload.items()}
-        return Message(msg.kind, msg.sender, msg.step, payload)
-    return msg
 
 
 def wait_all(

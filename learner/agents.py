@@ -1,0 +1,410 @@
+"""The distributed learners: one agent object per UAV, each with its own theta, talking only
+through a :class:`~learner.messaging.Transport`.
+
+One discrete step ``k`` of the team is four phases; a driver runs each phase on every agent
+before the next (:class:`Team` does this in one process; with one process per agent each
+agent just calls the phases in order and its receives block):
+
+1. ``share_state(k, cell)``: broadcast the own cell.
+2. ``share_q(k)``: receive the others' cells (the joint state S_k), compute the own
+   Q_i(S_k, .) for all joint actions, broadcast it (CE-Q agents).
+3. ``decide(k, epsilon)``, called in rank order (highest rank first): receive the others'
+   Q vectors; apply the pending update of the previous step (its backup needs S_k); then
+   with probability epsilon (a draw from the shared stream) take the random joint action the
+   shared stream names, else solve the CE (closed form when the Q_i coincide, detected) and,
+   if it has optimal pure joint actions, pick the own action by the social convention from
+   the higher-ranked agents' announcements; a truly mixed CE is sampled with the shared
+   stream. Broadcast the own action.
+4. ``observe(k, reward, done)``: receive the remaining announcements (the joint action A_k)
+   and keep (S_k, A_k, r) for the update, done at once when ``done`` (no bootstrap).
+
+The shared stream is a ``numpy`` generator seeded identically on every agent (the
+correlation device); every agent draws the same number of uniforms per step whatever it
+does, so the streams stay in step.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from learner.ce import CeResult, CeSolver, own_action_of, sample_joint, social_choice
+from learner.features import Fsr, Rbf, make_features
+from learner.game import N_ACTIONS, CoverageGame
+from learner.messaging import InProcessHub, Message, Transport
+
+_BLOCK = 8192
+
+
+class SharedStream:
+    """Uniforms in [0, 1) from a seeded generator, ``per_step`` of them per step."""
+
+    __slots__ = ("_buf", "_pos", "_rng", "per_step")
+
+    def __init__(self, seed: int, per_step: int) -> None:
+        self._rng = np.random.Generator(np.random.PCG64(seed))
+        self.per_step = per_step
+        self._buf: list[float] = []
+        self._pos = 0
+
+    def next(self) -> list[float]:
+        """The next step's draws: [explore, random joint, mixed sample, turn 0, turn 1, ...]."""
+        p = self._pos
+        if p + self.per_step > len(self._buf):
+            self._buf = self._rng.random(_BLOCK * self.per_step).tolist()
+            p = 0
+        self._pos = p + self.per_step
+        return self._buf[p : p + self.per_step]
+
+
+class CeqAgent:
+    """A CE-Q learner for one UAV (index ``i`` in team order) with its own ``theta``.
+
+    ``theta`` has shape (n_features, 6**m): column A is the block of joint action A.
+    """
+
+    kind = "ceq"
+
+    def __init__(
+        self,
+        i: int,
+        game: CoverageGame,
+        features: Fsr | Rbf,
+        transport: Transport,
+        *,
+        alpha: float,
+        gamma: float,
+        objective: str = "uCE",
+        solver: str = "auto",
+        backup: str = "max",
+        shared_seed: int = 0,
+        theta: np.ndarray | None = None,
+    ) -> None:
+        self.i = i
+        self.game = game
+        self.m = game.m
+        self.name = game.names[i]
+        self.names = game.names
+        self.features = features
+        self.t = transport
+        self.alpha = float(alpha)
+        self.gamma = float(gamma)
+        if backup not in ("max", "ce"):
+            raise ValueError(f"backup must be 'max' or 'ce', not {backup!r}")
+        self.backup = backup
+        self.solver = CeSolver(self.m, objective, solver)
+        self.stream = SharedStream(shared_seed, 3 + self.m)
+        shape = (features.n_features, N_ACTIONS**self.m)
+        self.theta = np.zeros(shape) if theta is None else np.array(theta, dtype=float)
+        if self.theta.shape != shape:
+            raise ValueError(f"{self.name}: theta has shape {self.theta.shape}, expected {shape}")
+        self.turn = game.rank_order.index(i)  # 0 = highest rank
+        self.higher = game.rank_order[: self.turn]
+        self.learning = True
+        self.pending: tuple[np.ndarray, int, float] | None = None
+        self.cell: tuple[int, int, int] = (0, 0, 0)
+        self.state: np.ndarray | None = None
+        self.enc: np.ndarray | None = None
+        self.q: np.ndarray | None = None
+        self.qs: list[np.ndarray] = []
+        self.action = -1
+        self.joint = -1
+        self.announced: dict[int, int] = {}
+        self.last: CeResult | None = None
+        self.last_path = ""
+        self._ce_cache: tuple[int, CeResult] | None = None
+
+    # -- phase 1 ---------------------------------------------------------------------------
+    def share_state(self, step: int, cell: np.ndarray | tuple[int, int, int]) -> None:
+        self.cell = (int(cell[0]), int(cell[1]), int(cell[2]))
+        self.t.broadcast(Message("state", self.name, step, {"cell": np.array(self.cell)}))
+
+    # -- phase 2 ---------------------------------------------------------------------------
+    def _joint_state(self, step: int) -> np.ndarray:
+        rows = [
+            self.cell if j == self.i else self.t.receive("state", n, step).payload["cell"].tolist()
+            for j, n in enumerate(self.names)
+        ]
+        return np.array(rows, dtype=np.int64)
+
+    def share_q(self, step: int) -> None:
+        self.state = self._joint_state(step)
+        self.enc = self.features.encode(self.state)
+        self.q = self.features.q_all(self.theta, self.enc)
+        self.t.broadcast(Message("q", self.name, step, {"q": self.q}))
+
+    # -- phase 3 ---------------------------------------------------------------------------
+    def _stage(self, step: int) -> CeResult:
+        c = self._ce_cache
+        if c is not None and c[0] == step:
+            return c[1]
+        res = self.solver.solve_rows(self.qs)
+        self._ce_cache = (step, res)
+        return res
+
+    def decide(self, step: int, epsilon: float, act: bool = True) -> int:
+        """Phase 3: learn from the pending transition, then choose and announce the own action."""
+        self.qs = [
+            self.q if j == self.i else self.t.receive("q", n, step).payload["q"]
+            for j, n in enumerate(self.names)
+        ]
+        draws = self.stream.next()
+        if self.pending is not None:
+            enc, a, r = self.pending
+            self.pending = None
+            if self.learning:
+                v = (
+                    float(self.q.max())
+                    if self.backup == "max"
+                    else self._stage(step).values[self.i]
+                )
+                self._update(enc, a, r + self.gamma * v)
+        self.announced = {}
+        if not act:
+            return -1
+        m = self.m
+        if draws[0] < epsilon:
+            joint = min(int(draws[1] * len(self.q)), len(self.q) - 1)
+            self.action = int(own_action_of(joint, self.i, m))
+            self.last_path = "explore"
+        else:
+            res = self._stage(step)
+            self.last = res
+            self.last_path = res.path
+            if res.pure is None:
+                joint = sample_joint(res.sigma, draws[2])
+                self.action = int(own_action_of(joint, self.i, m))
+            elif len(res.pure) == 1:
+                self.action = int(own_action_of(int(res.pure[0]), self.i, m))
+            else:
+                blocked: set[tuple[int, int, int]] = set()
+                for j in self.higher:
+                    msg = self.t.receive("action", self.names[j], step)
+                    aj = int(msg.payload["action"])
+                    self.announced[j] = aj
+                    blocked.add(self.game.target(self.state[j], aj))
+                targets = [self.game.target(self.state[self.i], a) for a in range(N_ACTIONS)]
+                self.action, _ = social_choice(
+                    res.pure,
+                    self.i,
+                    m,
+                    self.announced,
+                    blocked,
+                    targets,
+                    self.cell,
+                    draws[3 + self.turn],
+                )
+        self.t.broadcast(
+            Message("action", self.name, step, {"action": self.action, "rank": self.turn + 1})
+        )
+        return self.action
+
+    # -- phase 4 ---------------------------------------------------------------------------
+    def observe(self, step: int, reward: float, done: bool) -> None:
+        """Phase 4: the joint action from the announcements; keep or apply the update."""
+        joint = 0
+        for j, n in enumerate(self.names):
+            if j == self.i:
+                a = self.action
+            elif j in self.announced:
+                a = self.announced[j]
+            else:
+                a = int(self.t.receive("action", n, step).payload["action"])
+            joint = joint * N_ACTIONS + a
+        self.joint = joint
+        if not self.learning:
+            return
+        if done:
+            self._update(self.enc, joint, float(reward))
+        else:
+            self.pending = (self.enc, joint, float(reward))
+
+    def _update(self, enc: np.ndarray, a: int, target: float) -> None:
+        self.features.td_update(self.theta, enc, a, target, self.alpha)
+
+    def drop_pending(self) -> None:
+        self.pending = None
+
+
+class BaselineAgent:
+    """The paper's baseline: an independent Q-learner over its own six actions (FSR of the
+    joint state), maximising its own reward (own coverage minus a penalty per overlapping
+    cell), exploring with its own random stream; it exchanges states only."""
+
+    kind = "baseline"
+
+    def __init__(
+        self,
+        i: int,
+        game: CoverageGame,
+        features: Fsr,
+        transport: Transport,
+        *,
+        alpha: float,
+        gamma: float,
+        seed: int = 0,
+        theta: np.ndarray | None = None,
+    ) -> None:
+        self.i = i
+        self.game = game
+        self.m = game.m
+        self.name = game.names[i]
+        self.names = game.names
+        self.features = features
+        self.t = transport
+        self.alpha = float(alpha)
+        self.gamma = float(gamma)
+        self.rng = np.random.default_rng(seed)
+        shape = (features.n_features, N_ACTIONS)
+        self.theta = np.zeros(shape) if theta is None else np.array(theta, dtype=float)
+        if self.theta.shape != shape:
+            raise ValueError(f"{self.name}: theta has shape {self.theta.shape}, expected {shape}")
+        self.learning = True
+        self.pending: tuple[np.ndarray, int, float] | None = None
+        self.cell: tuple[int, int, int] = (0, 0, 0)
+        self.enc: np.ndarray | None = None
+        self.q: np.ndarray | None = None
+        self.action = -1
+        self.last_path = "independent"
+
+    def share_state(self, step: int, cell: np.ndarray | tuple[int, int, int]) -> None:
+        self.cell = (int(cell[0]), int(cell[1]), int(cell[2]))
+        self.t.broadcast(Message("state", self.name, step, {"cell": np.array(self.cell)}))
+
+    def share_q(self, step: int) -> None:
+        rows = []
+        for j, n in enumerate(self.names):
+            rows.append(
+                self.cell if j == self.i else self.t.receive("state", n, step).payload["cell"]
+            )
+        self.enc = self.features.encode(np.array(rows, dtype=np.int64))
+        self.q = self.features.q_all(self.theta, self.enc)
+
+    def decide(self, step: int, epsilon: float, act: bool = True) -> int:
+        if self.pending is not None:
+            enc, a, r = self.pending
+            self.pending = None
+            if self.learning:
+                self._update(enc, a, r + self.gamma * float(self.q.max()))
+        if not act:
+            return -1
+        if self.rng.random() < epsilon:
+            self.action = int(self.rng.integers(N_ACTIONS))
+        else:
+            best = np.flatnonzero(self.q >= self.q.max() - 1e-12)
+            self.action = int(best[self.rng.integers(len(best))]) if len(best) > 1 else int(best[0])
+        return self.action
+
+    def observe(self, step: int, reward: float, done: bool) -> None:
+        if not self.learning:
+            return
+        if done:
+            self._update(self.enc, self.action, float(reward))
+        else:
+            self.pending = (self.enc, self.action, float(reward))
+
+    def _update(self, enc: np.ndarray, a: int, target: float) -> None:
+        self.features.td_update(self.theta, enc, a, target, self.alpha)
+
+    def drop_pending(self) -> None:
+        self.pending = None
+
+
+class Team:
+    """The m agents of a scenario in one process, connected by an :class:`InProcessHub`,
+    stepped phase by phase. The game itself (moves, rewards) stays outside the agents.
+
+    ``approx``: ``fsr``, ``rbf`` or ``baseline`` (default: the scenario's). ``thetas``: one
+    array per agent (team order) to start from (a checkpoint).
+    """
+
+    def __init__(
+        self,
+        game: CoverageGame,
+        approx: str | None = None,
+        seed: int | None = None,
+        *,
+        objective: str | None = None,
+        solver: str | None = None,
+        backup: str | None = None,
+        thetas: list[np.ndarray] | None = None,
+        serialise: bool = False,
+    ) -> None:
+        s = game.scenario
+        lr = s.learner
+        self.game = game
+        self.approx = approx or lr.approx
+        self.seed = s.seed if seed is None else int(seed)
+        self.hub = InProcessHub(game.names, serialise=serialise)
+        self.features = make_features(self.approx, game.shape, game.m, lr.rbf_centres, lr.rbf_width)
+        ss = np.random.SeedSequence([self.seed, 0xCE0])
+        shared_seed = int(ss.generate_state(1)[0])
+        self.agents: list[CeqAgent | BaselineAgent] = []
+        for i, name in enumerate(game.names):
+            th = None if thetas is None else thetas[i]
+            if self.approx == "baseline":
+                own = int(np.random.SeedSequence([self.seed, 0xBA5E, i]).generate_state(1)[0])
+                self.agents.append(
+                    BaselineAgent(
+                        i, game, self.features, self.hub.endpoint(name),
+                        alpha=lr.alpha, gamma=lr.gamma, seed=own, theta=th,
+                    )
+                )  # fmt: skip
+            else:
+                self.agents.append(
+                    CeqAgent(
+                        i, game, self.features, self.hub.endpoint(name),
+                        alpha=lr.alpha, gamma=lr.gamma,
+                        objective=objective or lr.ce,
+                        solver=solver or ("auto" if lr.ce_solver == "auto" else lr.ce_solver),
+                        backup=backup or lr.backup,
+                        shared_seed=shared_seed, theta=th,
+                    )
+                )  # fmt: skip
+        self.order = game.rank_order
+        self.step = 0
+
+    @property
+    def thetas(self) -> list[np.ndarray]:
+        return [a.theta for a in self.agents]
+
+    def set_learning(self, on: bool) -> None:
+        for a in self.agents:
+            a.learning = on
+            a.drop_pending()
+
+    def act(self, state: np.ndarray, epsilon: float) -> np.ndarray:
+        """Phases 1 to 3 for joint state ``state`` (m, 3): the agreed joint action (m,)."""
+        k = self.step
+        agents = self.agents
+        for a in agents:
+            a.share_state(k, state[a.i])
+        for a in agents:
+            a.share_q(k)
+        for i in self.order:
+            agents[i].decide(k, epsilon)
+        return np.array([a.action for a in agents], dtype=np.int64)
+
+    def observe(self, rewards: np.ndarray | float, done: bool) -> None:
+        """Phase 4: each agent's reward (a scalar is the shared GR) and whether it ended."""
+        k = self.step
+        if np.ndim(rewards) == 0:
+            r = float(rewards)
+            for a in self.agents:
+                a.observe(k, r, done)
+        else:
+            for a in self.agents:
+                a.observe(k, float(rewards[a.i]), done)
+        self.step += 1
+
+    def finish(self, state: np.ndarray) -> None:
+        """An episode cut at the step limit: the last update bootstraps from ``state``."""
+        if not any(a.pending is not None for a in self.agents):
+            return
+        k = self.step
+        for a in self.agents:
+            a.share_state(k, state[a.i])
+        for a in self.agents:
+            a.share_q(k)
+        for i in self.order:
+            self.agents[i].decide(k, 0.0, act=False)
+        self.step += 1

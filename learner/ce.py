@@ -1,0 +1,464 @@
+"""Correlated equilibria of the stage game: ONE joint distribution sigma over joint actions.
+
+Given every agent's Q_i(S, .) over the 6**m joint actions, a correlated equilibrium (CE) is
+sigma >= 0, sum sigma = 1, with, for every agent i and own actions a != a'::
+
+    sum_{A_-i} sigma(a, A_-i) [Q_i(a, A_-i) - Q_i(a', A_-i)] >= 0      (m * 30 rows)
+
+Objectives (Greenwald and Hall 2003): ``uCE`` max sum_A sigma(A) sum_i Q_i(A) (default, the
+paper's); ``eCE`` max min_i V_i; ``rCE`` max over i of V_i (m LPs); ``lCE`` the product of the
+marginals of each agent's own LP (not a CE in general). V_i = sum_A sigma(A) Q_i(A).
+
+Paths (:func:`solve_ce`):
+
+- ``closed``: when all Q_i coincide (detected, to a relative 1e-12), uCE, eCE and rCE are
+  argmax_A Q(A): a point mass on an argmax is a pure equilibrium meeting the LP bound. Exact.
+- ``highspy``: the LP built as sparse matrices and solved by HiGHS directly (dual simplex,
+  presolve off); the fast general path.
+- ``cvxpy``: the same LP in cvxpy with Parameters, compiled once per (m, objective), solved by
+  HiGHS through cvxpy: the reference the tests compare against.
+- ``osqp``: a strictly convex variant, max c.sigma - (lam / 2) |sigma|^2 with a small lam,
+  solved by OSQP; its solution is unique (no vertex ties), close to an LP optimum.
+
+Ties are broken outside the solver, identically on every agent (:func:`optimal_pure_set`,
+:func:`social_choice`): the set of optimal pure joint actions is taken, and UAVs pick in
+rank order (the paper's social convention). When no pure optimum exists sigma is truly mixed
+and is sampled with a uniform drawn from a stream all agents share (:func:`sample_joint`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from learner.game import N_ACTIONS
+
+OBJECTIVES = ("uCE", "eCE", "rCE", "lCE")
+SOLVERS = ("auto", "closed", "highspy", "cvxpy", "osqp")
+TIE_TOL = 1e-9
+
+
+@dataclass
+class CeResult:
+    """A solved stage game.
+
+    ``sigma`` (n,) the distribution; ``values`` (m,) V_i under sigma; ``path`` the path that
+    solved it; ``pure`` the optimal pure joint actions (sorted int64) among which the social
+    convention picks, or None when sigma is truly mixed (then sample it); ``objective`` the
+    optimum of the objective.
+    """
+
+    sigma: np.ndarray
+    values: np.ndarray
+    path: str
+    pure: np.ndarray | None
+    objective: float
+
+
+def coincide(qs: np.ndarray, rel: float = 1e-12) -> bool:
+    """True when all agents' Q vectors are equal (to ``rel`` of their scale)."""
+    if len(qs) == 1 or (qs == qs[0]).all():
+        return True
+    scale = 1.0 + float(np.abs(qs[0]).max())
+    return bool(np.abs(qs[1:] - qs[0]).max() <= rel * scale)
+
+
+# --------------------------------------------------------------------------------- LP data
+_PERMS: dict[int, list[np.ndarray]] = {}
+
+
+def _perms(m: int) -> list[np.ndarray]:
+    """For each agent i, the joint indices laid out as (own action, rest) in C order."""
+    if m not in _PERMS:
+        idx = np.arange(N_ACTIONS**m).reshape((N_ACTIONS,) * m)
+        _PERMS[m] = [np.moveaxis(idx, i, 0).reshape(N_ACTIONS, -1) for i in range(m)]
+    return _PERMS[m]
+
+
+_PAIRS = [(a, b) for a in range(N_ACTIONS) for b in range(N_ACTIONS) if a != b]
+
+
+def ce_constraints(qs: np.ndarray) -> np.ndarray:
+    """The (m * 30, n) dense matrix G of the CE rows (G sigma >= 0)."""
+    m, n = qs.shape
+    rows = np.zeros((m * len(_PAIRS), n))
+    r = 0
+    for i, perm in enumerate(_perms(m)):
+        qi = qs[i][perm]  # (6, R): Q_i(a, A_-i)
+        for a, b in _PAIRS:
+            rows[r, perm[a]] = qi[a] - qi[b]
+            r += 1
+    return rows
+
+
+def _objective_vectors(qs: np.ndarray, objective: str) -> list[np.ndarray]:
+    if objective == "uCE":
+        return [qs.sum(axis=0)]
+    return [q for q in qs]
+
+
+def pure_equilibria(qs: np.ndarray, tol: float = TIE_TOL) -> np.ndarray:
+    """(n,) bool: the pure joint actions that are equilibria (no agent gains by deviating)."""
+    m, n = qs.shape
+    ok = np.ones(n, dtype=bool)
+    shape = (N_ACTIONS,) * m
+    for i in range(m):
+        q = qs[i].reshape(shape)
+        best = q.max(axis=i, keepdims=True)
+        ok &= (q >= best - tol * (1.0 + np.abs(best))).ravel()
+    return ok
+
+
+def pure_objective(qs: np.ndarray, objective: str) -> np.ndarray:
+    """The objective's value of every point mass (n,)."""
+    if objective == "uCE":
+        return qs.sum(axis=0)
+    if objective == "eCE":
+        return qs.min(axis=0)
+    return qs.max(axis=0)  # rCE (and lCE's pure comparison)
+
+
+def optimal_pure_set(
+    qs: np.ndarray, objective: str, optimum: float, tol: float = TIE_TOL
+) -> np.ndarray | None:
+    """The pure equilibria reaching the objective's optimum (sorted), or None if none does."""
+    val = pure_objective(qs, objective)
+    ok = pure_equilibria(qs, tol) & (val >= optimum - tol * (1.0 + abs(optimum)))
+    idx = np.flatnonzero(ok)
+    return idx if len(idx) else None
+
+
+# ------------------------------------------------------------------------------- solvers
+@contextlib.contextmanager
+def _quiet_fd1():
+    """Silence file descriptor 1 (HiGHS prints its banner from C++ when constructed)."""
+    try:
+        sys.stdout.flush()
+        saved = os.dup(1)
+    except (OSError, ValueError):
+        yield
+        return
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 1)
+            yield
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
+class HighsLp:
+    """The CE LP solved by highspy directly; one Highs instance reused."""
+
+    def __init__(self) -> None:
+        import highspy
+
+        self._hs = highspy
+        with _quiet_fd1():
+            self.h = highspy.Highs()
+        self.h.setOptionValue("output_flag", False)
+        self.h.setOptionValue("presolve", "off")
+
+    def solve(self, G: np.ndarray, c: np.ndarray, egal: np.ndarray | None = None) -> np.ndarray:
+        """max c.sigma (or, with ``egal`` (m, n), max t s.t. t <= egal_i.sigma) over CEs."""
+        hs = self._hs
+        n = G.shape[1]
+        if egal is None:
+            A = sp.vstack([sp.csr_matrix(G), sp.csr_matrix(np.ones((1, n)))]).tocsc()
+            cost = c
+            lo = np.concatenate([np.zeros(len(G)), [1.0]])
+            up = np.concatenate([np.full(len(G), np.inf), [1.0]])
+            ncol = n
+            col_lo, col_up = np.zeros(n), np.ones(n)
+        else:
+            m = len(egal)
+            top = np.hstack([G, np.zeros((len(G), 1))])
+            one = np.hstack([np.ones((1, n)), np.zeros((1, 1))])
+            eg = np.hstack([egal, -np.ones((m, 1))])  # egal_i.sigma - t >= 0
+            A = sp.csc_matrix(np.vstack([top, one, eg]))
+            cost = np.concatenate([np.zeros(n), [1.0]])
+            lo = np.concatenate([np.zeros(len(G)), [1.0], np.zeros(m)])
+            up = np.concatenate([np.full(len(G), np.inf), [1.0], np.full(m, np.inf)])
+            ncol = n + 1
+            col_lo = np.concatenate([np.zeros(n), [-np.inf]])
+            col_up = np.concatenate([np.ones(n), [np.inf]])
+        lp = hs.HighsLp()
+        lp.num_col_ = ncol
+        lp.num_row_ = A.shape[0]
+        lp.col_cost_ = np.asarray(cost, dtype=float)
+        lp.col_lower_ = col_lo
+        lp.col_upper_ = col_up
+        lp.row_lower_ = lo
+        lp.row_upper_ = up
+        lp.sense_ = hs.ObjSense.kMaximize
+        lp.a_matrix_.format_ = hs.MatrixFormat.kColwise
+        lp.a_matrix_.start_ = A.indptr
+        lp.a_matrix_.index_ = A.indices
+        lp.a_matrix_.value_ = A.data
+        self.h.clearModel()
+        self.h.passModel(lp)
+        self.h.run()
+        status = self.h.getModelStatus()
+        if status != hs.HighsModelStatus.kOptimal:
+            raise RuntimeError(f"HiGHS: CE LP not solved ({self.h.modelStatusToString(status)})")
+        x = np.asarray(self.h.getSolution().col_value, dtype=float)[:n]
+        return _clean(x)
+
+
+class CvxpyLp:
+    """The same LP in cvxpy with Parameters (DPP), compiled once per (m, objective)."""
+
+    def __init__(self, m: int, objective: str, solver: str = "HIGHS") -> None:
+        import cvxpy as cp
+
+        n = N_ACTIONS**m
+        rows = m * len(_PAIRS)
+        self.G = cp.Parameter((rows, n))
+        self.sigma = cp.Variable(n, nonneg=True)
+        cons = [self.G @ self.sigma >= 0, cp.sum(self.sigma) == 1]
+        if objective == "eCE":
+            self.E = cp.Parameter((m, n))
+            t = cp.Variable()
+            cons.append(self.E @ self.sigma >= t)
+            obj = cp.Maximize(t)
+            self.c = None
+        else:
+            self.c = cp.Parameter(n)
+            obj = cp.Maximize(self.c @ self.sigma)
+            self.E = None
+        self.problem = cp.Problem(obj, cons)
+        self.solver = solver
+        self._compiled = False
+
+    def solve(self, G: np.ndarray, c: np.ndarray, egal: np.ndarray | None = None) -> np.ndarray:
+        self.G.value = G
+        if self.E is not None:
+            self.E.value = egal
+        else:
+            self.c.value = c
+        self.problem.solve(solver=self.solver, ignore_dpp=False)
+        self._compiled = True
+        if self.sigma.value is None:
+            raise RuntimeError(f"cvxpy: CE LP not solved ({self.problem.status})")
+        return _clean(np.asarray(self.sigma.value, dtype=float))
+
+
+class OsqpQp:
+    """The strictly convex CE: max c.sigma - (lam / 2) |sigma|^2 over the CE polytope."""
+
+    def __init__(self, lam: float = 1e-2) -> None:
+        self.lam = lam
+
+    def solve(self, G: np.ndarray, c: np.ndarray, egal: np.ndarray | None = None) -> np.ndarray:
+        import osqp
+
+        n = G.shape[1]
+        if egal is not None:
+            # eCE through OSQP: maximise t with a tiny quadratic on (sigma, t).
+            m = len(egal)
+            P = sp.diags(np.concatenate([np.full(n, self.lam), [self.lam]])).tocsc()
+            q = np.concatenate([np.zeros(n), [-1.0]])
+            A = sp.vstack(
+                [
+                    sp.hstack([sp.csr_matrix(G), sp.csr_matrix((len(G), 1))]),
+                    sp.hstack([sp.csr_matrix(np.ones((1, n))), sp.csr_matrix((1, 1))]),
+                    sp.hstack([sp.csr_matrix(egal), sp.csr_matrix(-np.ones((m, 1)))]),
+                    sp.hstack([sp.eye(n), sp.csr_matrix((n, 1))]),
+                ]
+            ).tocsc()
+            lo = np.concatenate([np.zeros(len(G)), [1.0], np.zeros(m), np.zeros(n)])
+            up = np.concatenate([np.full(len(G), np.inf), [1.0], np.full(m, np.inf), np.ones(n)])
+        else:
+            scale = 1.0 + float(np.abs(c).max())
+            P = sp.diags(np.full(n, self.lam * scale)).tocsc()  # relative to |Q|
+            q = -np.asarray(c, dtype=float)
+            A = sp.vstack([sp.csr_matrix(G), sp.csr_matrix(np.ones((1, n))), sp.eye(n)]).tocsc()
+            lo = np.concatenate([np.zeros(len(G)), [1.0], np.zeros(n)])
+            up = np.concatenate([np.full(len(G), np.inf), [1.0], np.ones(n)])
+        prob = osqp.OSQP()
+        prob.setup(
+            P, q, A, lo, up, verbose=False, eps_abs=1e-8, eps_rel=1e-8, polish=True,
+            max_iter=50000,
+        )  # fmt: skip
+        res = prob.solve()
+        if res.x is None or res.info.status_val not in (1, 2):
+            raise RuntimeError(f"OSQP: strictly convex CE not solved ({res.info.status})")
+        return _clean(np.asarray(res.x[:n], dtype=float))
+
+
+def _clean(x: np.ndarray) -> np.ndarray:
+    x = np.clip(x, 0.0, None)
+    s = x.sum()
+    return x / s if s > 0 else np.full(len(x), 1.0 / len(x))
+
+
+# ------------------------------------------------------------------------------ the entry
+class CeSolver:
+    """Solves stage games for one team size and objective, by ``solver``.
+
+    ``solver``: ``auto`` (closed form when the Q_i coincide, else highspy), ``closed`` (the
+    closed form, refused when the Q_i differ), ``highspy``, ``cvxpy`` or ``osqp`` (always that
+    path, even when the closed form applies; for benchmarks and tests). ``timings`` collects
+    the microseconds each path spent (path -> list).
+    """
+
+    def __init__(self, m: int, objective: str = "uCE", solver: str = "auto") -> None:
+        if objective not in OBJECTIVES:
+            raise ValueError(f"unknown CE objective {objective!r}; expected one of {OBJECTIVES}")
+        if solver not in SOLVERS:
+            raise ValueError(f"unknown CE solver {solver!r}; expected one of {SOLVERS}")
+        self.m = m
+        self.n = N_ACTIONS**m
+        self.objective = objective
+        self.solver = solver
+        self._backends: dict[str, object] = {}
+        self.counts: dict[str, int] = {}
+
+    def _backend(self, name: str):
+        b = self._backends.get(name)
+        if b is None:
+            if name == "highspy":
+                b = HighsLp()
+            elif name == "cvxpy":
+                b = CvxpyLp(self.m, self.objective)
+            else:
+                b = OsqpQp()
+            self._backends[name] = b
+        return b
+
+    def solve_rows(self, rows: list[np.ndarray]) -> CeResult:
+        """Like :meth:`solve` for the agents' Q vectors as a list; checks exact equality of
+        the raw bytes first (the common case with a shared reward costs no matrix)."""
+        if self.solver == "auto":
+            b = rows[0].tobytes()
+            if all(r.tobytes() == b for r in rows[1:]):
+                self.counts["closed"] = self.counts.get("closed", 0) + 1
+                return closed_form_one(rows[0], self.m, self.objective)
+        return self.solve(np.vstack(rows))
+
+    def solve(self, qs: np.ndarray) -> CeResult:
+        qs = np.asarray(qs, dtype=float).reshape(self.m, self.n)
+        path = self.solver
+        if path in ("auto", "closed"):
+            if coincide(qs):
+                path = "closed"
+            elif path == "closed":
+                raise ValueError("closed form asked for, but the agents' Q vectors differ")
+            else:
+                path = "highspy"
+        self.counts[path] = self.counts.get(path, 0) + 1
+        if path == "closed":
+            return closed_form(qs, self.objective)
+        return self._solve_lp(qs, path)
+
+    def _solve_lp(self, qs: np.ndarray, path: str) -> CeResult:
+        backend = self._backend(path)
+        G = ce_constraints(qs)
+        obj = self.objective
+        if obj == "uCE":
+            c = qs.sum(axis=0)
+            sigma = backend.solve(G, c)
+            optimum = float(c @ sigma)
+        elif obj == "eCE":
+            sigma = backend.solve(G, np.zeros(self.n), egal=qs)
+            optimum = float((qs @ sigma).min())
+        else:
+            sigmas = [backend.solve(G, qs[i]) for i in range(self.m)]
+            vals = [float(qs[i] @ s) for i, s in enumerate(sigmas)]
+            if obj == "rCE":
+                best = int(np.argmax(vals))
+                sigma = sigmas[best]
+                optimum = vals[best]
+            else:  # lCE: product of each agent's own marginal
+                marg = [
+                    sigmas[i][_perms(self.m)[i]].sum(axis=1) for i in range(self.m)
+                ]  # (6,) per agent
+                sigma = marg[0]
+                for p in marg[1:]:
+                    sigma = np.outer(sigma, p).ravel()
+                sigma = _clean(sigma)
+                pure = np.flatnonzero(sigma >= 1.0 - 1e-9)
+                return CeResult(
+                    sigma, qs @ sigma, path, pure if len(pure) else None, float(max(vals))
+                )
+        pure = optimal_pure_set(qs, obj, optimum, tol=1e-7)
+        return CeResult(sigma, qs @ sigma, path, pure, optimum)
+
+
+def closed_form(qs: np.ndarray, objective: str = "uCE") -> CeResult:
+    """All Q_i equal: the optimal pure joint actions are the argmax set of Q (exact)."""
+    return closed_form_one(qs[0], len(qs), objective)
+
+
+def closed_form_one(q: np.ndarray, m: int, objective: str = "uCE") -> CeResult:
+    """The closed form from the one Q vector all m agents share."""
+    best = float(q.max())
+    pure = np.flatnonzero(q >= best - TIE_TOL * (1.0 + abs(best)))
+    sigma = np.zeros(len(q))
+    sigma[pure] = 1.0 / len(pure)
+    optimum = best * m if objective == "uCE" else best
+    return CeResult(sigma, np.full(m, best), "closed", pure, optimum)
+
+
+def time_solver(solver: CeSolver, games: list[np.ndarray]) -> float:
+    """Median microseconds per solve over ``games``."""
+    out = []
+    for qs in games:
+        t = time.perf_counter()
+        solver.solve(qs)
+        out.append((time.perf_counter() - t) * 1e6)
+    return float(np.median(out))
+
+
+# ---------------------------------------------------------------------- social convention
+def own_action_of(joint: np.ndarray | int, i: int, m: int) -> np.ndarray | int:
+    """Agent i's own action in joint action(s) ``joint`` (team order)."""
+    return (joint // N_ACTIONS ** (m - 1 - i)) % N_ACTIONS
+
+
+def social_choice(
+    pure: np.ndarray,
+    i: int,
+    m: int,
+    announced: dict[int, int],
+    blocked_targets: set[tuple[int, int, int]],
+    own_targets: list[tuple[int, int, int]],
+    own_cell: tuple[int, int, int],
+    u: float,
+) -> tuple[int, np.ndarray]:
+    """Agent i's own action under the social convention, and the candidates left.
+
+    ``pure``: the optimal pure joint actions; ``announced``: the actions higher-ranked agents
+    announced (team index -> action); ``blocked_targets``: the cells those agents are moving
+    into; ``own_targets[a]``: where own action a takes agent i; ``u`` in [0, 1): the shared
+    stream's draw for this agent's turn. Keeps the candidates consistent with the
+    announcements, drops own actions into a just-taken cell (unless that leaves nothing),
+    then picks among the distinct own actions left by ``u``.
+    """
+    div = N_ACTIONS ** (m - 1 - i)
+    cand = pure
+    if announced:
+        for j, a in announced.items():
+            keep = cand[own_action_of(cand, j, m) == a]
+            cand = keep if len(keep) else cand
+    acts = sorted({(c // div) % N_ACTIONS for c in cand.tolist()})
+    if blocked_targets:
+        free = [
+            a for a in acts if own_targets[a] == own_cell or own_targets[a] not in blocked_targets
+        ]
+        if free:
+            acts = free
+    a = acts[min(int(u * len(acts)), len(acts) - 1)]
+    return a, cand[(cand // div) % N_ACTIONS == a]
+
+
+def sample_joint(sigma: np.ndarray, u: float) -> int:
+    """Joint action drawn from sigma by inverse CDF with the shared uniform ``u``."""
+    cdf = np.cumsum(sigma)
+    return int(min(np.searchsorted(cdf, u * cdf[-1], side="right"), len(sigma) - 1))

@@ -1,0 +1,194 @@
+"""Training and evaluation of a team on the discrete game, and checkpoints (``policy.npz``).
+
+Episodes follow Algorithm 1: a random start (m distinct cells, never already a goal state),
+then steps until the team reaches the goal (GR > 0: the whole field covered without overlap)
+or ``max_steps``. Epsilon decays per episode: ``max(epsilon_min, epsilon_start *
+epsilon_decay ** episode)``. The greedy evaluation runs the learned policy without
+exploration or learning from ``eval_starts`` random starts of at most ``eval_max_steps``.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from learner.agents import Team
+from learner.game import CoverageGame
+from scenarios import InputError, Scenario, scenario_from_dict, to_toml
+
+POLICY_FORMAT = 1
+
+
+@dataclass
+class TrainResult:
+    steps_per_episode: list[int] = field(default_factory=list)
+    successes: list[bool] = field(default_factory=list)
+    wall_s: float = 0.0
+    total_steps: int = 0
+    ce_paths: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def steps_per_s(self) -> float:
+        return self.total_steps / self.wall_s if self.wall_s > 0 else 0.0
+
+
+def epsilon_at(scenario: Scenario, episode: int) -> float:
+    lr = scenario.learner
+    return max(lr.epsilon_min, lr.epsilon_start * lr.epsilon_decay**episode)
+
+
+def random_start(game: CoverageGame, rng: np.random.Generator) -> np.ndarray:
+    """m distinct cells that are not already a goal state."""
+    for _ in range(10_000):
+        s = game.random_state(rng)
+        if not game.success(s):
+            return s
+    raise RuntimeError("could not draw a start that is not a goal state")
+
+
+def step_rewards(
+    game: CoverageGame, team: Team, nxt: np.ndarray
+) -> tuple[np.ndarray | float, bool]:
+    """The rewards of reaching ``nxt`` (GR, or the baseline's own rewards) and the goal flag."""
+    done = game.success_flat([game.flat(c) for c in nxt])
+    if team.approx == "baseline":
+        pen = game.scenario.learner.baseline_overlap_penalty
+        return game.baseline_rewards(nxt, pen), done
+    return (game.reward if done else 0.0), done
+
+
+def run_episode(
+    game: CoverageGame,
+    team: Team,
+    start: np.ndarray,
+    epsilon: float,
+    max_steps: int,
+) -> tuple[int, bool]:
+    """One episode from ``start``: (steps taken, goal reached)."""
+    state = start
+    for k in range(max_steps):
+        actions = team.act(state, epsilon)
+        nxt = game.step_cells(state, actions)
+        r, done = step_rewards(game, team, nxt)
+        team.observe(r, done)
+        state = nxt
+        if done:
+            return k + 1, True
+    team.finish(state)
+    return max_steps, False
+
+
+def train(
+    game: CoverageGame,
+    team: Team,
+    episodes: int,
+    *,
+    seed: int,
+    first_episode: int = 0,
+    max_steps: int | None = None,
+    on_episode: Callable[[int, int, bool], None] | None = None,
+) -> TrainResult:
+    """Train ``team`` for ``episodes`` episodes (numbered from ``first_episode`` for epsilon)."""
+    s = game.scenario
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 0x57A7, first_episode]))
+    limit = max_steps or s.learner.max_steps
+    team.set_learning(True)
+    out = TrainResult()
+    t0 = time.perf_counter()
+    for e in range(first_episode, first_episode + episodes):
+        steps, ok = run_episode(game, team, random_start(game, rng), epsilon_at(s, e), limit)
+        out.steps_per_episode.append(steps)
+        out.successes.append(ok)
+        out.total_steps += steps
+        if on_episode is not None:
+            on_episode(e, steps, ok)
+    out.wall_s = time.perf_counter() - t0
+    for a in team.agents:
+        solver = getattr(a, "solver", None)
+        if solver is not None:
+            for k, v in solver.counts.items():
+                out.ce_paths[k] = out.ce_paths.get(k, 0) + v
+    return out
+
+
+def evaluate_greedy(
+    game: CoverageGame, team: Team, *, starts: int, max_steps: int, seed: int
+) -> dict[str, float]:
+    """The learned greedy policy (no exploration, no learning) from ``starts`` random starts."""
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 0xE7A1]))
+    team.set_learning(False)
+    steps = []
+    ok = 0
+    for _ in range(starts):
+        n, success = run_episode(game, team, random_start(game, rng), 0.0, max_steps)
+        steps.append(n)
+        ok += success
+    team.set_learning(True)
+    return {
+        "greedy_success_rate": ok / starts,
+        "greedy_mean_steps": float(np.mean(steps)),
+        "greedy_starts": starts,
+        "greedy_max_steps": max_steps,
+    }
+
+
+# ----------------------------------------------------------------------------- checkpoints
+def save_policy(
+    path: Path | str,
+    scenario: Scenario,
+    team: Team,
+    *,
+    episodes_done: int,
+    extra: dict | None = None,
+) -> None:
+    """``policy.npz``: ``theta_<name>`` per agent, the resolved scenario text and metadata."""
+    meta = {
+        "format": POLICY_FORMAT,
+        "approx": team.approx,
+        "seed": team.seed,
+        "episodes_done": int(episodes_done),
+        "names": list(team.game.names),
+        "overlap_on": team.game.overlap_on,
+        **(extra or {}),
+    }
+    arrays = {f"theta_{a.name}": a.theta for a in team.agents}
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp.npz")
+    np.savez_compressed(
+        tmp, scenario_toml=np.array(to_toml(scenario)), meta=np.array(json.dumps(meta)), **arrays
+    )
+    tmp.replace(path)
+
+
+@dataclass
+class Checkpoint:
+    scenario: Scenario
+    thetas: list[np.ndarray]
+    meta: dict
+
+    @property
+    def approx(self) -> str:
+        return str(self.meta["approx"])
+
+
+def load_policy(path: Path | str) -> Checkpoint:
+    """Read a ``policy.npz``; a missing or malformed file is a one-line user error."""
+    import tomllib
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: no such policy file")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            meta = json.loads(str(z["meta"]))
+            text = str(z["scenario_toml"])
+            thetas = [np.array(z[f"theta_{n}"]) for n in meta["names"]]
+    except (OSError, KeyError, ValueError) as exc:
+        raise InputError(f"{path}: not a policy file ({exc})") from None
+    scenario = scenario_from_dict(tomllib.loads(text), f"{path}:scenario_toml")
+    return Checkpoint(scenario, thetas, meta)
