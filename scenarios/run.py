@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from scenarios.base import Section
 
@@ -38,15 +38,52 @@ class Faults(Section):
 
 
 class Agents(Section):
-    """Where the learner agents run and how they talk."""
+    """Where the learner agents run and how they talk (issue 8).
+
+    ``mode`` ``processes`` runs each UAV's agent in its own OS process, talking over ZeroMQ
+    (``transport`` tcp on ``host``, or ipc). The driver (the learn or trial loop) binds
+    ``base_port`` and agent i (team order) ``base_port + 1 + i``; 0 = ephemeral ports, learnt
+    at start-up. ``addresses`` fixes the address of any agent (or ``driver``), as
+    ``"NAME=ADDRESS"`` entries, e.g. ``"ardrone2=tcp://10.0.0.5:5601"`` for an agent on
+    another host; agents named in ``external`` are not started by the driver but by hand
+    (``python -m learner.agent_process NAME --driver ADDRESS``). Heartbeats every
+    ``heartbeat_s``; an agent silent for ``dead_after_s`` is dead and ends the run as failed.
+    An agent waits at most ``round_timeout_s`` for its peers' messages of one decision round,
+    then the round falls back to every UAV staying. Faults: ``message_delay_s`` and
+    ``message_loss_prob`` on every agent-to-agent message; ``kill_agent`` is killed (SIGKILL)
+    before decision round ``kill_at_step``.
+    """
 
     mode: Literal["inprocess", "processes"] = "inprocess"
     transport: Literal["tcp", "ipc"] = "tcp"
     host: str = "127.0.0.1"
     base_port: int = Field(0, ge=0, le=65535)
+    addresses: tuple[str, ...] = ()
+    external: tuple[str, ...] = ()
     heartbeat_s: float = Field(0.2, gt=0)
     dead_after_s: float = Field(2.0, gt=0)
+    round_timeout_s: float = Field(1.0, gt=0)
+    startup_timeout_s: float = Field(30.0, gt=0)
     message_delay_s: float = Field(0.0, ge=0)
     message_loss_prob: float = Field(0.0, ge=0, le=1)
     kill_agent: str | None = None
     kill_at_step: int = Field(0, ge=0)
+
+    @model_validator(mode="after")
+    def _liveness(self) -> Agents:
+        if self.dead_after_s <= 2 * self.heartbeat_s:
+            raise ValueError(
+                f"dead_after_s {self.dead_after_s} s must exceed two heartbeats "
+                f"(2 x heartbeat_s = {2 * self.heartbeat_s} s)"
+            )
+        for entry in self.addresses:
+            name, sep, address = entry.partition("=")
+            if not sep or not name or not address.startswith(("tcp://", "ipc://")):
+                raise ValueError(
+                    f"addresses: expected NAME=tcp://HOST:PORT or NAME=ipc://PATH, got {entry!r}"
+                )
+        return self
+
+    def address_map(self) -> dict[str, str]:
+        """``addresses`` as ``{name: address}``."""
+        return dict(e.split("=", 1) for e in self.addresses)
