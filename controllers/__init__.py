@@ -10,7 +10,8 @@ Runtime (all drones at once)::
 
     from controllers import PositionController
     ctl = PositionController.from_scenario(scenario, n_drones=2)
-    cmd = ctl.command(t, position, velocity, yaw, yaw_rate, waypoint, yaw_ref)  # (n, 4) in [-1, 1]
+    cmd = ctl.command(t, position, velocity, yaw, yaw_rate, waypoint, yaw_ref)
+    world.send_command(cmd)   # (n, 4) in [-1, 1]: (left, forward, climb, yaw rate)
 
 Only :mod:`scenarios` is imported from the project (never pybullet or testbed).
 """
@@ -28,7 +29,7 @@ from controllers.design import (
 )
 from controllers.loop import Gains, closed_loop, loop_transfer
 from controllers.plant import AxisPlant, DiscretePlant, axis_plants, discretise, loop_latency_s
-from controllers.runtime import PDGains, PositionController
+from controllers.runtime import PDGains, PositionController, to_cmd_vel
 
 __all__ = [
     "AxisDesign",
@@ -50,5 +51,6 @@ __all__ = [
     "loop_transfer",
     "place_pd",
     "predict",
+    "to_cmd_vel",
     "zeta_from_overshoot",
 ]

@@ -7,11 +7,13 @@ Per drone and control tick (the discrete loop :mod:`controllers.loop` designs fo
     u_xy   = R(-yaw) (kp_xy e_xy - kd_xy vf_xy + ki_xy I_xy)     (body frame: forward, left)
     u_z    = kp_z e_z - kd_z vf_z + ki_z I_z
     u_yaw  = kp_yaw wrap(yaw_ref - yaw) - kd_yaw rf + ...
-    cmd    = clip([u_x_body, u_y_body, u_z, u_yaw], -1, 1)
+    cmd    = clip([u_left, u_forward, u_z, u_yaw], -1, 1)
 
-``cmd`` columns are ardrone_autonomy's ``cmd_vel`` (linear.x forward/pitch, linear.y
-left/roll, linear.z climb, angular.z yaw rate counter-clockwise), each a fraction of the
-firmware's ``euler_angle_max``, ``control_vz_max`` and ``control_yaw``. The derivative acts
+``cmd`` columns follow the drone's command order used by ``testbed.drone.LabWorld``
+``send_command`` and the bag messages: ardrone_autonomy ``cmd_vel`` as ``(linear.y,
+linear.x, linear.z, angular.z)`` = (roll: +1 flies left, pitch: +1 flies forward, +1 climbs,
++1 turns counter-clockwise), each a fraction of the firmware's ``euler_angle_max``,
+``control_vz_max`` and ``control_yaw``; :func:`to_cmd_vel` reorders to (x, y, z, yaw). The derivative acts
 on the measured velocity, not on the error, so a waypoint step does not kick the command
 (tum_ardrone ``cfg/AutopilotParams.cfg`` does the same).
 
@@ -32,6 +34,8 @@ from scenarios import Scenario
 
 Array = NDArray[np.float64]
 COMMAND_LIMIT = 1.0
+# Command columns (the drone's order: ardrone_autonomy linear.y, linear.x, linear.z, angular.z).
+COL_LEFT, COL_FORWARD, COL_CLIMB, COL_YAW = 0, 1, 2, 3
 
 
 @dataclass(frozen=True)
@@ -74,6 +78,11 @@ class PDGains:
 def wrap_angle(a: Array) -> Array:
     """Angles (rad) wrapped into [-pi, pi)."""
     return (a + np.pi) % (2 * np.pi) - np.pi
+
+
+def to_cmd_vel(cmd: Array) -> Array:
+    """Commands (n, 4) in the drone's order to ``cmd_vel`` order (linear.x, linear.y, linear.z, angular.z)."""
+    return cmd[:, [COL_FORWARD, COL_LEFT, COL_CLIMB, COL_YAW]]
 
 
 def world_to_body(vec_xy: Array, yaw: Array) -> Array:
@@ -136,7 +145,9 @@ class PositionController:
         waypoint: Array,
         yaw_ref: Array | None = None,
     ) -> Array:
-        """The commands (n, 4) in [-1, 1]: [forward/pitch, left/roll, climb, yaw rate].
+        """The commands (n, 4) in [-1, 1]: [left/roll, forward/pitch, climb, yaw rate].
+
+        Ready for ``LabWorld.send_command``; see the module doc for signs.
 
         Args:
             t: time of the estimate (s); its spacing sets the integral's step.
@@ -173,11 +184,16 @@ class PositionController:
         err[:, :3] = waypoint - position
         err[:, 3] = wrap_angle(ref - yaw)
         world = self._kp * err - self._kd * self._rate_f + self._ki * self._integral
+        # u in (forward, left, climb, yaw) while integrating; columns swapped on return.
         u = world.copy()
         u[:, :2] = world_to_body(world[:, :2], yaw)
-        cmd = np.clip(u, -COMMAND_LIMIT, COMMAND_LIMIT)
-        self._integrate(err, u, cmd, yaw, dt)
+        clipped = np.clip(u, -COMMAND_LIMIT, COMMAND_LIMIT)
+        self._integrate(err, u, clipped, yaw, dt)
         self._t_last = t
+        cmd = np.empty_like(clipped)
+        cmd[:, COL_FORWARD] = clipped[:, 0]
+        cmd[:, COL_LEFT] = clipped[:, 1]
+        cmd[:, 2:] = clipped[:, 2:]
         return cmd
 
     def _integrate(self, err: Array, u: Array, cmd: Array, yaw: Array, dt: float) -> None:
