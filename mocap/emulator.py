@@ -203,7 +203,7 @@ class MocapEmulator:
             dq = quaternion_from_rotvec(cfg.orientation_noise_rad * normal[:, 3:6])
             quat = quaternion_multiply(dq, quat)
         quat = quat / np.linalg.norm(quat, axis=1, keepdims=True)
-        inside = np.all((pos >= self._lo) & (pos <= self._hi), axis=1)
+        inside = ((pos >= self._lo) & (pos <= self._hi)).all(axis=1)
         self._step_occlusion(uniform[:, 3])
         lost = (uniform[:, 4] < cfg.loss_rate) | self._occluded
         self._counts["outside_volume"] += ~inside
@@ -230,15 +230,24 @@ class MocapEmulator:
 
     def arrived(self, t_now_s: float) -> FrameBatch:
         """Collect (and remove from the queue) the frames that arrived by ``t_now_s``, by arrival time."""
-        if not self._pending:
+        taken: list[FrameBatch] = []
+        kept: list[FrameBatch] = []
+        for batch in self._pending:
+            arrival = batch.arrival_time_s
+            if arrival[-1] <= t_now_s:  # batches are sorted by arrival: all of it is due
+                taken.append(batch)
+            elif arrival[0] > t_now_s:
+                kept.append(batch)
+            else:
+                due = arrival <= t_now_s
+                taken.append(batch.select(due))
+                kept.append(batch.select(~due))
+        self._pending = kept
+        if not taken:
             return FrameBatch.empty(self.bodies)
-        allq = FrameBatch.concatenate(self.bodies, self._pending)
-        due = allq.arrival_time_s <= t_now_s
-        if not np.any(due):
-            self._pending = [allq]
-            return FrameBatch.empty(self.bodies)
-        self._pending = [allq.select(~due)] if not np.all(due) else []
-        out = allq.select(due)
+        if len(taken) == 1:
+            return taken[0]
+        out = FrameBatch.concatenate(self.bodies, taken)
         order = np.argsort(out.arrival_time_s, kind="stable")
         return out.select(order)
 

@@ -114,6 +114,7 @@ class Kinematics:
     def __init__(self, order: int, q: FloatArray) -> None:
         m = order
         self.order = m
+        self._cache: dict[int, tuple[FloatArray, FloatArray]] = {}
         eye = np.eye(AXES)
         # F_1d(dt)[i, j] = dt^(j-i) / (j-i)!  for j >= i.
         self._f_terms = np.zeros((m, AXES * m, AXES * m))
@@ -132,6 +133,19 @@ class Kinematics:
                 block = np.zeros((m, m))
                 block[i, j] = 1.0 / (factorial(m - 1 - i) * factorial(m - 1 - j) * p)
                 self._q_terms[p] += np.kron(block, qd)
+
+    def matrices(self, dt: float) -> tuple[FloatArray, FloatArray]:
+        """(F(dt), Q(dt)), cached: frame intervals are whole ns and mostly repeat."""
+        key = round(dt * 1e9)
+        hit = self._cache.get(key)
+        if hit is None:
+            if len(self._cache) >= 256:
+                self._cache.clear()
+            hit = (self.transition(dt), self.process_noise(dt))
+            hit[0].setflags(write=False)
+            hit[1].setflags(write=False)
+            self._cache[key] = hit
+        return hit
 
     def transition(self, dt: float) -> FloatArray:
         out = self._f_terms[0].copy()
@@ -162,6 +176,53 @@ def measurement_matrix(order: int) -> FloatArray:
     H = np.zeros((DIM_Z, AXES * order))
     H[:, :AXES] = np.eye(AXES)
     return H
+
+
+def batch_step(
+    kin: Kinematics,
+    x: FloatArray,
+    P: FloatArray,
+    dt: FloatArray,
+    z: FloatArray,
+    R: FloatArray,
+    gate_chi2: float,
+) -> tuple[FloatArray, FloatArray, FloatArray, np.ndarray]:
+    """One predict + gated update for n filters at once, in numpy (the vectorised reference path).
+
+    The same arithmetic as :class:`BodyFilter` with filterpy (Joseph-form update), for the
+    benchmark's side-by-side figure and as a cross-check of the filterpy path.
+
+    Args:
+        kin: the model's kinematics.
+        x: (n, d) states; P: (n, d, d) covariances; dt: (n,) intervals, seconds.
+        z: (n, 4) measurements (x, y, z, yaw); R: (4, 4) measurement covariance.
+        gate_chi2: NIS threshold.
+
+    Returns:
+        (x, P, nis, accepted): the posterior (the prior where the gate rejected), (n,) NIS,
+        (n,) bool accepted.
+    """
+    F = kin.transition_batch(dt)
+    x = np.einsum("nij,nj->ni", F, x)
+    P = np.einsum("nij,njk,nlk->nil", F, P, F) + kin.process_noise_batch(dt)
+    y = z - x[:, :DIM_Z]
+    y[:, 3] = wrap_angle(y[:, 3])
+    SI = np.linalg.inv(P[:, :DIM_Z, :DIM_Z] + R)
+    nis = np.einsum("ni,nij,nj->n", y, SI, y)
+    K = P[:, :, :DIM_Z] @ SI
+    d = x.shape[1]
+    IKH = np.broadcast_to(np.eye(d), P.shape).copy()
+    IKH[:, :, :DIM_Z] -= K
+    x_post = x + np.einsum("nij,nj->ni", K, y)
+    x_post[:, 3] = wrap_angle(x_post[:, 3])
+    P_post = IKH @ P @ IKH.transpose(0, 2, 1) + K @ R @ K.transpose(0, 2, 1)
+    ok = nis <= gate_chi2
+    return (
+        np.where(ok[:, None], x_post, x),
+        np.where(ok[:, None, None], P_post, P),
+        nis,
+        ok,
+    )
 
 
 @dataclass(frozen=True)
@@ -259,20 +320,22 @@ class BodyFilter:
             self.initialise(t, z)
             return float("nan"), True
         kf = self.kf
-        dt = t - self.t_state
-        kf.predict(F=self.kin.transition(dt), Q=self.kin.process_noise(dt))
+        F, Q = self.kin.matrices(t - self.t_state)
+        kf.predict(F=F, Q=Q)
         self.t_state = t
-        hx = kf.x[:DIM_Z, 0]
-        y = z - hx
-        y[3] = wrap_angle(y[3])
-        S = kf.P[:DIM_Z, :DIM_Z] + kf.R
-        nis = float(y @ np.linalg.solve(S, y))
+        x_prior, P_prior = kf.x, kf.P
+        # The yaw measurement unwrapped next to the state's, so the innovation is wrapped.
+        z[3] = kf.x[3, 0] + wrap_angle(z[3] - kf.x[3, 0])
+        kf.update(z.reshape(DIM_Z, 1))
+        # Gate on filterpy's own innovation and S^-1 (no second inversion); a rejected frame
+        # is undone, which is cheaper than gating first since rejections are rare.
+        y = kf.y[:, 0]
+        nis = float(y @ kf.SI @ y)
         if nis > self.model.gate_chi2:
+            kf.x, kf.P = x_prior, P_prior
             self.rejected += 1
             self.rejected_in_row += 1
             return nis, False
-        zc = (hx + y).reshape(DIM_Z, 1)  # the yaw measurement unwrapped next to the state's
-        kf.update(zc)
         kf.x[3, 0] = wrap_angle(kf.x[3, 0])
         self.t_accepted = t
         self.rejected_in_row = 0

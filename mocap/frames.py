@@ -232,19 +232,27 @@ def quaternion_from_yaw(yaw: FloatArray) -> FloatArray:
     return out
 
 
+def _product_tensor() -> FloatArray:
+    """T with ``(a * b)_i = sum_jk T_ijk a_j b_k`` for ``(x, y, z, w)`` quaternions."""
+    t = np.zeros((4, 4, 4))
+    x, y, z, w = range(4)
+    for i, j, k, sign in (
+        (x, w, x, 1), (x, x, w, 1), (x, y, z, 1), (x, z, y, -1),
+        (y, w, y, 1), (y, x, z, -1), (y, y, w, 1), (y, z, x, 1),
+        (z, w, z, 1), (z, x, y, 1), (z, y, x, -1), (z, z, w, 1),
+        (w, w, w, 1), (w, x, x, -1), (w, y, y, -1), (w, z, z, -1),
+    ):  # fmt: skip
+        t[i, j, k] = sign
+    return t
+
+
+_PRODUCT = _product_tensor()
+
+
 def quaternion_multiply(a: FloatArray, b: FloatArray) -> FloatArray:
     """Hamilton product ``a * b`` of (m, 4) ``(x, y, z, w)`` quaternions (rotate by b, then a)."""
-    ax, ay, az, aw = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
-    bx, by, bz, bw = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
-    return np.stack(
-        [
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-            aw * bw - ax * bx - ay * by - az * bz,
-        ],
-        axis=-1,
-    )
+    # One contraction instead of sixteen array expressions: the arrays are short (m bodies).
+    return np.einsum("ijk,...j,...k->...i", _PRODUCT, a, b)
 
 
 def quaternion_from_rotvec(v: FloatArray) -> FloatArray:
