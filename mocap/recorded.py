@@ -1,0 +1,293 @@
+"""What a bag recorded, per body: mocap frames, commands, estimates, ground truth, decisions.
+
+The topic names are mapped by a :class:`TopicMap`: by default the lab's conventions
+(vrpn_client_ros poses, ardrone_autonomy ``cmd_vel``, the testbed's own topics); another lab
+gives its own patterns in a TOML file (``testbed replay BAG --topics MAP.toml``)::
+
+    # MAP.toml: patterns with {body}; keys left out keep the defaults
+    pose = "/mocap/{body}/pose"
+    cmd_vel = "/{body}/cmd_vel"
+    [bodies]                 # optional: bag body name -> scenario UAV name
+    cf1 = "ardrone1"
+
+Read with :func:`read_recorded` (one pass over the bag, arrays per body).
+"""
+
+from __future__ import annotations
+
+import re
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mocap import messages as msgs
+from mocap.bags import BagError, BagReader, CorruptBagError
+from mocap.frames import FrameBatch, from_ns
+from mocap.rosmsg import POSE_MSGTYPE, message_to_frame
+from scenarios import InputError
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+KINDS = ("pose", "cmd_vel", "estimate", "ground_truth")
+SINGLE = ("decision", "scenario")
+EXPECTED_TYPES = {
+    "pose": POSE_MSGTYPE,
+    "cmd_vel": msgs.TWIST,
+    "estimate": msgs.ODOMETRY,
+    "ground_truth": msgs.ODOMETRY,
+    "decision": msgs.DECISION,
+    "scenario": msgs.STRING,
+}
+
+
+class TopicMapError(BagError):
+    """A topic map that names topics the bag does not have, or a malformed map file."""
+
+
+class NoPoseTopicsError(BagError):
+    """A bag without any pose topic the map recognises."""
+
+
+@dataclass(frozen=True)
+class TopicMap:
+    """Topic name patterns (``{body}`` stands for a body name) and body renames."""
+
+    pose: str = "/vrpn_client_node/{body}/pose"
+    cmd_vel: str = "/{body}/cmd_vel"
+    estimate: str = "/{body}/estimate"
+    ground_truth: str = "/{body}/ground_truth"
+    decision: str = msgs.DECISION_TOPIC
+    scenario: str = msgs.SCENARIO_TOPIC
+    bodies: Mapping[str, str] = field(default_factory=dict)
+    source: str = "default"
+    given: tuple[str, ...] = ()  # keys the map file set (checked against the bag)
+
+    def pattern(self, kind: str) -> re.Pattern[str]:
+        text: str = getattr(self, kind)
+        parts = text.split("{body}")
+        return re.compile("^" + "(?P<body>[^/]+)".join(re.escape(p) for p in parts) + "$")
+
+
+def load_topic_map(path: Path | None) -> TopicMap:
+    """The default map, or the one in a TOML file (unknown keys refused, one line)."""
+    if path is None:
+        return TopicMap()
+    src = str(path)
+    if not Path(path).is_file():
+        raise TopicMapError(f"{src}: no such topic map file; expected a TOML file")
+    try:
+        data: dict[str, Any] = tomllib.loads(Path(path).read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise TopicMapError(f"{src}: not valid TOML ({exc})") from None
+    allowed = {*KINDS, *SINGLE, "bodies"}
+    for key, value in data.items():
+        if key not in allowed:
+            raise TopicMapError(f"{src}: {key}: unknown key; expected one of {sorted(allowed)}")
+        if key == "bodies":
+            if not isinstance(value, dict) or not all(isinstance(v, str) for v in value.values()):
+                raise TopicMapError(f"{src}: bodies: expected a table of bag name = UAV name")
+        elif not isinstance(value, str) or not value.startswith("/"):
+            raise TopicMapError(f"{src}: {key}: expected a topic name starting with '/'")
+        elif key in KINDS and "{body}" not in value:
+            raise TopicMapError(f"{src}: {key}: {value!r}; expected a pattern with {{body}}")
+    given = tuple(k for k in data if k != "bodies")
+    fields = {k: v for k, v in data.items() if k != "bodies"}
+    return TopicMap(**fields, bodies=dict(data.get("bodies", {})), source=src, given=given)
+
+
+@dataclass(frozen=True)
+class BodyTopics:
+    """The topics of one body (``None`` where the bag has none)."""
+
+    body: str
+    bag_name: str
+    topics: Mapping[str, str | None]
+
+
+def match_topics(bag: BagReader, tmap: TopicMap) -> tuple[list[BodyTopics], dict[str, str | None]]:
+    """The bodies (those with a pose topic) and their topics; the single topics.
+
+    Raises :class:`NoPoseTopicsError` (listing what the bag has) and :class:`TopicMapError`
+    when a key set in the map file matches nothing.
+    """
+    found: dict[str, dict[str, str]] = {}
+    for kind in KINDS:
+        pat = tmap.pattern(kind)
+        for topic in bag.topics:
+            m = pat.match(topic)
+            if m:
+                found.setdefault(m.group("body"), {})[kind] = topic
+    single = {k: (getattr(tmap, k) if getattr(tmap, k) in bag.topics else None) for k in SINGLE}
+    listing = ", ".join(f"{t.topic} ({t.msgtype}, {t.count})" for t in bag.topics.values())
+    for key in tmap.given:
+        hit = single.get(key) if key in SINGLE else any(key in v for v in found.values())
+        if not hit:
+            raise TopicMapError(
+                f"{tmap.source}: {key} = {getattr(tmap, key)!r} names no topic of {bag.path}; "
+                f"the bag has: {listing or 'no topics'}"
+            )
+    for name in tmap.bodies:
+        if name not in found or "pose" not in found[name]:
+            raise TopicMapError(
+                f"{tmap.source}: bodies.{name}: no pose topic for {name!r} in {bag.path}; "
+                f"the bag has: {listing or 'no topics'}"
+            )
+    bodies = [
+        BodyTopics(tmap.bodies.get(b, b), b, {k: t.get(k) for k in KINDS})
+        for b, t in sorted(found.items())
+        if "pose" in t
+    ]
+    if not bodies:
+        raise NoPoseTopicsError(
+            f"{bag.path}: no pose topics (expected {tmap.pose}); the bag has: "
+            f"{listing or 'no topics'}"
+        )
+    for b in bodies:
+        for kind, topic in b.topics.items():
+            _check_type(bag, topic, EXPECTED_TYPES[kind])
+    for kind, topic in single.items():
+        _check_type(bag, topic, EXPECTED_TYPES[kind])
+    return bodies, single
+
+
+def _check_type(bag: BagReader, topic: str | None, expected: str) -> None:
+    if topic is None:
+        return
+    have = bag.topics[topic].msgtype
+    # ROS 1 and ROS 2 name the same type with and without "/msg/".
+    if have.replace("/msg/", "/") != expected.replace("/msg/", "/"):
+        raise InputError(f"{bag.path}: {topic} carries {have}; expected {expected}")
+
+
+@dataclass(frozen=True)
+class Series:
+    """Stamped rows: ``t_ns`` (k,) int64 and ``values`` (k, d) float64."""
+
+    t_ns: IntArray
+    values: FloatArray
+
+    @property
+    def t_s(self) -> FloatArray:
+        return from_ns(self.t_ns)
+
+    def __len__(self) -> int:
+        return int(self.t_ns.shape[0])
+
+
+@dataclass(frozen=True)
+class BodyRecord:
+    """One body's recorded streams.
+
+    Attributes:
+        frames: the mocap frames, arrival order (capture and arrival times, ENU pose).
+        commands: (k, 4) commands in the drone's order (``mocap.messages``), by send time.
+        estimate, ground_truth: (k, 10) rows ``x, y, z, qx, qy, qz, qw, vx, vy, vz`` (world).
+    """
+
+    body: str
+    topics: Mapping[str, str | None]
+    frames: FrameBatch
+    commands: Series
+    estimate: Series
+    ground_truth: Series
+
+
+@dataclass(frozen=True)
+class Recorded:
+    """Everything :func:`read_recorded` found."""
+
+    bodies: tuple[BodyRecord, ...]
+    decisions: tuple[msgs.Decision, ...]
+    scenario_text: str | None
+    single_topics: Mapping[str, str | None]
+
+    def body(self, name: str) -> BodyRecord:
+        return next(b for b in self.bodies if b.body == name)
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(b.body for b in self.bodies)
+
+
+def _odom_row(m: Any) -> list[float]:
+    o = msgs.odom_from_msg(m)
+    return [*o.position_m, *o.quaternion_xyzw, *o.velocity_world_m_s]
+
+
+class _Acc:
+    def __init__(self, width: int) -> None:
+        self.t: list[int] = []
+        self.v: list[Any] = []
+        self.width = width
+
+    def series(self) -> Series:
+        vals = np.array(self.v, dtype=np.float64).reshape(-1, self.width)
+        return Series(np.array(self.t, dtype=np.int64), vals)
+
+
+def read_recorded(bag: BagReader, tmap: TopicMap | None = None) -> Recorded:
+    """One pass over the bag: every mapped body's streams, the decisions and the scenario text.
+
+    Damage met on the way raises :class:`CorruptBagError` whose message says what was read.
+    """
+    tmap = tmap or TopicMap()
+    bodies, single = match_topics(bag, tmap)
+    wanted: dict[str, tuple[str, str]] = {}
+    for b in bodies:
+        for kind, topic in b.topics.items():
+            if topic is not None:
+                wanted[topic] = (kind, b.body)
+    for kind, topic in single.items():
+        if topic is not None:
+            wanted[topic] = (kind, "")
+    names = tuple(b.body for b in bodies)
+    frames: list[Any] = []
+    acc = {
+        (kind, b.body): _Acc(4 if kind == "cmd_vel" else 10)
+        for b in bodies
+        for kind in ("cmd_vel", "estimate", "ground_truth")
+    }
+    decisions: list[msgs.Decision] = []
+    scenario_text: str | None = None
+    try:
+        for m in bag.messages(wanted):
+            kind, body = wanted[m.topic]
+            if kind == "pose":
+                try:
+                    frames.append(message_to_frame(m.message, body, m.stamp_ns))
+                except ValueError as exc:
+                    raise InputError(f"{bag.path}: {m.topic}: {exc}") from None
+            elif kind == "cmd_vel":
+                a = acc[(kind, body)]
+                a.t.append(m.stamp_ns)
+                a.v.append(msgs.command_from_twist(m.message))
+            elif kind in ("estimate", "ground_truth"):
+                a = acc[(kind, body)]
+                a.t.append(m.stamp_ns)
+                a.v.append(_odom_row(m.message))
+            elif kind == "decision":
+                decisions.append(msgs.decision_from_msg(m.message))
+            elif kind == "scenario" and scenario_text is None:
+                scenario_text = str(m.message.data)
+    except CorruptBagError as exc:
+        counts = ", ".join(f"{t}: {n}" for t, n in sorted(exc.read.items()))
+        raise CorruptBagError(f"{exc} (read before the damage: {counts})", exc.read) from None
+    batch = FrameBatch.from_frames(names, frames)
+    records = tuple(
+        BodyRecord(
+            b.body,
+            b.topics,
+            batch.of_body(b.body),
+            acc[("cmd_vel", b.body)].series(),
+            acc[("estimate", b.body)].series(),
+            acc[("ground_truth", b.body)].series(),
+        )
+        for b in bodies
+    )
+    return Recorded(records, tuple(decisions), scenario_text, single)

@@ -1,0 +1,116 @@
+"""``testbed replay BAG [--topics MAP.toml] [--scenario S] [--out DIR]``: replay a recorded bag."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mocap.bags import BagError, CorruptBagError, open_bag
+from mocap.recorded import load_topic_map, read_recorded
+from scenarios import to_toml
+from testbed.commands._common import add_out, add_quiet
+from testbed.replay import (
+    check_decisions,
+    plot_resim,
+    plot_tracks,
+    resimulate,
+    resolve_scenario,
+    run_filters,
+    stream_gaps,
+)
+from testbed.runs import open_run
+
+NAME = "replay"
+HELP = "read a ROS 1 or ROS 2 bag (lab or testbed): filter its poses, re-simulate its commands"
+
+
+def register(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("bag", type=Path, help="a ROS 1 .bag file or a ROS 2 bag folder")
+    parser.add_argument(
+        "--topics",
+        type=Path,
+        default=None,
+        help="topic map (TOML) for other labs' names (default: vrpn_client_ros, ardrone_autonomy)",
+    )
+    parser.add_argument(
+        "--scenario",
+        default=None,
+        help="scenario name or file (default: the bag's own, else lab_2drone)",
+    )
+    add_out(parser)
+    add_quiet(parser)
+
+
+def run(args: argparse.Namespace) -> int:
+    with open_run(args.out, NAME) as run:
+        s = run.summary
+        s["bag"] = str(args.bag)
+        try:
+            tmap = load_topic_map(args.topics)
+            with open_bag(args.bag) as bag:
+                s["format"] = bag.format
+                s["topics"] = {
+                    t.topic: {"type": t.msgtype, "count": t.count, "decodable": t.decodable}
+                    for t in bag.topics.values()
+                }
+                s["messages"] = bag.message_count
+                print(f"{args.bag}: {bag.format}, {bag.message_count} messages")
+                for t in bag.topics.values():
+                    print(f"  {t.topic:<44} {t.msgtype:<36} {t.count:>8}")
+                run.save_summary()
+                rec = read_recorded(bag, tmap)
+        except CorruptBagError as exc:
+            s["read_before_damage"] = exc.read
+            raise
+        except BagError:
+            raise
+        scenario, source = resolve_scenario(rec, args.scenario, args.bag)
+        s["scenario"] = scenario.name
+        s["scenario_source"] = source
+        run.file("scenario.toml").write_text(to_toml(scenario))
+        tracks = run_filters(scenario, rec, quiet=args.quiet)
+        bodies: dict[str, dict[str, Any]] = {}
+        for b in rec.bodies:
+            f = b.frames
+            tr = tracks[b.body]
+            duration = float(np.ptp(f.capture_time_s)) if len(f) else 0.0
+            rate_hz, lost = stream_gaps(f.capture_time_s)
+            bodies[b.body] = {
+                "topics": {k: v for k, v in b.topics.items() if v is not None},
+                "duration_s": duration,
+                "frames": len(f),
+                "lost_frames": lost,
+                "mocap_rate_hz": rate_hz,
+                "rejected_frames": tr.rejected,
+                "commands": len(b.commands),
+                "ground_truth": len(b.ground_truth),
+            }
+        s["bodies"] = bodies
+        plot_tracks(run.file("tracks.png"), rec, tracks)
+        resim = resimulate(scenario, rec, quiet=args.quiet)
+        if resim:
+            s["resim_rmse_m"] = {b: r.rmse_m for b, r in resim.items()}
+            for b, r in resim.items():
+                bodies[b]["resim_rmse_m"] = r.rmse_m
+                bodies[b]["resim_reference"] = r.reference
+            plot_resim(run.file("resim.png"), resim)
+        decisions = check_decisions(scenario, rec.decisions)
+        if decisions:
+            s["decisions"] = decisions
+        for b, info in bodies.items():
+            rmse = info.get("resim_rmse_m")
+            shown = (
+                ""
+                if rmse is None
+                else "  resim RMSE x/y/z " + "/".join(f"{v:.3f}" for v in rmse) + " m"
+            )
+            print(
+                f"{b}: {info['frames']} frames, {info['lost_frames']} lost, {info['duration_s']:.1f} s{shown}"
+            )
+        if decisions:
+            print(f"decisions: {decisions['count']}, mismatches {decisions['mismatches']}")
+        print(f"run folder: {run.path}")
+    return 0

@@ -1,0 +1,312 @@
+"""Replay of a recorded bag (lab or testbed): filters, open-loop re-simulation, decision checks.
+
+Used by ``testbed replay``; each step is a function over :class:`mocap.recorded.Recorded`::
+
+    with open_bag(path) as bag:
+        rec = read_recorded(bag, load_topic_map(map_path))
+    tracks = run_filters(scenario, rec)                 # Kalman filters over the mocap poses
+    resim = resimulate(scenario, rec)                   # PyBullet, recorded commands, open loop
+    checks = check_decisions(scenario, rec.decisions)   # coverage and GR recomputed
+
+Re-simulation: each drone starts hovering at its recorded state at the first command (ground
+truth if recorded, else the first mocap pose; yaw and velocity set through PyBullet), then the
+recorded commands are handed to the link at their stamps (zero-order hold). The simulated
+position is compared with the recorded one (ground truth, else mocap) at the recorded times.
+"""
+
+from __future__ import annotations
+
+import logging
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mocap.filters import FilterBank
+from mocap.frames import FrameBatch, yaw_from_quaternion
+from mocap.recorded import BodyRecord, Recorded
+from scenarios import InputError, Scenario, load_scenario, scenario_from_dict
+from testbed.drone import LabWorld
+from testbed.drone import scene as _scene
+from testbed.progress import bar
+
+log = logging.getLogger(__name__)
+
+FloatArray = NDArray[np.float64]
+DEFAULT_SCENARIO = "lab_2drone"
+pb = _scene.pb
+
+
+def resolve_scenario(rec: Recorded, name_or_path: str | None, bag: Path) -> tuple[Scenario, str]:
+    """The scenario to replay with: ``--scenario``, else the bag's own, else ``lab_2drone``."""
+    if name_or_path is not None:
+        return load_scenario(name_or_path), str(name_or_path)
+    if rec.scenario_text is not None:
+        try:
+            data = tomllib.loads(rec.scenario_text)
+        except tomllib.TOMLDecodeError as exc:
+            raise InputError(f"{bag}: /testbed/scenario: not valid TOML ({exc})") from None
+        return scenario_from_dict(data, f"{bag}:/testbed/scenario"), "bag"
+    return load_scenario(DEFAULT_SCENARIO), DEFAULT_SCENARIO
+
+
+# -- filters ---------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class FilterTrack:
+    """One body's filtered track at its frames' arrival times.
+
+    ``t_s`` (k,), ``position_m`` (k, 3) estimates (latency compensated to arrival);
+    ``frames``, ``lost``, ``rejected``: the filter's counters at the end.
+    """
+
+    t_s: FloatArray
+    position_m: FloatArray
+    frames: int
+    lost: int
+    rejected: int
+
+
+def run_filters(scenario: Scenario, rec: Recorded, quiet: bool = True) -> dict[str, FilterTrack]:
+    """The scenario's Kalman filters over the recorded frames, in arrival order."""
+    names = rec.names
+    bank = FilterBank.from_scenario(scenario, names)
+    merged = FrameBatch.concatenate(names, [b.frames for b in rec.bodies])
+    order = np.argsort(merged.arrival_time_s, kind="stable")
+    batch = merged.select(order)
+    t_out: dict[str, list[float]] = {b: [] for b in names}
+    p_out: dict[str, list[FloatArray]] = {b: [] for b in names}
+    progress = bar(len(batch), "filters", quiet)
+    for k in range(len(batch)):
+        one = batch.select(np.array([k]))
+        bank.update(one)
+        t = float(batch.arrival_time_s[k])
+        i = int(batch.body_index[k])
+        est = bank.estimate(t)
+        if est.valid[i]:
+            t_out[names[i]].append(t)
+            p_out[names[i]].append(est.position_m[i].copy())
+        progress.update(1)
+    progress.close()
+    final = bank.estimate(float(batch.arrival_time_s[-1]) if len(batch) else 0.0)
+    return {
+        b: FilterTrack(
+            np.array(t_out[b]),
+            np.array(p_out[b]).reshape(-1, 3),
+            int(final.frames[i]),
+            int(final.lost[i]),
+            int(final.rejected[i]),
+        )
+        for i, b in enumerate(names)
+    }
+
+
+def stream_gaps(capture_time_s: FloatArray) -> tuple[float, int]:
+    """(nominal rate in Hz, frames lost) of one body's stream, from its own capture times.
+
+    The nominal period is the median interval (a lab's stream need not run at the scenario's
+    rate); a gap of k periods counts k - 1 lost frames.
+    """
+    t = np.sort(np.asarray(capture_time_s, dtype=np.float64))
+    if len(t) < 2:
+        return 0.0, 0
+    dt = np.diff(t)
+    period = float(np.median(dt))
+    if period <= 0:
+        return 0.0, 0
+    lost = int(np.maximum(np.rint(dt / period) - 1, 0).sum())
+    return 1.0 / period, lost
+
+
+# -- re-simulation -----------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Resim:
+    """Simulated against recorded positions of one drone at the recorded times.
+
+    ``t_s`` (k,), ``recorded_m`` and ``simulated_m`` (k, 3); ``rmse_m`` (3,) per axis (x, y, z);
+    ``reference`` says what was recorded: ``ground_truth`` or ``mocap``.
+    """
+
+    t_s: FloatArray
+    recorded_m: FloatArray
+    simulated_m: FloatArray
+    rmse_m: FloatArray
+    reference: str
+
+
+def _reference(b: BodyRecord) -> tuple[FloatArray, FloatArray, FloatArray, str]:
+    """(t (k,), positions (k, 3), rows with quaternion and velocity (k, 10) or None, name)."""
+    if len(b.ground_truth):
+        v = b.ground_truth.values
+        return b.ground_truth.t_s, v[:, 0:3], v, "ground_truth"
+    f = b.frames
+    order = np.argsort(f.capture_time_s, kind="stable")
+    rows = np.zeros((len(f), 10))
+    rows[:, 0:3] = f.position_m[order]
+    rows[:, 3:7] = f.quaternion_xyzw[order]
+    return f.capture_time_s[order], f.position_m[order], rows, "mocap"
+
+
+def _initial_rows(t0: float, t: FloatArray, rows: FloatArray) -> FloatArray:
+    """The recorded state at ``t0``: the row at or just before it (else the first)."""
+    k = int(np.searchsorted(t, t0 + 1e-9, side="right")) - 1
+    return rows[max(k, 0)]
+
+
+def resimulate(scenario: Scenario, rec: Recorded, quiet: bool = True) -> dict[str, Resim]:
+    """Re-fly every body that has commands, open loop, in one PyBullet world.
+
+    Returns per body the comparison over the recorded span after the first command.
+    """
+    bodies = [b for b in rec.bodies if len(b.commands)]
+    if not bodies:
+        return {}
+    names = tuple(b.body for b in bodies)
+    refs = {b.body: _reference(b) for b in bodies}
+    t0 = min(float(b.commands.t_s[0]) for b in bodies)
+    t_end = max(float(refs[b.body][0][-1]) for b in bodies)
+    init = np.array([_initial_rows(t0, refs[b.body][0], refs[b.body][2]) for b in bodies])
+    world = LabWorld.create(
+        scenario, names, initial_positions=init[:, 0:3], airborne=True, geofence=False
+    )
+    sim_t: list[float] = []
+    sim_p: list[FloatArray] = []
+    try:
+        _set_initial_pose(world, init)
+        dt = world.clock.dt_s()
+        n_ticks = max(1, round((t_end - t0) / dt))
+        # Per body: command stamps relative to t0 in ticks, and the next one to send.
+        cmd_ticks = [np.rint((b.commands.t_s - t0) / dt).astype(np.int64) for b in bodies]
+        nxt = [0] * len(bodies)
+        current = np.zeros((len(bodies), 4))
+        progress = bar(n_ticks, "resimulate", quiet)
+        for tick in range(n_ticks + 1):
+            changed = False
+            for i, b in enumerate(bodies):
+                ticks = cmd_ticks[i]
+                while nxt[i] < len(ticks) and ticks[nxt[i]] <= tick:
+                    current[i] = b.commands.values[nxt[i]]
+                    nxt[i] += 1
+                    changed = True
+            if changed:
+                world.send_command(current)
+            sim_t.append(t0 + world.t_s)
+            sim_p.append(world.state().position_m.copy())
+            if tick < n_ticks:
+                world.step()
+                progress.update(1)
+        progress.close()
+    finally:
+        world.close()
+    ts = np.array(sim_t)
+    ps = np.array(sim_p)  # (ticks, n, 3)
+    out: dict[str, Resim] = {}
+    for i, b in enumerate(bodies):
+        t_ref, p_ref, _rows, kind = refs[b.body]
+        keep = (t_ref >= t0) & (t_ref <= ts[-1])
+        t_k = t_ref[keep]
+        sim = np.stack([np.interp(t_k, ts, ps[:, i, a]) for a in range(3)], axis=1)
+        err = sim - p_ref[keep]
+        rmse = np.sqrt(np.mean(err**2, axis=0)) if len(t_k) else np.full(3, np.nan)
+        out[b.body] = Resim(t_k, p_ref[keep], sim, rmse, kind)
+    return out
+
+
+def _set_initial_pose(world: LabWorld, rows: FloatArray) -> None:
+    """Give each simulated drone the recorded yaw and velocity (LabWorld starts level, at rest).
+
+    Only the heading of the recorded attitude is used: the drone starts hovering level.
+    """
+    yaw = yaw_from_quaternion(rows[:, 3:7]) if np.any(rows[:, 3:7]) else np.zeros(len(rows))
+    for i, body in enumerate(world.body_ids):
+        q = (0.0, 0.0, float(np.sin(0.5 * yaw[i])), float(np.cos(0.5 * yaw[i])))
+        pb.resetBasePositionAndOrientation(
+            body, rows[i, 0:3].tolist(), q, physicsClientId=world.client_id
+        )
+        pb.resetBaseVelocity(
+            body, rows[i, 7:10].tolist(), [0.0, 0.0, 0.0], physicsClientId=world.client_id
+        )
+
+
+# -- decisions -----------------------------------------------------------------------------------
+def check_decisions(scenario: Scenario, decisions: tuple[Any, ...]) -> dict[str, Any]:
+    """Recompute coverage, overlap and GR of each decision's state reached; count mismatches."""
+    if not decisions:
+        return {}
+    from learner.game import CoverageGame
+
+    game = CoverageGame(scenario)
+    bad: list[int] = []
+    for d in decisions:
+        state = np.asarray(d.next_state, dtype=np.int64)
+        if state.shape[0] != game.m:
+            bad.append(int(d.step))
+            continue
+        f, o = game.counts(state)
+        gr = game.global_reward(state)
+        if int(f.sum()) != d.coverage or int(o.sum()) != d.overlap or not np.isclose(gr, d.reward):
+            bad.append(int(d.step))
+    return {
+        "count": len(decisions),
+        "mismatches": len(bad),
+        "mismatched_steps": bad[:20],
+        "total_reward": float(sum(d.reward for d in decisions)),
+    }
+
+
+# -- plots ---------------------------------------------------------------------------------------
+def plot_tracks(path: Path, rec: Recorded, tracks: dict[str, FilterTrack]) -> None:
+    """Floor-plane tracks: raw mocap and filtered, per body (PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 5))
+    for b in rec.bodies:
+        ax.plot(
+            b.frames.position_m[:, 0], b.frames.position_m[:, 1], ".", ms=2, label=f"{b.body} mocap"
+        )
+        tr = tracks.get(b.body)
+        if tr is not None and len(tr.t_s):
+            ax.plot(tr.position_m[:, 0], tr.position_m[:, 1], "-", lw=1, label=f"{b.body} filtered")
+    ax.set_xlabel("x east (m)")
+    ax.set_ylabel("y north (m)")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.legend(fontsize=7)
+    ax.set_title("recorded mocap and filtered tracks")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_resim(path: Path, resim: dict[str, Resim]) -> None:
+    """Per axis and drone: recorded against re-simulated position over time (PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
+    for body, r in resim.items():
+        for a, name in enumerate("xyz"):
+            (line,) = axes[a].plot(
+                r.t_s, r.recorded_m[:, a], "-", lw=1.2, label=f"{body} {r.reference}"
+            )
+            axes[a].plot(
+                r.t_s,
+                r.simulated_m[:, a],
+                "--",
+                lw=1,
+                color=line.get_color(),
+                label=f"{body} resim",
+            )
+            axes[a].set_ylabel(f"{name} (m)")
+    axes[-1].set_xlabel("simulation time (s)")
+    axes[0].legend(fontsize=7, ncol=2)
+    axes[0].set_title("re-simulated (open loop) against recorded")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
