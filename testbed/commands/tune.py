@@ -1,0 +1,154 @@
+"""``testbed tune SCENARIO [--spec ...] [--out DIR] [--apply FILE]``: design, fly, sweep PD gains."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from controllers import design_scenario
+from scenarios import InputError, load_scenario, to_toml, with_overrides
+from testbed.commands._common import add_out, add_quiet, parse_kv
+from testbed.progress import bar
+from testbed.runs import open_run
+from testbed.tuning import (
+    FLOWN_AXES,
+    acceptance,
+    design_flights,
+    fly_many,
+    predict_flights,
+    sweep_flights,
+)
+from testbed.tuning_plots import plot_bode, plot_steps, plot_sweep
+
+NAME = "tune"
+HELP = "design PD gains from specs, fly step responses in the simulator, sweep gains around them"
+
+log = logging.getLogger(__name__)
+
+SPEC_KEYS = {
+    "overshoot": "overshoot_pct",
+    "settling": "settling_s",
+    "pm": "phase_margin_deg",
+    "sat": "saturation",
+    "step": "step",
+}
+AXIS_PREFIXES = ("xy", "z", "yaw")
+
+
+def register(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("scenario", help="shipped scenario name or path to a .toml file")
+    parser.add_argument(
+        "--spec",
+        default="",
+        help="specs as KEY=NUMBER,...; keys overshoot (%%), settling (s), pm (deg), sat "
+        "(|command|), step (m or deg); lateral by default, prefix z. or yaw. for the others "
+        "(e.g. overshoot=10,settling=4,pm=45,z.settling=6)",
+    )
+    parser.add_argument(
+        "--grid", type=int, default=5, help="sweep grid points per gain (0: no sweep)"
+    )
+    parser.add_argument(
+        "--span", type=float, default=1.4, help="sweep from gain / SPAN to gain * SPAN"
+    )
+    parser.add_argument(
+        "--workers", type=int, default=os.cpu_count() or 1, help="worker processes for flights"
+    )
+    parser.add_argument(
+        "--apply", type=Path, default=None, help="write the scenario with the designed gains here"
+    )
+    add_out(parser)
+    add_quiet(parser)
+
+
+def spec_overrides(text: str) -> dict[str, float]:
+    """``--spec`` pairs to dotted scenario keys (``z.settling=6`` -> ``controller.spec_z.settling_s``)."""
+    out: dict[str, float] = {}
+    for key, value in parse_kv(text, "--spec").items():
+        axis, _, name = key.rpartition(".")
+        axis = axis or "xy"
+        if axis not in AXIS_PREFIXES or name not in SPEC_KEYS:
+            raise InputError(
+                f"--spec: {key!r}: expected [xy.|z.|yaw.]KEY with KEY one of {', '.join(SPEC_KEYS)}"
+            )
+        out[f"controller.spec_{axis}.{SPEC_KEYS[name]}"] = value
+    return out
+
+
+def _sweep_rows(
+    flights: list[Any], predicted: list[dict[str, Any]], flown: list[Any]
+) -> list[dict[str, Any]]:
+    rows = []
+    for f, p, r in zip(flights, predicted, flown, strict=True):
+        rows.append(
+            {
+                "axis": f.axis,
+                "kp": f.kp,
+                "kd": f.kd,
+                "label": f.label,
+                "predicted": p,
+                "simulated": r.summary(),
+            }
+        )
+    return rows
+
+
+def run(args: argparse.Namespace) -> int:
+    base = load_scenario(args.scenario)
+    if args.grid < 0 or args.span < 1.0 or args.workers < 1:
+        raise InputError("--grid, --span, --workers: expected grid >= 0, span >= 1, workers >= 1")
+    scenario = with_overrides(base, spec_overrides(args.spec), "--spec")
+    with open_run(args.out, NAME, scenario) as run:
+        design = design_scenario(scenario, source=str(args.scenario))
+        run.summary["design"] = design.as_dict()
+        run.summary["predicted"] = design.predicted()
+        run.save_summary()
+        flights = design_flights(scenario, design)
+        factors = (
+            np.geomspace(1 / args.span, args.span, args.grid)
+            if args.grid > 1
+            else np.ones(args.grid)
+        )
+        sweep = sweep_flights(design, factors) if args.grid else []
+        progress = bar(len(flights) + len(sweep), desc="tune flights", quiet=args.quiet)
+        with progress:
+            flown = fly_many(scenario, flights + sweep, args.workers, progress.update)
+        by_axis = {f.flight.axis: f for f in flown[: len(flights)]}
+        run.summary["simulated"] = {axis: by_axis[axis].summary() for axis in FLOWN_AXES}
+        run.summary["acceptance"] = acceptance(design, by_axis)
+        run.summary["sweep"] = _sweep_rows(
+            sweep, predict_flights(design, sweep), flown[len(flights) :]
+        )
+        run.summary["sweep_factors"] = factors
+        plot_steps(run.file("step_responses.png"), design, by_axis)
+        plot_bode(run.file("bode.png"), design)
+        if sweep:
+            plot_sweep(run.file("sweep.png"), run.summary["sweep"], design, factors)
+        if args.apply is not None:
+            tuned = with_overrides(scenario, design.overrides(), "tune --apply")
+            args.apply.parent.mkdir(parents=True, exist_ok=True)
+            args.apply.write_text(to_toml(tuned))
+            run.summary["applied"] = {"file": args.apply, "gains": design.overrides()}
+        acc = run.summary["acceptance"]
+        if not args.quiet:
+            for axis in (*FLOWN_AXES, "yaw"):
+                d = design.axes[axis]
+                pred = d.prediction.as_dict()
+                line = (
+                    f"{axis:>3}: kp {d.gains.kp:.4g} kd {d.gains.kd:.4g}  predicted overshoot "
+                    f"{pred['overshoot_pct']:.1f} % settling {pred['settling_s']:.2f} s "
+                    f"PM {pred['phase_margin_deg']:.1f} deg"
+                )
+                if axis in by_axis:
+                    sim = by_axis[axis].summary()
+                    line += (
+                        f" | simulated overshoot {sim['overshoot_pct']:.1f} % "
+                        f"settling {sim['settling_s']:.2f} s"
+                    )
+                print(line)
+            print(f"acceptance {'passed' if acc['passed'] else 'FAILED'}; run folder {run.path}")
+    return 0
