@@ -73,7 +73,8 @@ def run_episode(
     state = start
     for k in range(max_steps):
         actions = team.act(state, epsilon)
-        nxt = game.step_cells(state, actions)
+        # A process team whose agents did not agree falls back: every UAV stays (issue 8).
+        nxt = state.copy() if getattr(team, "fell_back", False) else game.step_cells(state, actions)
         r, done = step_rewards(game, team, nxt)
         team.observe(r, done)
         state = nxt

@@ -113,10 +113,20 @@ class ZmqTransport:
         self.lost = 0
         self._beats = _Heartbeats(self._ctx, name, liveness.heartbeat_s)
         self._closed = False
+        #: Monotonic time (s) after which a receive without its own timeout gives up: the end of
+        #: the current decision round (None: :data:`DEFAULT_TIMEOUT_S` per receive).
+        self.round_deadline: float | None = None
 
     @property
     def name(self) -> str:
         return self._name
+
+    def configure(self, liveness: Liveness, faults: LinkFaults, rng: np.random.Generator) -> None:
+        """New heartbeat settings, faults and loss stream (an agent learns them at set-up)."""
+        self.liveness = liveness
+        self.faults = faults
+        self._rng = rng
+        self._beats.period_s = liveness.heartbeat_s
 
     @property
     def peers(self) -> tuple[str, ...]:
@@ -207,11 +217,12 @@ class ZmqTransport:
         if silent > self.liveness.dead_after_s:
             raise PeerDead(self._name, peer, silent)
 
-    def dead_peers(self) -> list[str]:
-        """The peers silent longer than ``dead_after_s`` now."""
+    def dead_peers(self) -> dict[str, float]:
+        """The peers silent longer than ``dead_after_s`` now, with their silence (s)."""
         self._drain()
         now = time.monotonic()
-        return [p for p, t in self._last_seen.items() if now - t > self.liveness.dead_after_s]
+        limit = self.liveness.dead_after_s
+        return {p: now - t for p, t in self._last_seen.items() if now - t > limit}
 
     def receive(self, kind: str, sender: str, step: int, timeout: float | None = None) -> Message:
         """Wait for the message of ``kind`` from ``sender`` for ``step``.
@@ -219,8 +230,14 @@ class ZmqTransport:
         Raises :class:`MessageTimeout` after ``timeout`` seconds, :class:`PeerDead` as soon as
         ``sender`` has been silent (no heartbeat) for ``dead_after_s``.
         """
-        wait_s = DEFAULT_TIMEOUT_S if timeout is None else timeout
-        deadline = time.monotonic() + wait_s
+        now = time.monotonic()
+        if timeout is not None:
+            wait_s = timeout
+        elif self.round_deadline is not None:
+            wait_s = max(0.0, self.round_deadline - now)
+        else:
+            wait_s = DEFAULT_TIMEOUT_S
+        deadline = now + wait_s
         key = (kind, sender, step)
         poll_s = min(self.liveness.heartbeat_s, self.liveness.dead_after_s / 4)
         while True:
@@ -273,7 +290,7 @@ class _Heartbeats:
     def __init__(self, ctx: zmq.Context, name: str, period_s: float) -> None:
         self._ctx = ctx
         self._name = name.encode()
-        self._period_s = period_s
+        self.period_s = period_s
         self._wanted: dict[str, str] = {}
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -299,7 +316,7 @@ class _Heartbeats:
                         socks[peer] = sock
                     with contextlib.suppress(zmq.Again):
                         socks[peer].send_multipart([BEAT, self._name], flags=zmq.NOBLOCK)
-                self._stop.wait(self._period_s)
+                self._stop.wait(self.period_s)
         except zmq.ContextTerminated:
             pass
         finally:

@@ -1,0 +1,478 @@
+"""The team with one OS process per agent: the driver's side of ``--agents processes``.
+
+:class:`ProcessTeam` has the interface of the in-process :class:`learner.agents.Team`
+(``act``, ``observe``, ``finish``, ``set_learning``, ``thetas``, ``agents``, ``step``), so the
+training loop, the greedy evaluation, checkpoints and the trial drive either the same way::
+
+    with team_for(game, "fsr", 7) as team:       # Team or ProcessTeam by [agents] mode
+        result = train(game, team, episodes, seed=7)
+
+Each agent runs :mod:`learner.agent_process` and talks to its peers only over ZeroMQ; the
+driver sends each agent its own cell and receives its action and the joint action it agreed.
+A round is executed only when every agent agreed the same joint action; otherwise every UAV
+stays (:attr:`ProcessTeam.fell_back`, which :func:`learner.train.run_episode` and the trial
+apply), so two UAVs are never sent into one cell (the joint action itself already respects the game's rule).
+Without faults every round agrees and the results equal the in-process team's for the same
+seed. A dead agent (no heartbeat for ``dead_after_s``) raises :class:`AgentDead`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+
+from learner.agent_process import DRIVER, FIRST_COMMAND, NO_JOINT, setup_payload
+from learner.agents import Team
+from learner.game import N_ACTIONS, CoverageGame
+from learner.messaging import Message, MessageError, MessageTimeout
+from learner.transport_zmq import (
+    LinkFaults,
+    Liveness,
+    PeerDead,
+    ZmqTransport,
+    endpoint_address,
+    loss_rng,
+)
+from scenarios import InputError, ScenarioError, to_toml
+
+log = logging.getLogger(__name__)
+
+#: Seconds an agent gets to exit after ``bye`` before it is terminated.
+EXIT_GRACE_S = 5.0
+
+
+class AgentDead(MessageError):  # noqa: N818 (a state of an agent, named as such)
+    """An agent process stopped: no heartbeat for ``dead_after_s`` (the reason says which)."""
+
+
+class AgentStartError(MessageError):
+    """An agent process did not start or did not say hello in time."""
+
+
+@dataclass
+class RoundStats:
+    """Decision rounds so far: all, those that fell back to stay, and why the last did."""
+
+    rounds: int = 0
+    fallbacks: int = 0
+    last_reason: str = ""
+    reasons: dict[str, int] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class _Counts:
+    counts: dict[str, int]
+
+
+@dataclass(frozen=True)
+class AgentView:
+    """What the training loop and checkpoints read of an agent (fetched from its process)."""
+
+    name: str
+    theta: np.ndarray
+    solver: _Counts | None
+
+
+class ProcessTeam:
+    """m agent processes and the driver's ZeroMQ endpoint (see the module doc).
+
+    Args:
+        game: the coverage game (its scenario's ``[agents]`` section says where and how).
+        approx, seed, objective, solver, backup, thetas: as for :class:`learner.agents.Team`.
+        log_dir: where each agent's stderr goes (``agent_<name>.log``); default a temp dir.
+    """
+
+    def __init__(
+        self,
+        game: CoverageGame,
+        approx: str | None = None,
+        seed: int | None = None,
+        *,
+        objective: str | None = None,
+        solver: str | None = None,
+        backup: str | None = None,
+        thetas: list[np.ndarray] | None = None,
+        log_dir: Path | str | None = None,
+    ) -> None:
+        s = game.scenario
+        self.game = game
+        self.approx = approx or s.learner.approx
+        self.seed = s.seed if seed is None else int(seed)
+        self.names = game.names
+        self.order = game.rank_order
+        self.step = 0
+        self.learning = True
+        self.fell_back = False
+        self.stats = RoundStats()
+        self.cfg = s.agents
+        self._check(s)
+        self._cmd = FIRST_COMMAND
+        self._pending = False
+        self._killed: str | None = None
+        self.dead: str | None = None  # the reason, once an agent was found dead
+        self._procs: dict[str, subprocess.Popen[bytes]] = {}
+        self._logs: list[IO[bytes]] = []
+        self._tmp = tempfile.TemporaryDirectory(prefix="agents-")
+        self.log_dir = Path(log_dir) if log_dir is not None else Path(self._tmp.name)
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        fixed = self.cfg.address_map()
+        self.t = ZmqTransport(
+            DRIVER,
+            fixed.get(DRIVER) or self._address(DRIVER, -1),
+            liveness=Liveness(self.cfg.heartbeat_s, self.cfg.dead_after_s),
+            faults=LinkFaults(exempt=frozenset(self.names)),
+            rng=loss_rng(self.seed, -1),
+        )
+        try:
+            self._start(fixed, objective, solver, backup, thetas)
+        except BaseException:
+            self.close()
+            raise
+
+    # -- start-up -----------------------------------------------------------------------
+    def _check(self, s: Any) -> None:
+        names = set(self.names)
+        for key, value in (("agents.kill_agent", self.cfg.kill_agent),):
+            if value is not None and value not in names:
+                raise ScenarioError(
+                    s.name, key, f"{value!r} is not a UAV; expected one of {sorted(names)}"
+                )
+        for n in self.cfg.external:
+            if n not in names:
+                raise ScenarioError(
+                    s.name,
+                    "agents.external",
+                    f"{n!r} is not a UAV; expected one of {sorted(names)}",
+                )
+        if self.cfg.kill_agent in self.cfg.external:
+            raise ScenarioError(
+                s.name, "agents.kill_agent", "an external agent cannot be killed by the driver"
+            )
+        for n in self.cfg.address_map():
+            if n not in names and n != DRIVER:
+                raise ScenarioError(s.name, "agents.addresses", f"{n!r} is not a UAV or {DRIVER!r}")
+
+    def _address(self, name: str, index: int) -> str:
+        port = self.cfg.base_port + 1 + index if self.cfg.base_port else 0
+        return endpoint_address(self.cfg.transport, self.cfg.host, port, self._tmp.name, name)
+
+    def _start(
+        self,
+        fixed: dict[str, str],
+        objective: str | None,
+        solver: str | None,
+        backup: str | None,
+        thetas: list[np.ndarray] | None,
+    ) -> None:
+        for i, name in enumerate(self.names):
+            if name in self.cfg.external:
+                log.info("waiting for external agent %s to connect to %s", name, self.t.address)
+                continue
+            bind = fixed.get(name) or self._address(name, i)
+            err = open(self.log_dir / f"agent_{name}.log", "wb")  # noqa: SIM115 (kept open)
+            self._logs.append(err)
+            cmd = [sys.executable, "-m", "learner.agent_process", name, "--driver", self.t.address]
+            cmd += ["--bind", bind]
+            self._procs[name] = subprocess.Popen(
+                cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=err
+            )
+        addresses = self._hellos()
+        self.t.connect(addresses)
+        text = to_toml(self.game.scenario)
+        for i, name in enumerate(self.names):
+            payload = setup_payload(
+                text,
+                approx=self.approx,
+                seed=self.seed,
+                game=self.game,
+                addresses=addresses,
+                objective=objective,
+                solver=solver,
+                backup=backup,
+                theta=None if thetas is None else thetas[i],
+            )
+            self.t.send(name, Message("hello", DRIVER, 0, payload))
+
+    def _hellos(self) -> dict[str, str]:
+        deadline = time.monotonic() + self.cfg.startup_timeout_s
+        addresses: dict[str, str] = {}
+        for name in self.names:
+            while name not in addresses:
+                proc = self._procs.get(name)
+                if proc is not None and proc.poll() is not None:
+                    raise AgentStartError(
+                        f"agent {name} exited with {proc.returncode} at start-up: "
+                        f"{self._log_tail(name)}"
+                    )
+                if time.monotonic() > deadline:
+                    raise AgentStartError(
+                        f"agent {name} did not say hello within {self.cfg.startup_timeout_s} s "
+                        f"(driver at {self.t.address})"
+                    )
+                with contextlib.suppress(MessageTimeout):
+                    msg = self.t.receive("hello", name, 0, timeout=0.1)
+                    addresses[name] = str(msg.payload["address"])
+        return addresses
+
+    def _log_tail(self, name: str) -> str:
+        try:
+            lines = (self.log_dir / f"agent_{name}.log").read_text(errors="replace").splitlines()
+        except OSError:
+            return ""
+        return lines[-1] if lines else ""
+
+    # -- commands -----------------------------------------------------------------------
+    def _command(self, op: str, **payload: Any) -> int:
+        c = self._cmd
+        self._cmd += 1
+        for name in self.names:
+            self.t.send(name, Message("hello", DRIVER, c, {"op": op, **payload}))
+        return c
+
+    def _command_each(self, op: str, per_agent: list[dict[str, Any]]) -> int:
+        c = self._cmd
+        self._cmd += 1
+        for name, extra in zip(self.names, per_agent, strict=True):
+            self.t.send(name, Message("hello", DRIVER, c, {"op": op, **extra}))
+        return c
+
+    def _replies(self, c: int, timeout_s: float) -> dict[str, Message]:
+        try:
+            return self._collect(c, timeout_s)
+        except AgentDead as exc:
+            self.dead = str(exc)
+            raise
+
+    def _collect(self, c: int, timeout_s: float) -> dict[str, Message]:
+        if self.dead is not None:
+            raise AgentDead(self.dead)
+        out: dict[str, Message] = {}
+        deadline = time.monotonic() + timeout_s
+        for name in self.names:
+            while name not in out:
+                try:
+                    out[name] = self.t.receive("hello", name, c, timeout=0.05)
+                except MessageTimeout:
+                    self._check_alive()
+                    if time.monotonic() > deadline:
+                        raise AgentDead(
+                            f"agent {name!r} did not answer command {c} within {timeout_s:.3g} s"
+                        ) from None
+                except PeerDead as exc:
+                    raise AgentDead(self._dead_reason(exc.peer, exc.silent_s)) from None
+        return out
+
+    def _check_alive(self) -> None:
+        dead = self.t.dead_peers()
+        if dead:
+            name, silent = next(iter(dead.items()))
+            raise AgentDead(self._dead_reason(name, silent))
+
+    def _dead_reason(self, name: str, silent_s: float) -> str:
+        proc = self._procs.get(name)
+        how = ""
+        if proc is not None and proc.poll() is not None:
+            code = proc.returncode
+            how = f"; its process exited ({signal.Signals(-code).name if code < 0 else code})"
+        killed = " (killed by fault injection)" if name == self._killed else ""
+        return f"agent {name!r} is dead: no heartbeat for {silent_s:.2f} s{how}{killed}"
+
+    def _reply_timeout(self) -> float:
+        # A round takes at most the round timeout plus computing; death is detected earlier.
+        return self.cfg.round_timeout_s * 4 + self.cfg.dead_after_s + 10.0
+
+    def _maybe_kill(self) -> None:
+        name = self.cfg.kill_agent
+        if name is None or self._killed is not None or self.step < self.cfg.kill_at_step:
+            return
+        proc = self._procs[name]
+        log.warning(
+            "fault injection: killing agent %s (pid %d) at round %d", name, proc.pid, self.step
+        )
+        os.kill(proc.pid, signal.SIGKILL)
+        self._killed = name
+
+    def act(self, state: np.ndarray, epsilon: float) -> np.ndarray:
+        """One decision round for joint state ``state`` (m, 3): the joint action (m,) int64.
+
+        When the agents did not all agree the same joint action, :attr:`fell_back` is True
+        and every UAV must stay (the returned actions are then the agents' own choices, for
+        the record only).
+        """
+        self._maybe_kill()
+        k = self.step
+        c = self._command_each(
+            "act",
+            [
+                {"k": k, "cell": np.asarray(state[i], np.int64), "epsilon": float(epsilon)}
+                for i in range(len(self.names))
+            ],
+        )
+        replies = self._replies(c, self._reply_timeout())
+        actions = np.array([int(replies[n].payload["action"]) for n in self.names], np.int64)
+        joints = {int(replies[n].payload["joint"]) for n in self.names}
+        ok = all(bool(replies[n].payload["ok"]) for n in self.names)
+        if self.approx == "baseline":
+            agreed = ok  # independent learners: nothing to agree, each acts on its own
+        else:
+            agreed = ok and len(joints) == 1 and NO_JOINT not in joints
+            if agreed and _joint_of(actions) != joints.pop():
+                raise MessageError(f"round {k}: agents agreed a joint action none of them took")
+        self.fell_back = not agreed
+        self.stats.rounds += 1
+        if self.fell_back:
+            errors = [str(replies[n].payload.get("error", "")) for n in self.names]
+            reason = next((e for e in errors if e), "agents announced different joint actions")
+            self.stats.fallbacks += 1
+            self.stats.last_reason = reason
+            kind = (
+                "peer dead"
+                if any("is dead" in e for e in errors)
+                else ("message missing" if any(errors) else "disagreement")
+            )
+            self.stats.reasons[kind] = self.stats.reasons.get(kind, 0) + 1
+            log.info("round %d falls back to stay: %s", k, reason)
+        return actions
+
+    def observe(self, rewards: np.ndarray | float, done: bool) -> None:
+        """The round's rewards (a scalar is the shared GR) and whether the episode ended."""
+        k = self.step
+        r = np.broadcast_to(np.asarray(rewards, dtype=float), (len(self.names),))
+        self._command_each(
+            "observe",
+            [
+                {"k": k, "reward": float(r[i]), "done": bool(done), "fallback": self.fell_back}
+                for i in range(len(self.names))
+            ],
+        )
+        self._pending = self.learning and not done and not self.fell_back
+        self.step += 1
+
+    def finish(self, state: np.ndarray) -> None:
+        """An episode cut at the step limit: the last update bootstraps from ``state``."""
+        if not self._pending:
+            return
+        k = self.step
+        self._command_each(
+            "finish",
+            [{"k": k, "cell": np.asarray(state[i], np.int64)} for i in range(len(self.names))],
+        )
+        self._pending = False
+        self.step += 1
+
+    def set_learning(self, on: bool) -> None:
+        self.learning = bool(on)
+        self._pending = False
+        self._command("learning", on=bool(on))
+
+    @property
+    def thetas(self) -> list[np.ndarray]:
+        c = self._command("theta")
+        replies = self._replies(c, self._reply_timeout())
+        return [np.array(replies[n].payload["theta"]) for n in self.names]
+
+    @property
+    def agents(self) -> list[AgentView]:
+        thetas = self.thetas
+        c = self._command("counts")
+        replies = self._replies(c, self._reply_timeout())
+        out = []
+        for name, theta in zip(self.names, thetas, strict=True):
+            counts = {
+                k[6:]: int(v) for k, v in replies[name].payload.items() if k.startswith("count:")
+            }
+            out.append(
+                AgentView(name, theta, _Counts(counts) if self.approx != "baseline" else None)
+            )
+        return out
+
+    # -- shutdown -----------------------------------------------------------------------
+    def close(self) -> None:
+        """Say bye, wait for the agents to exit (terminate them if they do not), release all."""
+        with contextlib.suppress(MessageError, InputError):
+            if getattr(self, "t", None) is not None and self.t.peers:
+                self._command("bye")
+        deadline = time.monotonic() + EXIT_GRACE_S
+        for proc in self._procs.values():
+            try:
+                proc.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                proc.terminate()
+                try:
+                    proc.wait(2.0)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait()
+        for f in self._logs:
+            f.close()
+        if getattr(self, "t", None) is not None:
+            self.t.close()
+        self._tmp.cleanup()
+
+    def __enter__(self) -> ProcessTeam:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _joint_of(actions: np.ndarray) -> int:
+    j = 0
+    for a in actions:
+        j = j * N_ACTIONS + int(a)
+    return j
+
+
+AGENT_MODES = ("inprocess", "processes")
+
+
+@contextlib.contextmanager
+def team_for(
+    game: CoverageGame,
+    approx: str | None = None,
+    seed: int | None = None,
+    *,
+    thetas: list[np.ndarray] | None = None,
+    mode: str | None = None,
+    log_dir: Path | str | None = None,
+    **options: Any,
+) -> Iterator[Team | ProcessTeam]:
+    """The team for ``mode`` (default: the scenario's ``[agents] mode``), closed on exit.
+
+    ``inprocess`` gives a :class:`learner.agents.Team`; ``processes`` a :class:`ProcessTeam`
+    (``log_dir`` gets the agents' logs). ``options``: ``objective``, ``solver``, ``backup``.
+    """
+    mode = mode or game.scenario.agents.mode
+    if mode not in AGENT_MODES:
+        raise InputError(f"--agents: expected one of {', '.join(AGENT_MODES)}, got {mode!r}")
+    if mode == "inprocess":
+        yield Team(game, approx, seed, thetas=thetas, **options)
+        return
+    team = ProcessTeam(game, approx, seed, thetas=thetas, log_dir=log_dir, **options)
+    try:
+        yield team
+    finally:
+        team.close()
+
+
+__all__ = [
+    "AGENT_MODES",
+    "AgentDead",
+    "AgentStartError",
+    "AgentView",
+    "ProcessTeam",
+    "RoundStats",
+    "team_for",
+]
