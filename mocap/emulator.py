@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mocap.frames import (
+    NS_PER_S,
     FloatArray,
     FrameBatch,
     IntArray,
@@ -172,7 +173,7 @@ class MocapEmulator:
                 f"expected positions ({n}, 3) and quaternions ({n}, 4) for bodies "
                 f"{self.bodies}, got {pos.shape} and {quat.shape}"
             )
-        t = float(quantize_time(t_capture_s))
+        t = round(float(t_capture_s) * NS_PER_S) / NS_PER_S  # whole ns, as quantize_time
         if t <= self._last_capture:
             raise ValueError(
                 f"capture time {t} s does not follow the previous one {self._last_capture} s"
@@ -202,20 +203,22 @@ class MocapEmulator:
         if cfg.orientation_noise_rad > 0.0:
             dq = quaternion_from_rotvec(cfg.orientation_noise_rad * normal[:, 3:6])
             quat = quaternion_multiply(dq, quat)
-        quat = quat / np.linalg.norm(quat, axis=1, keepdims=True)
+            quat /= np.sqrt(np.sum(quat * quat, axis=1))[:, None]
         inside = ((pos >= self._lo) & (pos <= self._hi)).all(axis=1)
         self._step_occlusion(uniform[:, 3])
         lost = (uniform[:, 4] < cfg.loss_rate) | self._occluded
-        self._counts["outside_volume"] += ~inside
-        self._counts["occluded"] += inside & self._occluded
-        self._counts["lost"] += inside & lost
+        counts = self._counts
+        counts["outside_volume"] += ~inside
+        counts["occluded"] += inside & self._occluded
+        counts["lost"] += inside & lost
         keep = inside & ~lost
-        self._counts["delivered"] += keep
+        counts["delivered"] += keep
         delay = np.maximum(cfg.latency_s + cfg.jitter_s * normal[:, 9], 0.0)
-        arrival = np.maximum(quantize_time(t + delay), self._last_arrival)
+        arrival = np.maximum(np.rint((t + delay) * NS_PER_S) / NS_PER_S, self._last_arrival)
         self._last_arrival = np.where(keep, arrival, self._last_arrival)
-        idx = np.flatnonzero(keep)
-        idx = idx[np.argsort(arrival[idx], kind="stable")]
+        idx = keep.nonzero()[0]
+        if idx.shape[0] > 1:
+            idx = idx[np.argsort(arrival[idx], kind="stable")]
         batch = FrameBatch(
             self.bodies,
             self._index[idx],
@@ -258,7 +261,7 @@ class MocapEmulator:
         cfg = self.config
         n = len(self.bodies)
         swap = uniform3[:, 0] < cfg.swap_prob
-        if np.any(swap):
+        if swap.any():
             pos, quat = pos.copy(), quat.copy()
             if n > 1:
                 # Another body, uniformly among the n - 1 others.
@@ -270,7 +273,7 @@ class MocapEmulator:
                 quat[swap] = quaternion_multiply(half_turn[None, :], quat[swap])
             self._counts["swaps"] += swap
         jump = uniform3[:, 2] < cfg.outlier_prob
-        if np.any(jump):
+        if jump.any():
             direction = normal3 / np.maximum(np.linalg.norm(normal3, axis=1, keepdims=True), 1e-12)
             pos = pos + np.where(jump[:, None], cfg.outlier_jump_m * direction, 0.0)
             self._counts["outliers"] += jump

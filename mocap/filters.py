@@ -24,7 +24,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
-from math import factorial
+from math import factorial, pi
 
 import numpy as np
 from filterpy.kalman import KalmanFilter
@@ -43,6 +43,7 @@ DIM_OUT = 8
 MIN_POSITION_STD_M = 1e-5
 MIN_YAW_STD_RAD = 1e-5
 REINIT_AFTER_REJECTIONS = 5
+TWO_PI = 2.0 * pi
 
 
 @dataclass(frozen=True)
@@ -115,6 +116,7 @@ class Kinematics:
         m = order
         self.order = m
         self._cache: dict[int, tuple[FloatArray, FloatArray]] = {}
+        self.identity = np.eye(AXES * m)
         eye = np.eye(AXES)
         # F_1d(dt)[i, j] = dt^(j-i) / (j-i)!  for j >= i.
         self._f_terms = np.zeros((m, AXES * m, AXES * m))
@@ -162,13 +164,18 @@ class Kinematics:
     def transition_batch(self, dt: FloatArray) -> FloatArray:
         """(n,) intervals to (n, d, d) transitions."""
         powers = np.asarray(dt)[:, None] ** np.arange(self.order)[None, :]
-        return np.einsum("nk,kij->nij", powers, self._f_terms)
+        return np.tensordot(powers, self._f_terms, axes=1)
 
     def process_noise_batch(self, dt: FloatArray) -> FloatArray:
         """(n,) intervals to (n, d, d) process noise."""
         powers = np.asarray(dt)[:, None] ** np.arange(2 * self.order)[None, :]
         powers[:, 0] = 0.0
-        return np.einsum("nk,kij->nij", powers, self._q_terms)
+        return np.tensordot(powers, self._q_terms, axes=1)
+
+
+def _wrap(a: float) -> float:
+    """One angle to [-pi, pi) in plain floats (numpy's per-call cost matters per frame)."""
+    return (a + pi) % TWO_PI - pi
 
 
 def measurement_matrix(order: int) -> FloatArray:
@@ -202,18 +209,19 @@ def batch_step(
         (x, P, nis, accepted): the posterior (the prior where the gate rejected), (n,) NIS,
         (n,) bool accepted.
     """
+    # matmul rather than einsum: einsum's per-call set-up dominates at these sizes.
     F = kin.transition_batch(dt)
-    x = np.einsum("nij,nj->ni", F, x)
-    P = np.einsum("nij,njk,nlk->nil", F, P, F) + kin.process_noise_batch(dt)
+    x = (F @ x[:, :, None])[:, :, 0]
+    P = F @ P @ F.transpose(0, 2, 1) + kin.process_noise_batch(dt)
     y = z - x[:, :DIM_Z]
     y[:, 3] = wrap_angle(y[:, 3])
     SI = np.linalg.inv(P[:, :DIM_Z, :DIM_Z] + R)
-    nis = np.einsum("ni,nij,nj->n", y, SI, y)
+    SIy = (SI @ y[:, :, None])[:, :, 0]
+    nis = np.sum(y * SIy, axis=1)
     K = P[:, :, :DIM_Z] @ SI
-    d = x.shape[1]
-    IKH = np.broadcast_to(np.eye(d), P.shape).copy()
+    IKH = np.broadcast_to(kin.identity, P.shape).copy()
     IKH[:, :, :DIM_Z] -= K
-    x_post = x + np.einsum("nij,nj->ni", K, y)
+    x_post = x + (P[:, :, :DIM_Z] @ SIy[:, :, None])[:, :, 0]
     x_post[:, 3] = wrap_angle(x_post[:, 3])
     P_post = IKH @ P @ IKH.transpose(0, 2, 1) + K @ R @ K.transpose(0, 2, 1)
     ok = nis <= gate_chi2
@@ -325,7 +333,8 @@ class BodyFilter:
         self.t_state = t
         x_prior, P_prior = kf.x, kf.P
         # The yaw measurement unwrapped next to the state's, so the innovation is wrapped.
-        z[3] = kf.x[3, 0] + wrap_angle(z[3] - kf.x[3, 0])
+        yaw = float(kf.x[3, 0])
+        z[3] = yaw + _wrap(float(z[3]) - yaw)
         kf.update(z.reshape(DIM_Z, 1))
         # Gate on filterpy's own innovation and S^-1 (no second inversion); a rejected frame
         # is undone, which is cheaper than gating first since rejections are rare.
@@ -336,7 +345,7 @@ class BodyFilter:
             self.rejected += 1
             self.rejected_in_row += 1
             return nis, False
-        kf.x[3, 0] = wrap_angle(kf.x[3, 0])
+        kf.x[3, 0] = _wrap(float(kf.x[3, 0]))
         self.t_accepted = t
         self.rejected_in_row = 0
         return nis, True
@@ -432,9 +441,8 @@ class FilterBank:
                 dt[i] = max(t_now_s - f.t_state, 0.0)
                 age[i] = t_now_s - f.t_accepted
         F = self.kin.transition_batch(dt)
-        Q = self.kin.process_noise_batch(dt)
-        x = np.einsum("nij,nj->ni", F, x)
-        P = np.einsum("nij,njk,nlk->nil", F, P, F) + Q
+        x = (F @ x[:, :, None])[:, :, 0]
+        P = F @ P @ F.transpose(0, 2, 1) + self.kin.process_noise_batch(dt)
         x[:, 3] = wrap_angle(x[:, 3])
         fs = self._filters
         return Estimate(

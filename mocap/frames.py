@@ -257,14 +257,17 @@ def quaternion_multiply(a: FloatArray, b: FloatArray) -> FloatArray:
 
 def quaternion_from_rotvec(v: FloatArray) -> FloatArray:
     """(m, 3) rotation vectors (axis times angle, radians) to (m, 4) ``(x, y, z, w)``."""
-    angle = np.linalg.norm(v, axis=-1)
-    half = 0.5 * angle
-    # sin(half)/angle -> 0.5 as angle -> 0; the series avoids 0/0 for tiny rotations.
-    small = angle < 1e-8
-    scale = np.where(small, 0.5 - angle**2 / 48.0, np.sin(half) / np.where(small, 1.0, angle))
+    a2 = np.sum(v * v, axis=-1)
+    angle = np.sqrt(a2)
     out = np.empty((*v.shape[:-1], 4))
+    if a2.max(initial=0.0) < 1e-4:
+        # sin(a/2)/a by its series: exact to 1e-18 below 0.01 rad (mocap noise), no 0/0.
+        scale = 0.5 - a2 / 48.0 + a2 * a2 / 3840.0
+    else:
+        scale = np.sin(0.5 * angle) / np.where(angle > 0.0, angle, 1.0)
+        scale = np.where(angle > 0.0, scale, 0.5)
     out[..., :3] = v * scale[..., None]
-    out[..., 3] = np.cos(half)
+    out[..., 3] = np.cos(0.5 * angle)
     return out
 
 
