@@ -33,6 +33,7 @@ import os
 import sys
 import time
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 import scipy.sparse as sp
@@ -95,6 +96,54 @@ def ce_constraints(qs: np.ndarray) -> np.ndarray:
             rows[r, perm[a]] = qi[a] - qi[b]
             r += 1
     return rows
+
+
+class CscPattern:
+    """The fixed sparsity of [G; 1] in column order for m agents: each joint action's column
+    has 5 deviation rows per agent and the row of sum sigma = 1. Values are one gather."""
+
+    _cache: ClassVar[dict[int, CscPattern]] = {}
+
+    def __init__(self, m: int) -> None:
+        n = N_ACTIONS**m
+        joint = np.arange(n)
+        pair_row = {p: r for r, p in enumerate(_PAIRS)}
+        per = m * (N_ACTIONS - 1)
+        self.rows = np.empty((n, per + 1), dtype=np.int32)
+        self.agent = np.empty((n, per), dtype=np.int64)
+        self.alt = np.empty((n, per), dtype=np.int64)
+        for i in range(m):
+            w = N_ACTIONS ** (m - 1 - i)
+            own = (joint // w) % N_ACTIONS
+            for k in range(N_ACTIONS - 1):
+                b = np.where(k < own, k, k + 1)  # the 5 other actions, increasing
+                c = i * (N_ACTIONS - 1) + k
+                self.rows[:, c] = [
+                    i * len(_PAIRS) + pair_row[(int(a), int(bb))]
+                    for a, bb in zip(own, b, strict=True)
+                ]
+                self.agent[:, c] = i
+                self.alt[:, c] = joint + (b - own) * w
+        self.rows[:, per] = m * len(_PAIRS)
+        self.joint = np.repeat(joint, per).reshape(n, per)
+        self.index = self.rows.ravel()
+        self.start = np.arange(0, n * (per + 1) + 1, per + 1, dtype=np.int32)
+        self.n_rows = m * len(_PAIRS) + 1
+        self.per = per
+
+    @classmethod
+    def get(cls, m: int) -> CscPattern:
+        p = cls._cache.get(m)
+        if p is None:
+            p = cls._cache[m] = CscPattern(m)
+        return p
+
+    def values(self, qs: np.ndarray) -> np.ndarray:
+        dev = qs[self.agent, self.joint] - qs[self.agent, self.alt]
+        out = np.empty((len(dev), self.per + 1))
+        out[:, : self.per] = dev
+        out[:, self.per] = 1.0
+        return out.ravel()
 
 
 def _objective_vectors(qs: np.ndarray, objective: str) -> list[np.ndarray]:
@@ -164,6 +213,37 @@ class HighsLp:
             self.h = highspy.Highs()
         self.h.setOptionValue("output_flag", False)
         self.h.setOptionValue("presolve", "off")
+
+    def solve_q(self, qs: np.ndarray, c: np.ndarray) -> np.ndarray:
+        """max c.sigma over the CEs of ``qs``: the constraint matrix straight from its fixed
+        column pattern (:class:`CscPattern`), no dense G."""
+        hs = self._hs
+        m, n = qs.shape
+        pat = CscPattern.get(m)
+        lp = hs.HighsLp()
+        lp.num_col_ = n
+        lp.num_row_ = pat.n_rows
+        lp.col_cost_ = np.asarray(c, dtype=float)
+        lp.col_lower_ = np.zeros(n)
+        lp.col_upper_ = np.ones(n)
+        lo = np.zeros(pat.n_rows)
+        lo[-1] = 1.0
+        up = np.full(pat.n_rows, np.inf)
+        up[-1] = 1.0
+        lp.row_lower_ = lo
+        lp.row_upper_ = up
+        lp.sense_ = hs.ObjSense.kMaximize
+        lp.a_matrix_.format_ = hs.MatrixFormat.kColwise
+        lp.a_matrix_.start_ = pat.start
+        lp.a_matrix_.index_ = pat.index
+        lp.a_matrix_.value_ = pat.values(qs)
+        self.h.clearModel()
+        self.h.passModel(lp)
+        self.h.run()
+        status = self.h.getModelStatus()
+        if status != hs.HighsModelStatus.kOptimal:
+            raise RuntimeError(f"HiGHS: CE LP not solved ({self.h.modelStatusToString(status)})")
+        return _clean(np.asarray(self.h.getSolution().col_value, dtype=float)[:n])
 
     def solve(self, G: np.ndarray, c: np.ndarray, egal: np.ndarray | None = None) -> np.ndarray:
         """max c.sigma (or, with ``egal`` (m, n), max t s.t. t <= egal_i.sigma) over CEs."""
@@ -287,6 +367,12 @@ class OsqpQp:
             max_iter=50000,
         )  # fmt: skip
         res = prob.solve()
+        if res.x is not None and res.info.status_val not in (1, 2):
+            # Iteration limit: keep the iterate only if it is (nearly) feasible.
+            x = _clean(np.asarray(res.x[:n], dtype=float))
+            scale = 1.0 + float(np.abs(G).max())
+            if (G @ x).min() >= -1e-6 * scale:
+                return x
         if res.x is None or res.info.status_val not in (1, 2):
             raise RuntimeError(f"OSQP: strictly convex CE not solved ({res.info.status})")
         return _clean(np.asarray(res.x[:n], dtype=float))
@@ -359,17 +445,26 @@ class CeSolver:
 
     def _solve_lp(self, qs: np.ndarray, path: str) -> CeResult:
         backend = self._backend(path)
-        G = ce_constraints(qs)
         obj = self.objective
+        if path == "highspy" and obj != "eCE":
+            G = None
+            lp = backend.solve_q
+        else:
+            G = ce_constraints(qs)
+            lp = None
+
+        def solve_c(c: np.ndarray) -> np.ndarray:
+            return lp(qs, c) if lp is not None else backend.solve(G, c)
+
         if obj == "uCE":
             c = qs.sum(axis=0)
-            sigma = backend.solve(G, c)
+            sigma = solve_c(c)
             optimum = float(c @ sigma)
         elif obj == "eCE":
             sigma = backend.solve(G, np.zeros(self.n), egal=qs)
             optimum = float((qs @ sigma).min())
         else:
-            sigmas = [backend.solve(G, qs[i]) for i in range(self.m)]
+            sigmas = [solve_c(qs[i]) for i in range(self.m)]
             vals = [float(qs[i] @ s) for i, s in enumerate(sigmas)]
             if obj == "rCE":
                 best = int(np.argmax(vals))

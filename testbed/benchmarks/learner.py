@@ -1,0 +1,151 @@
+"""``testbed bench learner``: learner steps per second and CE solve times, side by side.
+
+Figures (one run, same machine, same games):
+
+- ``steps_per_s_lab_2drone``: training steps per second on ``lab_2drone`` with FSR and the
+  shared reward (all Q_i coincide, so the closed form is used: detected, not assumed).
+- ``steps_per_s_paper_sim_3uav``: the same on ``paper_sim_3uav`` (3 UAVs, 216 joint actions).
+- ``steps_per_s_paper_sim_3uav_lp`` / ``..._cvxpy``: 3 UAVs with the CE LP solved at every
+  step by every agent (``ce_solver`` forced to highspy / cvxpy), exploration off so that every
+  step decides; ``..._lp_memo``: the same with agents of one process sharing identical LP
+  solutions (each agent of a distributed team solves one LP per step on its own core).
+- ``ce_us_closed_form``, ``ce_us_highspy``, ``ce_us_cvxpy``, ``ce_us_osqp``: median
+  microseconds per stage game for 3 UAVs (``_lab`` suffix: 2 UAVs); closed form on a shared
+  Q, the LPs on random general-sum games; ``ratio_*`` between them.
+- ``theta_bytes_per_agent_*``: memory of one agent's theta.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import time
+
+import numpy as np
+
+from learner.agents import Team
+from learner.ce import CeSolver
+from learner.game import CoverageGame
+from learner.train import random_start, run_episode, train
+from scenarios import load_scenario, with_overrides
+
+NAME = "learner"
+HELP = "learner steps/s (closed form vs highspy vs cvxpy) and CE solve times"
+
+
+def _train_rate(scenario: str, approx: str, episodes: int, seed: int = 1) -> tuple[float, int]:
+    """Training steps per second over ``episodes`` episodes of at most 300 steps."""
+    s = load_scenario(scenario)
+    g = CoverageGame(s)
+    team = Team(g, approx, seed)
+    train(g, team, 2, seed=seed, max_steps=300)  # warm-up
+    res = train(g, team, episodes, seed=seed + 1, first_episode=2, max_steps=300)
+    return res.steps_per_s, team.agents[0].theta.nbytes
+
+
+def _lp_rate(scenario: str, solver: str, steps: int, memo: bool = False) -> float:
+    s = with_overrides(load_scenario(scenario), {"learner.ce_solver": solver})
+    g = CoverageGame(s)
+    team = Team(g, "fsr", 1)
+    rng = np.random.default_rng(5)
+    # Break the symmetry of the Q_i so the stage games are general-sum (LP needed anyway:
+    # the solver is forced), with small random thetas.
+    for a in team.agents:
+        a.theta[:] = rng.normal(scale=0.01, size=a.theta.shape)
+        a.learning = False
+    if memo:
+        shared: dict[bytes, object] = {}
+        for a in team.agents:
+            solve = a.solver.solve_rows
+
+            def cached(rows, _solve=solve):
+                key = b"".join(r.tobytes() for r in rows)
+                hit = shared.get(key)
+                if hit is None:
+                    hit = shared[key] = _solve(rows)
+                return hit
+
+            a.solver.solve_rows = cached  # type: ignore[method-assign]
+    done = 0
+    t0 = time.perf_counter()
+    while done < steps:
+        n, _ = run_episode(g, team, random_start(g, rng), 0.0, min(50, steps - done))
+        done += n
+        if memo:
+            shared.clear()
+    return done / (time.perf_counter() - t0)
+
+
+def _ce_times(m: int, reps: int) -> dict[str, float]:
+    rng = np.random.default_rng(11)
+    n = 6**m
+    general = [rng.normal(size=(m, n)) for _ in range(reps)]
+    common = [np.repeat(rng.normal(size=(1, n)), m, axis=0) for _ in range(reps)]
+    out = {}
+    for path, games in (
+        ("closed_form", common),
+        ("highspy", general),
+        ("cvxpy", general),
+        ("osqp", general),
+    ):
+        solver = CeSolver(m, "uCE", "auto" if path == "closed_form" else path)
+        k = max(3, reps // 5) if path in ("cvxpy", "osqp") else reps
+        with contextlib.suppress(RuntimeError):
+            solver.solve(games[0])  # compile / warm
+        ts = []
+        failed = 0
+        for qs in games[:k]:
+            t = time.perf_counter()
+            try:
+                if path == "closed_form":
+                    solver.solve_rows(list(qs))
+                else:
+                    solver.solve(qs)
+            except RuntimeError:
+                failed += 1
+            ts.append((time.perf_counter() - t) * 1e6)
+        out[path] = float(np.median(ts))
+        out[f"{path}_failures"] = failed
+    return out
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    pass
+
+
+def run(args: argparse.Namespace) -> dict[str, float | int]:
+    quick = bool(getattr(args, "quick", False))
+    fig: dict[str, float | int] = {}
+    lab_rate, lab_bytes = _train_rate("lab_2drone", "fsr", 60 if quick else 300)
+    fig["steps_per_s_lab_2drone"] = lab_rate
+    p_rate, p_bytes = _train_rate("paper_sim_3uav", "fsr", 10 if quick else 60)
+    fig["steps_per_s_paper_sim_3uav"] = p_rate
+    steps = 60 if quick else 400
+    fig["steps_per_s_paper_sim_3uav_lp"] = _lp_rate("paper_sim_3uav", "highspy", steps)
+    fig["steps_per_s_paper_sim_3uav_lp_memo"] = _lp_rate(
+        "paper_sim_3uav", "highspy", steps, memo=True
+    )
+    fig["steps_per_s_paper_sim_3uav_cvxpy"] = _lp_rate(
+        "paper_sim_3uav", "cvxpy", 20 if quick else 60
+    )
+    fig["steps_per_s_lab_2drone_lp"] = _lp_rate("lab_2drone", "highspy", steps)
+    for m, suffix in ((3, ""), (2, "_lab")):
+        t = _ce_times(m, 20 if quick else 100)
+        for path, us in t.items():
+            if path.endswith("_failures"):
+                fig[f"ce_{path}{suffix}"] = int(us)
+            else:
+                fig[f"ce_us_{path}{suffix}"] = us
+        fig[f"ratio_highspy_over_closed_form{suffix}"] = t["highspy"] / t["closed_form"]
+        fig[f"ratio_cvxpy_over_highspy{suffix}"] = t["cvxpy"] / t["highspy"]
+        fig[f"ratio_osqp_over_highspy{suffix}"] = t["osqp"] / t["highspy"]
+    fig["ratio_steps_closed_over_lp_paper_sim_3uav"] = p_rate / fig["steps_per_s_paper_sim_3uav_lp"]
+    fig["theta_bytes_per_agent_lab_2drone"] = lab_bytes
+    fig["theta_bytes_per_agent_paper_sim_3uav"] = p_bytes
+    s = load_scenario("paper_sim_3uav")
+    g = CoverageGame(s)
+    fig["theta_bytes_per_agent_paper_sim_3uav_rbf"] = Team(g, "rbf", 1).agents[0].theta.nbytes
+    fig["theta_bytes_per_agent_paper_sim_3uav_baseline"] = (
+        Team(g, "baseline", 1).agents[0].theta.nbytes
+    )
+    return fig
