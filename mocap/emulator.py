@@ -11,8 +11,9 @@ marker swap (the body reports another body's pose, or with one body a pose turne
 about +z, as a symmetric marker set mis-fitted), jump outlier (the position off by
 ``outlier_jump_m`` in a random direction), noise (per-axis position, small rotation in
 world axes), capture volume (a pose outside is not reported, as cortex_ros_bridge does),
-random loss and occlusion bursts (two-state model), latency plus jitter (arrival order kept
-per body, as a stream over one connection does).
+random loss and occlusion bursts (two-state model), latency plus jitter (delay
+``max(0, latency_s + jitter_s * N(0, 1))``, arrival order kept per body, as a stream over one
+connection does). Capture and arrival times are whole nanoseconds.
 """
 
 from __future__ import annotations

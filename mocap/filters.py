@@ -248,7 +248,8 @@ class Estimate:
         covariance: (n, 8, 8) covariance of ``[x, y, z, yaw, vx, vy, vz, yaw_rate]``.
         age_s: (n,) time since the capture of the last accepted frame, seconds.
         frames: (n,) frames received (accepted, rejected and stale).
-        lost: (n,) frames missing from the stream, counted from gaps in capture times.
+        lost: (n,) frames missing from the stream, counted from gaps in capture times at
+            the stream's nominal rate (a gap still open is counted when it closes; see ``age_s``).
         rejected: (n,) frames rejected by the Mahalanobis gate.
         stale: (n,) frames older than the filter's state (out of order), ignored.
         reinits: (n,) (re-)initialisations, the first one included.
