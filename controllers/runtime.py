@@ -44,7 +44,8 @@ class PDGains:
 
     Units: ``kp`` command fraction per m (xy, z) or per rad (yaw); ``kd`` per m/s or rad/s;
     ``ki`` per m s or rad s. ``filter_tau_s`` is the derivative filter's time constant (0 =
-    none); ``integral_limit`` the largest |integral command| per channel.
+    none); ``integral_limit`` the largest |integral command| per channel. ``anti_windup``
+    False drops both guards (a plain integrator, for comparison).
     """
 
     kp_xy: float
@@ -57,6 +58,7 @@ class PDGains:
     ki_z: float = 0.0
     filter_tau_s: float = 0.0
     integral_limit: float = 0.3
+    anti_windup: bool = True
 
     @classmethod
     def from_scenario(cls, s: Scenario) -> PDGains:
@@ -198,6 +200,9 @@ class PositionController:
 
     def _integrate(self, err: Array, u: Array, cmd: Array, yaw: Array, dt: float) -> None:
         if not self._ki.any():
+            return
+        if not self.gains.anti_windup:
+            self._integral += err * dt
             return
         # Conditional integration: an axis saturated in the direction the error pushes does
         # not integrate. The lateral test is done in the body frame, where the clip acts.
