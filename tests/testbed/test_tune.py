@@ -1,0 +1,79 @@
+"""``testbed tune``: the PyBullet closed loop against the prediction, the sweep, --apply, refusals."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from scenarios import load_scenario
+from testbed.cli import main
+
+
+@pytest.fixture(scope="module")
+def tuned(tmp_path_factory):
+    out = tmp_path_factory.mktemp("tune")
+    applied = out / "tuned.toml"
+    argv = ["tune", "lab_2drone", "--grid", "2", "--workers", "2", "--quiet"]
+    code = main([*argv, "--out", str(out / "run"), "--apply", str(applied)])
+    return code, out / "run", applied
+
+
+def test_the_simulated_loop_meets_the_acceptance_bounds(tuned):
+    code, run, _ = tuned
+    assert code == 0
+    s = json.loads((run / "summary.json").read_text())
+    assert s["status"] == "completed"
+    lab = load_scenario("lab_2drone")
+    specs = {"xy": lab.controller.spec_xy, "z": lab.controller.spec_z}
+    for axis, spec in specs.items():
+        sim, pred = s["simulated"][axis], s["predicted"][axis]
+        assert sim["crashed"] == ""
+        # The issue's acceptance: overshoot within 5 points of the spec, settling within 25 %.
+        assert abs(sim["overshoot_pct"] - spec.overshoot_pct) <= 5.0
+        assert abs(sim["settling_s"] - pred["settling_s"]) <= 0.25 * pred["settling_s"]
+        assert abs(sim["final_error"]) < 0.02
+    assert s["acceptance"]["passed"] is True
+    assert s["predicted"]["yaw"]["phase_margin_deg"] >= lab.controller.spec_yaw.phase_margin_deg
+
+
+def test_the_sweep_has_a_row_per_candidate_and_plots_are_written(tuned):
+    _, run, _ = tuned
+    s = json.loads((run / "summary.json").read_text())
+    rows = s["sweep"]
+    assert len(rows) == 2 * 2 * 2  # 2 x 2 grid, lateral and vertical
+    for r in rows:
+        assert {"axis", "kp", "kd", "predicted", "simulated"} <= set(r)
+        assert r["simulated"]["crashed"] == ""
+    # A stiffer kp with the softer kd overshoots more, in prediction and in simulation.
+    xy = [r for r in rows if r["axis"] == "xy"]
+    lo_kd_hi_kp = max((r for r in xy), key=lambda r: r["kp"] / r["kd"])
+    hi_kd_lo_kp = min((r for r in xy), key=lambda r: r["kp"] / r["kd"])
+    for kind in ("predicted", "simulated"):
+        assert lo_kd_hi_kp[kind]["overshoot_pct"] > hi_kd_lo_kp[kind]["overshoot_pct"]
+    for name in ("step_responses.png", "bode.png", "sweep.png"):
+        assert (run / name).stat().st_size > 10_000
+
+
+def test_apply_writes_a_loadable_scenario_with_the_designed_gains(tuned):
+    _, run, applied = tuned
+    s = json.loads((run / "summary.json").read_text())
+    tuned_scenario = load_scenario(applied)
+    assert tuned_scenario.controller.kp_xy == pytest.approx(s["design"]["xy"]["kp"], rel=1e-5)
+    assert tuned_scenario.controller.kd_z == pytest.approx(s["design"]["z"]["kd"], rel=1e-5)
+    assert tuned_scenario.grid == load_scenario("lab_2drone").grid
+
+
+def test_an_infeasible_spec_is_one_line_and_exit_2(tmp_path, capsys):
+    code = main(["tune", "lab_2drone", "--spec", "settling=1", "--out", str(tmp_path), "--quiet"])
+    assert code == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1
+    assert "controller.spec_xy.settling_s" in err and "fastest" in err
+    assert json.loads((tmp_path / "summary.json").read_text())["status"] == "failed"
+
+
+def test_a_malformed_spec_key_is_refused(tmp_path, capsys):
+    code = main(["tune", "lab_2drone", "--spec", "speed=3", "--out", str(tmp_path), "--quiet"])
+    assert code == 2
+    assert "--spec: 'speed'" in capsys.readouterr().err
