@@ -2,19 +2,22 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
 
-from mocap.emulator import MocapEmulator
+from mocap.emulator import MocapEmulator, mocap_rng
 from mocap.filters import FilterBank
 from scenarios import Scenario
 from testbed.drone import LabWorld
 from testbed.recorder import open_recorder
 
+Profile = Callable[[float, int], np.ndarray]
+
 
 def command_profile(t: float, i: int) -> np.ndarray:
-    """Steps and ramps on every axis, different per drone; columns in the drone's order."""
+    """Steps on every axis, different per drone, hover phases included; drone column order."""
     phase = int(t / 0.75) + i
     pattern = np.array(
         [
@@ -28,11 +31,29 @@ def command_profile(t: float, i: int) -> np.ndarray:
     return pattern[phase % len(pattern)]
 
 
-def fly_and_record(scenario: Scenario, folder: Path, seconds: float, fmt: str = "mcap") -> Path:
-    """Fly the scenario's drones from hover with :func:`command_profile`; return the bag path."""
-    names = tuple(u.name for u in scenario.uavs_by_rank())
-    pads = np.array([[-0.5, 0.0, 0.9], [0.5, 0.0, 0.9]])[: len(names)]
-    emu = MocapEmulator.from_scenario(scenario)
+def excitation_profile(t: float, i: int) -> np.ndarray:
+    """One axis at a time (4 s each), steps of +-0.5 every second; never all zero (no hover)."""
+    axis = min(int(t / 4.0), 3)
+    k = int(t)
+    c = np.zeros(4)
+    c[axis] = 0.5 if k % 2 == 0 else -0.5
+    return c
+
+
+def fly_and_record(
+    scenario: Scenario,
+    folder: Path,
+    seconds: float,
+    fmt: str = "mcap",
+    names: Sequence[str] | None = None,
+    profile: Profile = command_profile,
+) -> Path:
+    """Fly drones from hover with ``profile`` (recording all), return the bag path."""
+    names = tuple(names or (u.name for u in scenario.uavs_by_rank()))
+    pads = np.array([[-0.6, 0.0, 0.9], [0.6, 0.0, 0.9]])[: len(names)]
+    emu = MocapEmulator(
+        scenario.mocap, names, scenario.world.capture_volume, mocap_rng(scenario.seed)
+    )
     bank = FilterBank.from_scenario(scenario, names)
     with (
         LabWorld.create(
@@ -40,23 +61,19 @@ def fly_and_record(scenario: Scenario, folder: Path, seconds: float, fmt: str = 
         ) as w,
         open_recorder(folder, scenario, fmt=fmt) as rec,
     ):
-        order = [emu.bodies.index(n) for n in names]
         while w.t_s < seconds:
             t = w.t_s
             st = w.state()
+            assert not st.crashed.any(), st.crash_reason
             if w.is_tick("mocap"):
-                pos = np.zeros((len(emu.bodies), 3))
-                quat = np.tile([0.0, 0.0, 0.0, 1.0], (len(emu.bodies), 1))
-                pos[order] = st.position_m
-                quat[order] = st.quaternion_xyzw
-                emu.capture(t, pos, quat)
+                emu.capture(t, st.position_m, st.quaternion_xyzw)
             frames = emu.arrived(t)
             if len(frames):
                 rec.record_frames(frames)
                 bank.update(frames)
             rec.record_ground_truth(t, st)
             if w.is_tick("control"):
-                cmd = np.array([command_profile(t, i) for i in range(len(names))])
+                cmd = np.array([profile(t, i) for i in range(len(names))])
                 w.send_command(cmd)
                 rec.record_commands(t, names, cmd)
                 rec.record_estimates(t, bank.estimate(t))

@@ -1,0 +1,90 @@
+"""``testbed fit BAG [--out DIR]``: fit the drone's response model from a bag's commands and poses."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+import tomli_w
+
+from mocap.bags import CorruptBagError, open_bag
+from mocap.recorded import load_topic_map, read_recorded
+from scenarios import InputError, ScenarioError, to_toml, with_overrides
+from testbed.commands._common import add_out
+from testbed.fit import (
+    drone_fragment,
+    fit_series,
+    fit_summary,
+    mean_fragment,
+    plot_fit,
+    series_from_record,
+)
+from testbed.replay import resolve_scenario
+from testbed.runs import open_run
+
+NAME = "fit"
+HELP = "fit the AR.Drone's per-axis response from a bag; writes a [drone] fragment for tune"
+FRAGMENT = "drone_fit.toml"
+FITTED_SCENARIO = "scenario_fitted.toml"
+
+
+def register(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("bag", type=Path, help="a ROS 1 .bag file or a ROS 2 bag folder")
+    parser.add_argument("--topics", type=Path, default=None, help="topic map (TOML), as replay")
+    parser.add_argument(
+        "--scenario", default=None, help="scenario (default: the bag's own, else lab_2drone)"
+    )
+    add_out(parser)
+
+
+def run(args: argparse.Namespace) -> int:
+    with open_run(args.out, NAME) as run:
+        s = run.summary
+        s["bag"] = str(args.bag)
+        tmap = load_topic_map(args.topics)
+        try:
+            with open_bag(args.bag) as bag:
+                s["topics"] = {
+                    t.topic: {"type": t.msgtype, "count": t.count} for t in bag.topics.values()
+                }
+                s["messages"] = bag.message_count
+                rec = read_recorded(bag, tmap)
+        except CorruptBagError as exc:
+            s["read_before_damage"] = exc.read
+            raise
+        scenario, source = resolve_scenario(rec, args.scenario, args.bag)
+        s["scenario"], s["scenario_source"] = scenario.name, source
+        with_cmds = [b for b in rec.bodies if len(b.commands)]
+        if not with_cmds:
+            have = ", ".join(
+                f"{b.body}: {b.topics.get('cmd_vel') or 'no cmd_vel'}" for b in rec.bodies
+            )
+            raise InputError(
+                f"{args.bag}: no recorded commands to fit ({have}); expected /<body>/cmd_vel"
+            )
+        bodies: dict[str, Any] = {}
+        fragments = []
+        for b in with_cmds:
+            series = series_from_record(b, delay_s=scenario.link.latency_s)
+            fits = fit_series(series)
+            bodies[b.body] = {"axes": fit_summary(fits), "drone": drone_fragment(fits)}
+            fragments.append(drone_fragment(fits))
+            plot_fit(run.file(f"fit_{b.body}.png"), b.body, series, fits)
+        s["bodies"] = bodies
+        fragment = mean_fragment(fragments)
+        s["drone"] = fragment
+        run.file(FRAGMENT).write_text(
+            f"# [drone] values fitted from {args.bag} by testbed fit\n"
+            + tomli_w.dumps({"drone": fragment})
+        )
+        try:
+            fitted = with_overrides(scenario, {f"drone.{k}": v for k, v in fragment.items()})
+            run.file(FITTED_SCENARIO).write_text(to_toml(fitted))
+            s["fitted_scenario"] = FITTED_SCENARIO
+        except ScenarioError as exc:
+            s["fitted_scenario_error"] = str(exc)
+        for key, value in fragment.items():
+            print(f"  drone.{key:<22} {value:.4g}")
+        print(f"[drone] fragment: {run.file(FRAGMENT)}")
+    return 0

@@ -1,0 +1,225 @@
+"""Fit the drone's response model from a bag: recorded commands and mocap poses, per axis.
+
+The fit is the identification of :mod:`testbed.identification` (tum_ardrone's first-order
+model per axis), run on series rebuilt from the bag:
+
+- a uniform 2 ms grid over the span where commands were sent (poses interpolated);
+- attitude (ZYX roll, pitch, yaw) from the pose quaternions, yaw unwrapped;
+- world velocity and yaw rate by a Savitzky-Golay derivative of the poses (centred, so no lag);
+- the command held from its send time (zero-order hold), delayed by the scenario's link latency.
+
+Body rates are approximated by the Euler rates (the drone stays close to level), which is
+what a lab's mocap gives. Segments of all-zero commands engage the firmware's hover (a
+different closed loop): a flight for fitting should keep at least one component non-zero.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.signal import savgol_filter
+
+from mocap.recorded import BodyRecord
+from scenarios import InputError
+from testbed.identification import (
+    FirstOrderFit,
+    FitError,
+    compare_to_reference,
+    fit_first_order,
+    inputs_from_command,
+    responses_from_state,
+)
+
+FloatArray = NDArray[np.float64]
+
+# Savitzky-Golay derivative: 5 samples (+-17 ms at 120 Hz), quadratic. A wider window smooths
+# symmetrically in time and makes a fast response (yaw rate, tau 0.04 s) look faster than it is.
+SG_WINDOW = 5
+SG_ORDER = 2
+FIT_STEP_S = 0.002
+MAX_DELAY_S = 0.2
+
+
+@dataclass(frozen=True)
+class FitSeries:
+    """One body's series on a uniform grid.
+
+    Attributes:
+        t_s: (k,) times, seconds.
+        command: (k, 4) commands held (drone order, see ``mocap.messages``).
+        euler_rad: (k, 3) ZYX roll, pitch, yaw (yaw unwrapped).
+        body_rates_rad_s: (k, 3) Euler-rate approximation of the body rates.
+        velocity_m_s: (k, 3) ENU velocity.
+    """
+
+    t_s: FloatArray
+    command: FloatArray
+    euler_rad: FloatArray
+    body_rates_rad_s: FloatArray
+    velocity_m_s: FloatArray
+
+
+def euler_from_quaternion(q: FloatArray) -> FloatArray:
+    """(k, 4) ``(x, y, z, w)`` to (k, 3) ZYX roll, pitch, yaw, radians."""
+    x, y, z, w = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
+    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return np.stack([roll, pitch, yaw], axis=1)
+
+
+def series_from_record(b: BodyRecord, delay_s: float = 0.0) -> FitSeries:
+    """The fit's series of one body (see the module doc); InputError when there is too little."""
+    f = b.frames
+    if len(b.commands) < 2 or len(f) < 3 * SG_WINDOW:
+        raise InputError(
+            f"{b.body}: {len(b.commands)} commands and {len(f)} mocap frames; expected "
+            f"commands on {b.topics.get('cmd_vel') or '/<body>/cmd_vel'} and at least "
+            f"{3 * SG_WINDOW} poses to fit"
+        )
+    order = np.argsort(f.capture_time_s, kind="stable")
+    tc = f.capture_time_s[order]
+    keep = np.concatenate([[True], np.diff(tc) > 0])
+    tc, pos, quat = tc[keep], f.position_m[order][keep], f.quaternion_xyzw[order][keep]
+    period = float(np.median(np.diff(tc)))
+    t_cmd = b.commands.t_s + delay_s
+    t0, t1 = max(tc[0], t_cmd[0]), min(tc[-1], t_cmd[-1] + 0.5)
+    if t1 - t0 < 3 * SG_WINDOW * period:
+        raise InputError(f"{b.body}: commands and poses overlap for {t1 - t0:.2f} s; expected more")
+    # A grid finer than the stream: the command changes between mocap samples (48 Hz against
+    # 120 Hz), and holding it to the next sample would make every response look early.
+    grid = np.arange(t0, t1, FIT_STEP_S)
+    euler = euler_from_quaternion(quat)
+    euler[:, 2] = np.unwrap(euler[:, 2])
+    e = np.stack([np.interp(grid, tc, euler[:, a]) for a in range(3)], axis=1)
+    # Derivatives on the stream's own samples, then onto the grid.
+    e_s = euler.copy()
+    v_s = savgol_filter(pos, SG_WINDOW, SG_ORDER, deriv=1, delta=period, axis=0)
+    r_s = savgol_filter(e_s, SG_WINDOW, SG_ORDER, deriv=1, delta=period, axis=0)
+    v = np.stack([np.interp(grid, tc, v_s[:, a]) for a in range(3)], axis=1)
+    rates = np.stack([np.interp(grid, tc, r_s[:, a]) for a in range(3)], axis=1)
+    idx = np.searchsorted(t_cmd, grid, side="right") - 1
+    cmd = b.commands.values[np.clip(idx, 0, None)]
+    cmd[idx < 0] = 0.0
+    return FitSeries(grid, cmd, e, rates, v)
+
+
+@dataclass(frozen=True)
+class AxisFit:
+    """A first-order fit with the input delay that fits best (the loop's latency)."""
+
+    fit: FirstOrderFit
+    delay_s: float
+
+
+def _best_delay(t: FloatArray, u: FloatArray, y: FloatArray) -> AxisFit:
+    """The fit over a scan of input delays (coarse 10 ms, then 2 ms): the best R^2 wins.
+
+    The AR.Drone's loop has a latency (tum_ardrone: control 100 ms, 50 to 200) that a
+    delay-free first order would fold into a longer time constant.
+    """
+
+    def at(d: float) -> AxisFit:
+        return AxisFit(fit_first_order(t, u, y, delay_s=d), d)
+
+    coarse = [at(d) for d in np.arange(0.0, MAX_DELAY_S + 1e-9, 0.01)]
+    best = max(coarse, key=lambda a: a.fit.r2)
+    fine = [
+        at(d) for d in np.arange(max(best.delay_s - 0.008, 0.0), best.delay_s + 0.0081, FIT_STEP_S)
+    ]
+    return max([best, *fine], key=lambda a: a.fit.r2)
+
+
+def fit_series(s: FitSeries, fit_delay: bool = True) -> dict[str, AxisFit]:
+    """Every axis of :mod:`testbed.identification` that the flight excites.
+
+    With ``fit_delay`` each axis also gets the input delay that fits best (else 0).
+    """
+    inputs = inputs_from_command(s.command, s.euler_rad)
+    responses = responses_from_state(s.euler_rad, s.body_rates_rad_s, s.velocity_m_s)
+    fits: dict[str, AxisFit] = {}
+    for axis in inputs:
+        u, y = np.asarray(inputs[axis]), np.asarray(responses[axis])
+        try:
+            fits[axis] = (
+                _best_delay(s.t_s, u, y)
+                if fit_delay
+                else AxisFit(fit_first_order(s.t_s, u, y), 0.0)
+            )
+        except FitError:
+            continue  # an axis the flight did not excite
+    return fits
+
+
+def drone_fragment(axis_fits: Mapping[str, AxisFit]) -> dict[str, float]:
+    """The ``[drone]`` keys the fits determine (tau in s, gains in the scenario's units).
+
+    Roll and pitch share ``tilt_tau_s`` and ``euler_angle_max_deg`` (their mean); the drag
+    axis gives ``linear_drag_per_s`` = 1 / tau.
+    """
+    fits = {a: f.fit for a, f in axis_fits.items()}
+    out: dict[str, float] = {}
+    tilt = [fits[a] for a in ("roll", "pitch") if a in fits]
+    if tilt:
+        out["tilt_tau_s"] = float(np.mean([f.tau_s for f in tilt]))
+        out["euler_angle_max_deg"] = math.degrees(float(np.mean([f.gain for f in tilt])))
+    if "yaw_rate" in fits:
+        out["yaw_rate_tau_s"] = fits["yaw_rate"].tau_s
+        out["control_yaw_deg_s"] = math.degrees(fits["yaw_rate"].gain)
+    if "vz" in fits:
+        out["vz_tau_s"] = fits["vz"].tau_s
+        out["control_vz_max_m_s"] = fits["vz"].gain
+    if "vx_drag" in fits:
+        out["linear_drag_per_s"] = 1.0 / fits["vx_drag"].tau_s
+    return out
+
+
+def mean_fragment(fragments: list[dict[str, float]]) -> dict[str, float]:
+    """Key-wise mean of several bodies' fragments (keys any body fitted)."""
+    keys = sorted({k for f in fragments for k in f})
+    return {k: float(np.mean([f[k] for f in fragments if k in f])) for k in keys}
+
+
+def fit_summary(axis_fits: Mapping[str, AxisFit]) -> dict[str, dict[str, float | str]]:
+    """Per axis: the fit beside tum_ardrone's reference (``compare_to_reference``), its delay."""
+    out = compare_to_reference({a: f.fit for a, f in axis_fits.items()})
+    for axis, f in axis_fits.items():
+        out[axis]["delay_s"] = f.delay_s
+    return out
+
+
+def plot_fit(path: object, body: str, s: FitSeries, fits: Mapping[str, AxisFit]) -> None:
+    """Measured responses against the fitted models, one panel per axis (PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from testbed.identification import simulate_first_order
+
+    inputs = inputs_from_command(s.command, s.euler_rad)
+    responses = responses_from_state(s.euler_rad, s.body_rates_rad_s, s.velocity_m_s)
+    axes_fit = list(fits)
+    fig, axes = plt.subplots(
+        max(len(axes_fit), 1), 1, figsize=(8, 1.8 * max(len(axes_fit), 1) + 1), sharex=True
+    )
+    axes = np.atleast_1d(axes)
+    for ax, axis in zip(axes, axes_fit, strict=False):
+        f = fits[axis].fit
+        y = responses[axis]
+        model = simulate_first_order(
+            s.t_s, inputs[axis], f.tau_s, f.gain, y0=float(y[0]), delay_s=fits[axis].delay_s
+        )
+        ax.plot(s.t_s, y, lw=1, label="measured")
+        ax.plot(s.t_s, model, "--", lw=1, label=f"fit tau {f.tau_s:.3f} s, gain {f.gain:.3g}")
+        ax.set_ylabel(axis)
+        ax.legend(fontsize=7, loc="upper right")
+    axes[-1].set_xlabel("time (s)")
+    axes[0].set_title(f"{body}: first-order fits from the bag")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
