@@ -251,23 +251,32 @@ def fly_many(
     flights: list[Flight],
     workers: int,
     on_done: Callable[[int], None] | None = None,
+    pool: ProcessPoolExecutor | None = None,
 ) -> list[FlownStep]:
-    """Fly every flight, in ``workers`` processes (1: in this process), in the given order."""
+    """Fly every flight, in ``workers`` processes (1: in this process), in the given order.
+
+    ``pool``: an already started pool (:func:`make_pool`) to use instead of a new one.
+    """
     jobs = [(s, f) for f in flights]
-    if workers <= 1:
+    if workers <= 1 and pool is None:
         out = []
         for job in jobs:
             out.append(_fly_job(job))
             if on_done is not None:
                 on_done(1)
         return out
-    with make_pool(workers) as pool:
+    own = pool is None
+    executor = make_pool(workers) if pool is None else pool
+    try:
         out = []
-        for r in pool.map(_fly_job, jobs, chunksize=1):
+        for r in executor.map(_fly_job, jobs, chunksize=1):
             out.append(r)
             if on_done is not None:
                 on_done(1)
         return out
+    finally:
+        if own:
+            executor.shutdown()
 
 
 def make_pool(workers: int) -> ProcessPoolExecutor:

@@ -1,0 +1,88 @@
+"""``testbed bench tune``: candidate evaluations per second in the gain sweep, 1 against 2 workers.
+
+Two ways a candidate (kp, kd) is evaluated:
+
+* simulated: one step-response flight in the full loop (PyBullet, firmware, link, mocap,
+  filter), as ``testbed tune`` sweeps; the same candidates are flown with 1 worker process
+  and with 2 (pools started before the clock runs), ``speedup_2_workers`` = time 1 / time 2,
+  ``candidates_per_s`` = flights per wall second with 2 workers;
+* predicted: the batched numpy evaluation (step metrics and phase margins of the sampled,
+  delayed loop) of a grid of candidates, ``numpy_candidates_per_s``, against one
+  python-control ``step_info`` per candidate (``step_info_candidates_per_s``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import control
+import numpy as np
+
+from controllers import Gains, closed_loop, design_scenario
+from controllers.design import evaluate, spec_step
+from scenarios import Scenario, load_scenario
+from testbed.tuning import Flight, fly_many, make_pool, sweep_flights
+
+NAME = "tune"
+HELP = "tuning sweep: candidates per second (PyBullet flights, batched numpy) and 2-worker speed-up"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--tune-scenario", default="lab_2drone", help="scenario for bench tune")
+
+
+def _time_flights(scenario: Scenario, flights: list[Flight], workers: int) -> float:
+    if workers == 1:
+        t0 = time.perf_counter()
+        fly_many(scenario, flights, 1)
+        return time.perf_counter() - t0
+    with make_pool(workers) as pool:
+        t0 = time.perf_counter()
+        fly_many(scenario, flights, workers, pool=pool)
+        return time.perf_counter() - t0
+
+
+def run(args: argparse.Namespace) -> dict[str, float]:
+    quick = bool(getattr(args, "quick", False))
+    scenario = load_scenario(getattr(args, "tune_scenario", "lab_2drone"))
+    design = design_scenario(scenario, axes=("xy", "z", "yaw"))
+    factors = np.array([0.8, 1.25]) if quick else np.array([0.8, 1.0, 1.25])
+    flights = sweep_flights(design, factors, axes=("xy",))
+    t1 = _time_flights(scenario, flights, 1)
+    t2 = _time_flights(scenario, flights, 2)
+
+    d = design.axes["xy"]
+    m = 500 if quick else 4000
+    rng = np.random.default_rng(scenario.seed)
+    kp = d.gains.kp * rng.uniform(0.5, 2.0, m)
+    kd = d.gains.kd * rng.uniform(0.5, 2.0, m)
+    kw = {
+        "step": spec_step("xy", d.spec),
+        "duration_s": float(d.prediction.t[-1]),
+        "ki": d.gains.ki,
+        "filter_tau_s": d.gains.filter_tau_s,
+    }
+    evaluate(d.plant, kp[:10], kd[:10], **kw)  # warm-up
+    t0 = time.perf_counter()
+    evaluate(d.plant, kp, kd, **kw)
+    t_numpy = time.perf_counter() - t0
+    k = 10 if quick else 40
+    timepts = d.prediction.t
+    t0 = time.perf_counter()
+    for i in range(k):
+        control.step_info(
+            closed_loop(d.plant, Gains(kp[i], kd[i], d.gains.ki, d.gains.filter_tau_s))[0, 0],
+            timepts=timepts,
+        )
+    t_info = time.perf_counter() - t0
+    return {
+        "candidates_flown": len(flights),
+        "flight_sim_s": float(flights[0].duration_s + 1.0),
+        "candidates_per_s": len(flights) / t2,
+        "candidates_per_s_1_worker": len(flights) / t1,
+        "speedup_2_workers": t1 / t2,
+        "numpy_candidates_per_s": m / t_numpy,
+        "step_info_candidates_per_s": k / t_info,
+        "numpy_speedup_vs_step_info": (m / t_numpy) / (k / t_info),
+    }
