@@ -27,6 +27,9 @@ class Drone(Section):
     inertia_kg_m2: tuple[Pos, Pos, Pos] = (0.00678, 0.00678, 0.01356)
     max_thrust_per_motor_n: Pos = 1.557
     yaw_torque_per_thrust_m: Pos = 0.016
+    # The yaw-rate loop's direct body torque limit (see testbed/drone/airframe.py: the lagged
+    # rotor drag torque cannot give the identified 0.04 s yaw response).
+    yaw_torque_max_n_m: Pos = 1.0
     motor_tau_s: Pos = 0.108
     drag_area_m2: float = Field(0.0151, ge=0)
     # tum_ardrone DroneKalmanFilter.cpp, c1 = 0.58 1/s: horizontal velocity drag time constant ~1.7 s.

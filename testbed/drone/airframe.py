@@ -7,6 +7,16 @@ Rotor layout (X configuration, as the AR.Drone 2.0; paparazzi ``simple_ardrone2.
 rotor i sits at ``arm_length_m * (cos a_i, sin a_i, 0)`` with a_i = 45, 135, 225, 315 deg
 (front left, rear left, rear right, front right). Front left and rear right spin clockwise
 seen from above, so their drag torque on the body is counter-clockwise (+z).
+
+Yaw is the one place where the model is not rotor by rotor. Each rotor's drag torque
+(``yaw_torque_per_thrust_m`` x its lagged thrust) acts on the body, but the firmware's yaw-rate
+loop drives the body through a direct yaw torque (``FirmwareEmulator.yaw_torque_n_m``, limited
+to ``drone.yaw_torque_max_n_m``), and the mixer allocates zero net rotor drag torque. Why: the
+identified response (tum_ardrone c5 = 25 1/s, 0.04 s to 90-100 deg/s) needs about
+0.6 N m at the start of a full yaw step (Izz 0.01356 kg m^2 x 1.75 rad/s / 0.04 s), while four
+rotors with paparazzi's 1.557 N limit and OpenMAS's 0.108 s motor lag give at most about
+0.03 N m of drag torque (0.2 N m even with 0.1 m per N), reached only after ~0.1 s: a rotor-only
+yaw would be 5 to 10 times slower than the real drone that the ground station sees.
 """
 
 from __future__ import annotations
@@ -27,31 +37,55 @@ ROTOR_YAW_SIGN = np.array([1.0, -1.0, 1.0, -1.0])
 AIR_DENSITY_KG_M3 = 1.204  # dry air at 20 C, sea level
 
 
+def _quadratic_form_table() -> FloatArray:
+    """C (16, 9) with R.flat = (q outer q).flat @ C for unit quaternions q = (x, y, z, w)."""
+    c = np.zeros((4, 4, 9))
+    x, y, z, w = range(4)
+
+    def add(entry: int, terms: list[tuple[float, int, int]]) -> None:
+        for coef, a, b in terms:
+            c[a, b, entry] += coef
+
+    add(0, [(1, w, w), (1, x, x), (-1, y, y), (-1, z, z)])
+    add(1, [(2, x, y), (-2, w, z)])
+    add(2, [(2, x, z), (2, w, y)])
+    add(3, [(2, x, y), (2, w, z)])
+    add(4, [(1, w, w), (-1, x, x), (1, y, y), (-1, z, z)])
+    add(5, [(2, y, z), (-2, w, x)])
+    add(6, [(2, x, z), (-2, w, y)])
+    add(7, [(2, y, z), (2, w, x)])
+    add(8, [(1, w, w), (-1, x, x), (-1, y, y), (1, z, z)])
+    return c.reshape(16, 9)
+
+
+_QUAT_TO_R = _quadratic_form_table()
+
+
 def rotation_matrices(q_xyzw: FloatArray) -> FloatArray:
-    """Body-to-world rotation matrices (n, 3, 3) from unit quaternions (n, 4) in xyzw order."""
-    x, y, z, w = q_xyzw[:, 0], q_xyzw[:, 1], q_xyzw[:, 2], q_xyzw[:, 3]
-    xx, yy, zz = x * x, y * y, z * z
-    xy, xz, yz = x * y, x * z, y * z
-    wx, wy, wz = w * x, w * y, w * z
-    r = np.empty((len(q_xyzw), 3, 3))
-    r[:, 0, 0] = 1.0 - 2.0 * (yy + zz)
-    r[:, 0, 1] = 2.0 * (xy - wz)
-    r[:, 0, 2] = 2.0 * (xz + wy)
-    r[:, 1, 0] = 2.0 * (xy + wz)
-    r[:, 1, 1] = 1.0 - 2.0 * (xx + zz)
-    r[:, 1, 2] = 2.0 * (yz - wx)
-    r[:, 2, 0] = 2.0 * (xz - wy)
-    r[:, 2, 1] = 2.0 * (yz + wx)
-    r[:, 2, 2] = 1.0 - 2.0 * (xx + yy)
-    return r
+    """Body-to-world rotation matrices (n, 3, 3) from unit quaternions (n, 4) in xyzw order.
+
+    Every entry of R is a quadratic form in q, so one outer product and one matrix product
+    give them all (three numpy calls for any number of drones).
+    """
+    n = len(q_xyzw)
+    outer = (q_xyzw[:, :, None] * q_xyzw[:, None, :]).reshape(n, 16)
+    return (outer @ _QUAT_TO_R).reshape(n, 3, 3)
 
 
 def euler_zyx(r: FloatArray) -> FloatArray:
     """ZYX (roll, pitch, yaw) in radians, (n, 3), from rotation matrices (n, 3, 3)."""
-    roll = np.arctan2(r[:, 2, 1], r[:, 2, 2])
-    pitch = np.arcsin(np.clip(-r[:, 2, 0], -1.0, 1.0))
-    yaw = np.arctan2(r[:, 1, 0], r[:, 0, 0])
-    return np.stack((roll, pitch, yaw), axis=1)
+    flat = r.reshape(len(r), 9)
+    out = np.empty((len(r), 3))
+    # roll = atan2(R21, R22), yaw = atan2(R10, R00) in one call.
+    both = np.arctan2(flat[:, _ATAN_NUM], flat[:, _ATAN_DEN])
+    out[:, 0] = both[:, 0]
+    out[:, 2] = both[:, 1]
+    out[:, 1] = np.arcsin(np.minimum(np.maximum(-flat[:, 6], -1.0), 1.0))
+    return out
+
+
+_ATAN_NUM = np.array([7, 3])
+_ATAN_DEN = np.array([8, 0])
 
 
 def quaternion_from_yaw(yaw_rad: FloatArray) -> FloatArray:
@@ -85,6 +119,7 @@ class Airframe:
     quadratic_drag_kg_m: float
     hull_half_size_m: float
     hull_half_height_m: float
+    linear_drag_vector: FloatArray  # (3,) -mass * c1 on x and y, 0 on z (N s/m, negated)
 
     @classmethod
     def from_section(cls, d: Drone) -> Airframe:
@@ -108,6 +143,7 @@ class Airframe:
             quadratic_drag_kg_m=0.5 * AIR_DENSITY_KG_M3 * d.drag_area_m2,
             hull_half_size_m=0.5 * d.hull_size_m,
             hull_half_height_m=0.5 * d.hull_height_m,
+            linear_drag_vector=-d.mass_kg * d.linear_drag_per_s * np.array([1.0, 1.0, 0.0]),
         )
 
     def hover_thrust_n(self, gravity_m_s2: float) -> float:
@@ -125,7 +161,5 @@ class Airframe:
     def drag_force(self, velocity_m_s: FloatArray) -> FloatArray:
         """World-frame body drag (n, 3): linear on the horizontal velocity (tum_ardrone's c1)
         plus quadratic on the whole velocity (paparazzi's Cd*A)."""
-        speed = np.sqrt(np.einsum("ij,ij->i", velocity_m_s, velocity_m_s))
-        force = (-self.quadratic_drag_kg_m * speed)[:, None] * velocity_m_s
-        force[:, :2] -= self.mass_kg * self.linear_drag_per_s * velocity_m_s[:, :2]
-        return force
+        speed = np.sqrt((velocity_m_s * velocity_m_s).sum(axis=1, keepdims=True))
+        return velocity_m_s * (self.linear_drag_vector - self.quadratic_drag_kg_m * speed)

@@ -50,10 +50,10 @@ log = logging.getLogger(__name__)
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
-# Inner loops (per axis, rad/s natural frequency and damping), chosen for the AR.Drone's
-# inertia and thrust margin; the calibration below absorbs their residual lag.
-TILT_WN_RAD_S = 28.0
-TILT_ZETA = 0.9
+# Inner loops, chosen for the AR.Drone's inertia and thrust margin; the calibration in
+# :func:`calibrated_reference` absorbs their residual lag.
+TILT_WN_RAD_S = 13.0
+TILT_ZETA = 1.0
 YAW_RATE_K_PER_S = 60.0
 VZ_K_PER_S = 6.0
 # Hover (all-zero command): horizontal velocity brake and altitude hold.
@@ -63,44 +63,76 @@ TAKEOFF_SPEED_M_S = 0.6
 TAKEOFF_ALTITUDE_TOL_M = 0.05
 LANDED_TOL_M = 0.02
 
+# Tilt calibration, measured with ``testbed identify`` on the default airframe (first-order
+# plus dead-time fit of full-command doublets): reference-model tau -> fitted closed-loop tau.
+# The jerk the lagged, thrust-limited rotors can give shows up as a dead time of 70 to 90 ms
+# (tum_ardrone models 100 ms of control latency) and bends the fitted tau towards ~0.13 s.
+TILT_CALIBRATION_REF_S = (0.1, 0.143, 0.2, 0.3)
+TILT_CALIBRATION_FIT_S = (0.1267, 0.1537, 0.1865, 0.2642)
+MIN_REFERENCE_TAU_S = 0.04
+
+
+def _interp_linear(x: float, xs: tuple[float, ...], ys: tuple[float, ...]) -> float:
+    """Piecewise-linear interpolation, extrapolating with the end segments' slopes."""
+    k = int(np.clip(np.searchsorted(xs, x) - 1, 0, len(xs) - 2))
+    return ys[k] + (ys[k + 1] - ys[k]) * (x - xs[k]) / (xs[k + 1] - xs[k])
+
+
+# Mode codes as plain ints for the hot path (IntEnum attribute access is slow).
+LANDED, TAKING_OFF, HOVERING, FLYING, LANDING, EMERGENCY = (int(m) for m in Mode)
+_QUARTER = np.full((4, 1), 0.25)
+# Reference-model channels, in the command's column order.
+ROLL, PITCH, VZ, YAW_RATE = 0, 1, 2, 3
+
 
 @dataclass(frozen=True)
 class ReferenceModel:
-    """The first-order reference model the inner loops follow (time constants in s, gains SI)."""
+    """First-order reference models per channel (roll, pitch, vz, yaw rate: the command's order).
 
-    tilt_tau_s: float
-    yaw_rate_tau_s: float
-    vz_tau_s: float
-    tilt_max_rad: float
-    yaw_rate_max_rad_s: float
-    vz_max_m_s: float
+    Attributes:
+        tau_s: (4,) time constants the firmware's reference filters use (calibrated).
+        scale: (4,) reference target per unit command: roll -tilt_max (a +1 command tilts
+            left, i.e. negative roll), pitch +tilt_max, vz, yaw rate (rad, rad, m/s, rad/s).
+    """
+
+    tau_s: NDArray[np.float64]
+    scale: NDArray[np.float64]
+
+    @property
+    def tilt_max_rad(self) -> float:
+        return float(self.scale[PITCH])
 
 
 def calibrated_reference(d: Drone) -> ReferenceModel:
     """Reference time constants that make the closed loop's fitted time constants equal ``d``'s.
 
-    The inner loops add an equivalent lag that was measured on this airframe with
-    ``testbed identify`` (fitted closed-loop tau minus reference tau); it is subtracted here,
-    floored at a third of the target so a very fast request still gives a usable reference.
+    Yaw rate and vertical speed follow their reference models closely (fitted within 1 % of
+    the reference on the default airframe), so those are used as given. The tilt reference
+    is found from the calibration table; a request faster than the rotors allow is floored
+    at ``MIN_REFERENCE_TAU_S`` (then the drone is slower than asked: ``testbed identify`` says).
     """
+    tilt = max(
+        _interp_linear(d.tilt_tau_s, TILT_CALIBRATION_FIT_S, TILT_CALIBRATION_REF_S),
+        MIN_REFERENCE_TAU_S,
+    )
+    yaw = d.yaw_rate_tau_s
+    vz = d.vz_tau_s
+    tilt_max = math.radians(d.euler_angle_max_deg)
     return ReferenceModel(
-        tilt_tau_s=max(d.tilt_tau_s - TILT_EXTRA_LAG_S, d.tilt_tau_s / 3.0),
-        yaw_rate_tau_s=max(d.yaw_rate_tau_s - YAW_EXTRA_LAG_S, d.yaw_rate_tau_s / 3.0),
-        vz_tau_s=max(d.vz_tau_s - VZ_EXTRA_LAG_S, d.vz_tau_s / 3.0),
-        tilt_max_rad=math.radians(d.euler_angle_max_deg),
-        yaw_rate_max_rad_s=math.radians(d.control_yaw_deg_s),
-        vz_max_m_s=d.control_vz_max_m_s,
+        tau_s=np.array([tilt, tilt, vz, yaw]),
+        scale=np.array(
+            [-tilt_max, tilt_max, d.control_vz_max_m_s, math.radians(d.control_yaw_deg_s)]
+        ),
     )
 
 
-# Equivalent lag of the inner loops (s), measured with the default airframe.
-TILT_EXTRA_LAG_S = 0.0
-YAW_EXTRA_LAG_S = 0.0
-VZ_EXTRA_LAG_S = 0.0
-
-
 class FirmwareEmulator:
-    """The firmware of ``n`` drones: modes, reference models, inner loops, motor commands."""
+    """The firmware of ``n`` drones: modes, reference models, inner loops, motor commands.
+
+    Outputs of :meth:`update`: ``motor_command`` (n, 4) N, the thrust each motor is driven
+    towards, and ``yaw_torque_n_m`` (n,), the body yaw torque of the yaw-rate loop (see
+    :mod:`testbed.drone.airframe` for why yaw is a direct torque).
+    """
 
     def __init__(
         self,
@@ -117,62 +149,118 @@ class FirmwareEmulator:
         self.g = gravity_m_s2
         self.airframe = airframe
         self.section = firmware
-        self.ref = calibrated_reference(drone)
+        self.ref_model = calibrated_reference(drone)
         self.landed_z_m = landed_z_m
-        self.mode = np.full(n, Mode.LANDED, dtype=np.int8)
+        self.mode = np.full(n, LANDED, dtype=np.int8)
         self.locked = np.zeros(n, dtype=bool)  # crashed: stays in emergency
         self.command = np.zeros((n, 4))
         self.last_rx_s = np.zeros(n)
-        self.tilt_ref = np.zeros((n, 2))  # roll, pitch (rad)
-        self.yaw_rate_ref = np.zeros(n)
-        self.vz_ref = np.zeros(n)
+        self.ref = np.zeros((n, 4))  # roll, pitch (rad), vz (m/s), yaw rate (rad/s)
         self.hold_z = np.zeros(n)
         self.motor_command = np.zeros((n, 4))
-        r = self.ref
-        self._k_tilt = 1.0 - math.exp(-dt_s / r.tilt_tau_s)
-        self._k_yaw = 1.0 - math.exp(-dt_s / r.yaw_rate_tau_s)
-        self._k_vz = 1.0 - math.exp(-dt_s / r.vz_tau_s)
-        self._kp_tilt = TILT_WN_RAD_S**2
-        self._kd_tilt = 2.0 * TILT_ZETA * TILT_WN_RAD_S
+        self.yaw_torque_n_m = np.zeros(n)
+        self._meas = np.zeros((n, 4))
+        tau = self.ref_model.tau_s
+        self._k_ref = 1.0 - np.exp(-dt_s / tau)
+        # The reference's mean slope over one tick (exact for the discrete first-order step).
+        self._slope = self._k_ref / dt_s
+        kp = TILT_WN_RAD_S**2
+        kd = 2.0 * TILT_ZETA * TILT_WN_RAD_S
+        # acc = rate * ff + k_err * (ref - meas) + k_rate * rate - kd * (p, q): the tilt
+        # channels' feed-forward is the reference's second derivative (-rate / tau).
+        self._ff = np.array([-1.0 / tau[0] + kd, -1.0 / tau[1] + kd, 1.0, 1.0])
+        self._k_err = np.array([kp, kp, VZ_K_PER_S, YAW_RATE_K_PER_S])
+        self._kd = kd
+        self._yaw_max = drone.yaw_torque_max_n_m
+        ixx, iyy, izz = airframe.inertia_kg_m2
+        # Rows of the allocation that take (tau_x, tau_y, collective, -) to rotor thrusts
+        # with zero net rotor drag torque: the yaw loop uses the direct yaw torque.
+        self._alloc = np.zeros((4, 4))
+        self._alloc[0] = ixx * airframe.unmix[:, 1]
+        self._alloc[1] = iyy * airframe.unmix[:, 2]
+        self._alloc[2] = airframe.unmix[:, 0]
+        self._izz = izz
         decay = airframe.motor_decay(dt_s)
-        self._motor_lead = decay / (1.0 - decay)
-        self._inertia = airframe.inertia_kg_m2
+        self._lead = decay / (1.0 - decay)
+        self._alloc_lead = self._alloc * (1.0 + self._lead)
+        self._ff_slope = self._ff * self._slope
         self._hover_n = airframe.hover_thrust_n(gravity_m_s2)
+        self._refresh_masks()
+
+    def _refresh_masks(self) -> None:
+        """Per-mode masks and constants, recomputed only when a mode changes."""
+        mode = self.mode
+        s = self.section
+        self._active = ((mode != LANDED) & (mode != EMERGENCY)).astype(float)[:, None]
+        self._flying = mode == FLYING
+        self._not_flying = ~self._flying
+        self._airborne = (mode == HOVERING) | self._flying
+        self._all_flying = bool(self._flying.all())
+        self._any_flying = bool(self._flying.any())
+        self._any_airborne = bool(self._airborne.any())
+        self._any_takeoff = bool((mode == TAKING_OFF).any())
+        self._any_landing = bool((mode == LANDING).any())
+        self._all_active = bool(self._active.all())
+        self._hovering_f = (mode == HOVERING).astype(float)
+        self._cmd_target = self.command * self.ref_model.scale * self._active
+        self._update_deadline()
+        self._vz_const = np.where(
+            mode == TAKING_OFF,
+            TAKEOFF_SPEED_M_S,
+            np.where(mode == LANDING, -s.landing_speed_m_s, 0.0),
+        )
+        self._dirty = False
+
+    def _update_deadline(self) -> None:
+        """The earliest time the watchdog can fire (a plain float: no array work per tick)."""
+        if self._airborne.any():
+            self._watchdog_at = (
+                float(self.last_rx_s[self._airborne].min()) + self.section.watchdog_s
+            )
+        else:
+            self._watchdog_at = math.inf
 
     # -- commands and requests -------------------------------------------------------------
     def start_airborne(self, mask: BoolArray, z_m: FloatArray, t_s: float) -> None:
         """Put the drones in ``mask`` in hover at altitude ``z_m`` (n,), motors at hover thrust."""
-        self.mode[mask] = Mode.HOVERING
+        self.mode[mask] = HOVERING
         self.hold_z[mask] = z_m[mask]
         self.last_rx_s[mask] = t_s
         self.motor_command[mask] = self._hover_n
+        self._dirty = True
 
     def receive(self, delivery: Delivery, t_s: float) -> None:
         """Apply what the link delivered: AT*REF requests first, then fresh commands."""
         req = delivery.request
         mode = self.mode
-        airborne = (mode == Mode.TAKING_OFF) | (mode == Mode.HOVERING) | (mode == Mode.FLYING)
-        takeoff = (req == REQUEST_TAKEOFF) & (mode == Mode.LANDED)
-        land = (req == REQUEST_LAND) & airborne
-        emergency = req == REQUEST_EMERGENCY
-        reset = (req == REQUEST_RESET) & (mode == Mode.EMERGENCY) & ~self.locked
-        mode[takeoff] = Mode.TAKING_OFF
-        mode[land] = Mode.LANDING
-        mode[emergency] = Mode.EMERGENCY
-        mode[reset] = Mode.LANDED
+        before = mode.copy()
+        if req.any():
+            airborne = (mode == TAKING_OFF) | (mode == HOVERING) | (mode == FLYING)
+            takeoff = (req == REQUEST_TAKEOFF) & (mode == LANDED)
+            mode[takeoff] = TAKING_OFF
+            mode[(req == REQUEST_LAND) & airborne] = LANDING
+            mode[req == REQUEST_EMERGENCY] = EMERGENCY
+            mode[(req == REQUEST_RESET) & (before == EMERGENCY) & ~self.locked] = LANDED
+            self.last_rx_s[takeoff] = t_s
+            self.ref[takeoff] = 0.0
         fresh = delivery.fresh
-        self.command[fresh] = np.clip(delivery.command[fresh], -1.0, 1.0)
-        self.last_rx_s[fresh | takeoff] = t_s
-        flying = fresh & ((mode == Mode.HOVERING) | (mode == Mode.FLYING))
-        if flying.any():
+        if fresh.any():
+            self.command[fresh] = np.minimum(np.maximum(delivery.command[fresh], -1.0), 1.0)
+            self.last_rx_s[fresh] = t_s
+            self._cmd_target = self.command * self.ref_model.scale * self._active
+            flying = fresh & ((mode == HOVERING) | (mode == FLYING))
             zero = ~self.command.any(axis=1)
-            mode[flying & zero] = Mode.HOVERING
-            mode[flying & ~zero] = Mode.FLYING
+            mode[flying & zero] = HOVERING
+            mode[flying & ~zero] = FLYING
+        if not np.array_equal(before, mode):
+            self._dirty = True
+        self._update_deadline()
 
     def lock_emergency(self, mask: BoolArray) -> None:
         """A crashed drone: motors off for good (reset does not bring it back)."""
         self.locked |= mask
-        self.mode[mask] = Mode.EMERGENCY
+        self.mode[mask] = EMERGENCY
+        self._dirty = True
 
     # -- one firmware tick -----------------------------------------------------------------
     def update(
@@ -186,100 +274,119 @@ class FirmwareEmulator:
         motor_thrust_n: FloatArray,
     ) -> FloatArray:
         """Advance the firmware by one of its ticks; returns the motor commands (n, 4) in N."""
-        mode = self.mode
         z = position_m[:, 2]
-        self._transitions(t_s, z)
-        flying = mode == Mode.FLYING
-        active = (mode != Mode.LANDED) & (mode != Mode.EMERGENCY)
-        r = self.ref
+        if t_s > self._watchdog_at or self._any_takeoff or self._any_landing:
+            self._transitions(t_s, z)
+        if self._dirty:
+            self._refresh_masks()
+        if self._all_flying:
+            target = self._cmd_target
+        else:
+            target = self._hover_targets(velocity_m_s, rot, z)
+            np.copyto(target, self._cmd_target, where=self._flying[:, None])
+        if self._any_flying:
+            sec = self.section
+            if z.max() >= sec.altitude_max_m or z.min() <= sec.altitude_min_m:
+                target = target.copy()
+                vz = target[:, VZ]
+                np.minimum(vz, np.where(z >= sec.altitude_max_m, 0.0, np.inf), out=vz)
+                np.maximum(vz, np.where(z <= sec.altitude_min_m, 0.0, -np.inf), out=vz)
+            # Altitude held in hover is where the last flying command left the drone.
+            np.copyto(self.hold_z, z, where=self._flying)
 
-        # Targets of the reference model.
-        cos_y, sin_y = np.cos(euler_rad[:, 2]), np.sin(euler_rad[:, 2])
-        v_fwd = cos_y * velocity_m_s[:, 0] + sin_y * velocity_m_s[:, 1]
-        v_left = cos_y * velocity_m_s[:, 1] - sin_y * velocity_m_s[:, 0]
-        brake = HOVER_BRAKE_PER_S / self.g
-        tilt_target = np.empty((self.n, 2))
-        tilt_target[:, 0] = np.where(flying, -self.command[:, 0] * r.tilt_max_rad, brake * v_left)
-        tilt_target[:, 1] = np.where(flying, self.command[:, 1] * r.tilt_max_rad, -brake * v_fwd)
-        np.clip(tilt_target, -r.tilt_max_rad, r.tilt_max_rad, out=tilt_target)
-        yaw_target = np.where(flying, self.command[:, 3] * r.yaw_rate_max_rad_s, 0.0)
-        vz_target = self._vz_target(z, flying)
-        tilt_target[~active] = 0.0
-        yaw_target[~active] = 0.0
-        vz_target[~active] = 0.0
-
-        # Reference model: exact first-order step over one firmware tick, with its rate and
-        # acceleration as feed-forward for the inner loops.
-        tilt_rate_ref = (tilt_target - self.tilt_ref) / r.tilt_tau_s
-        self.tilt_ref += self._k_tilt * (tilt_target - self.tilt_ref)
-        yaw_acc_ref = (yaw_target - self.yaw_rate_ref) / r.yaw_rate_tau_s
-        self.yaw_rate_ref += self._k_yaw * (yaw_target - self.yaw_rate_ref)
-        vz_acc_ref = (vz_target - self.vz_ref) / r.vz_tau_s
-        self.vz_ref += self._k_vz * (vz_target - self.vz_ref)
-        self.tilt_ref[~active] = euler_rad[~active, :2]
-        self.yaw_rate_ref[~active] = 0.0
-        self.vz_ref[~active] = 0.0
-
-        # Inner loops: angular accelerations and vertical acceleration to body wrench.
-        alpha = np.empty((self.n, 3))
-        alpha[:, :2] = (
-            -tilt_rate_ref / r.tilt_tau_s
-            + self._kp_tilt * (self.tilt_ref - euler_rad[:, :2])
-            + self._kd_tilt * (tilt_rate_ref - body_rates_rad_s[:, :2])
-        )
-        alpha[:, 2] = yaw_acc_ref + YAW_RATE_K_PER_S * (self.yaw_rate_ref - body_rates_rad_s[:, 2])
-        az = vz_acc_ref + VZ_K_PER_S * (self.vz_ref - velocity_m_s[:, 2])
-        wrench = np.empty((self.n, 4))
-        wrench[:, 0] = self.airframe.mass_kg * (self.g + az) / np.maximum(rot[:, 2, 2], 0.5)
-        wrench[:, 1:] = alpha * self._inertia
-        thrust_des = wrench @ self.airframe.unmix.T
-        # Invert the motor lag: command the thrust that brings each motor to its target in
-        # one tick, within the motor's limits.
-        cmd = thrust_des + self._motor_lead * (thrust_des - motor_thrust_n)
-        np.clip(cmd, 0.0, self.airframe.max_thrust_n, out=cmd)
-        cmd[~active] = 0.0
+        # Reference model: exact first-order step over one tick; its mean slope over the
+        # tick is the feed-forward of the inner loops.
+        diff = target - self.ref
+        meas = self._meas
+        meas[:, :2] = euler_rad[:, :2]
+        meas[:, 2] = velocity_m_s[:, 2]
+        meas[:, 3] = body_rates_rad_s[:, 2]
+        # Error against the reference at this tick's start, where the measurement is.
+        acc = diff * self._ff_slope + self._k_err * (self.ref - meas)
+        self.ref += self._k_ref * diff
+        acc[:, :2] -= self._kd * body_rates_rad_s[:, :2]
+        acc[:, 2] += self.g
+        acc[:, 2] *= self.airframe.mass_kg / np.maximum(rot[:, 2, 2], 0.5)
+        # Invert the motor lag: command what brings each motor to its target in one tick
+        # (the (1 + lead) factor is in the allocation), within the motor's limits.
+        cmd = acc @ self._alloc_lead
+        cmd -= self._lead * motor_thrust_n
+        if cmd.max() > self.airframe.max_thrust_n or cmd.min() < 0.0:
+            cmd = self._desaturate(cmd)
+        yaw = acc[:, 3] * self._izz
+        np.minimum(yaw, self._yaw_max, out=yaw)
+        np.maximum(yaw, -self._yaw_max, out=yaw)
+        if not self._all_active:
+            cmd *= self._active
+            yaw *= self._active[:, 0]
         self.motor_command = cmd
+        self.yaw_torque_n_m = yaw
         return cmd
 
-    def _vz_target(self, z: FloatArray, flying: BoolArray) -> FloatArray:
-        mode = self.mode
-        s = self.section
-        r = self.ref
-        hover_like = mode == Mode.HOVERING
-        vz = np.zeros(self.n)
-        vz = np.where(flying, self.command[:, 2] * r.vz_max_m_s, vz)
-        vz = np.where(
-            hover_like,
-            np.clip(HOVER_ALTITUDE_K_PER_S * (self.hold_z - z), -r.vz_max_m_s, r.vz_max_m_s),
-            vz,
+    def _desaturate(self, cmd: FloatArray) -> FloatArray:
+        """Collective first: shrink each drone's differential thrust until every motor is
+        within [0, max thrust], so attitude transients do not cost altitude."""
+        fmax = self.airframe.max_thrust_n
+        collective = np.minimum(np.maximum(cmd @ _QUARTER, 0.0), fmax)
+        cmd = cmd - collective
+        high = cmd.max(axis=1, keepdims=True)
+        low = -cmd.min(axis=1, keepdims=True)
+        shrink = np.minimum(
+            1.0,
+            np.minimum(
+                (fmax - collective) / np.maximum(high, 1e-9), collective / np.maximum(low, 1e-9)
+            ),
         )
-        vz = np.where(mode == Mode.TAKING_OFF, TAKEOFF_SPEED_M_S, vz)
-        vz = np.where(mode == Mode.LANDING, -s.landing_speed_m_s, vz)
-        airborne = hover_like | flying
-        vz = np.where(airborne & (z >= s.altitude_max_m), np.minimum(vz, 0.0), vz)
-        vz = np.where(airborne & (z <= s.altitude_min_m), np.maximum(vz, 0.0), vz)
-        # Altitude held in hover is where the last flying command left the drone.
-        self.hold_z = np.where(flying, z, self.hold_z)
-        return vz
+        cmd *= shrink
+        cmd += collective
+        return cmd
+
+    def _hover_targets(
+        self, velocity_m_s: FloatArray, rot: FloatArray, z: FloatArray
+    ) -> FloatArray:
+        """Targets of the drones not flying a command: hover brake (tilt against the body-frame
+        horizontal velocity), altitude hold, take-off climb, landing descent."""
+        out = np.empty((self.n, 4))
+        v_body = (velocity_m_s[:, None, :] @ rot)[:, 0, :]
+        tilt_max = self.ref_model.tilt_max_rad
+        brake = HOVER_BRAKE_PER_S / self.g
+        out[:, ROLL] = brake * v_body[:, 1]
+        out[:, PITCH] = -brake * v_body[:, 0]
+        np.minimum(out[:, :2], tilt_max, out=out[:, :2])
+        np.maximum(out[:, :2], -tilt_max, out=out[:, :2])
+        vz_max = float(self.ref_model.scale[VZ])
+        hold = HOVER_ALTITUDE_K_PER_S * (self.hold_z - z)
+        np.minimum(hold, vz_max, out=hold)
+        np.maximum(hold, -vz_max, out=hold)
+        out[:, VZ] = hold * self._hovering_f + self._vz_const
+        out[:, YAW_RATE] = 0.0
+        return out
 
     def _transitions(self, t_s: float, z: FloatArray) -> None:
         mode = self.mode
         s = self.section
-        airborne = (mode == Mode.HOVERING) | (mode == Mode.FLYING)
-        silent = airborne & (t_s - self.last_rx_s > s.watchdog_s)
-        if silent.any():
-            log.info(
-                "watchdog: no command for %.1f s, landing drones %s",
-                s.watchdog_s,
-                np.flatnonzero(silent).tolist(),
-            )
-            mode[silent] = Mode.LANDING
-        up = (mode == Mode.TAKING_OFF) & (z >= s.takeoff_altitude_m - TAKEOFF_ALTITUDE_TOL_M)
-        if up.any():
-            mode[up] = Mode.HOVERING
-            self.hold_z[up] = s.takeoff_altitude_m
-            self.last_rx_s[up] = t_s
-            self.command[up] = 0.0
-        down = (mode == Mode.LANDING) & (z <= self.landed_z_m + LANDED_TOL_M)
-        if down.any():
-            mode[down] = Mode.LANDED
+        if self._any_airborne:
+            silent = self._airborne & (t_s - self.last_rx_s > s.watchdog_s)
+            if silent.any():
+                log.info(
+                    "watchdog: no command for %.1f s, landing drones %s",
+                    s.watchdog_s,
+                    np.flatnonzero(silent).tolist(),
+                )
+                mode[silent] = LANDING
+                self._dirty = True
+            else:
+                self._update_deadline()
+        if self._any_takeoff:
+            up = (mode == TAKING_OFF) & (z >= s.takeoff_altitude_m - TAKEOFF_ALTITUDE_TOL_M)
+            if up.any():
+                mode[up] = HOVERING
+                self.hold_z[up] = s.takeoff_altitude_m
+                self.last_rx_s[up] = t_s
+                self.command[up] = 0.0
+                self._dirty = True
+        if self._any_landing:
+            down = (mode == LANDING) & (z <= self.landed_z_m + LANDED_TOL_M)
+            if down.any():
+                mode[down] = LANDED
+                self._dirty = True

@@ -56,6 +56,8 @@ class CommandLink:
         self._pending_fresh = np.zeros(n, dtype=bool)
         self._pending_request = np.zeros(n, dtype=np.int8)
         self._in_flight: deque[tuple[int, Delivery]] = deque()
+        self._has_command = False
+        self._has_request = False
         self.sent = 0
         self.lost = 0
 
@@ -63,17 +65,19 @@ class CommandLink:
         """Queue (n, 4) commands for the drones in ``mask``; sent at the next command tick."""
         self._pending_cmd[mask] = command[mask]
         self._pending_fresh |= mask
+        self._has_command = True
 
     def offer_request(self, request: int, mask: BoolArray) -> None:
         """Queue an AT*REF request for the drones in ``mask``; sent at the next physics tick."""
         self._pending_request[mask] = request
+        self._has_request = True
 
     def transmit(self, tick: int, command_tick: bool) -> None:
         """Put this tick's packets on the wire (requests every tick, commands at command ticks)."""
+        if not (self._has_request or (command_tick and self._has_command)):
+            return
         fresh = self._pending_fresh & command_tick
         request = self._pending_request
-        if not (fresh.any() or request.any()):
-            return
         if fresh.any() and self.loss_prob > 0.0:
             lost = fresh & (self._rng.random(self.n) < self.loss_prob)
             self.lost += int(lost.sum())
@@ -84,7 +88,9 @@ class CommandLink:
         )
         if command_tick:
             self._pending_fresh = np.zeros(self.n, dtype=bool)
+            self._has_command = False
         self._pending_request = np.zeros(self.n, dtype=np.int8)
+        self._has_request = False
 
     def receive(self, tick: int) -> Delivery | None:
         """Everything due by ``tick`` (later packets overwrite earlier ones), or None."""

@@ -69,6 +69,9 @@ pb = scene.pb
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
+# Geofence, tilt and separation are checked every this many physics ticks (60 Hz at 240 Hz:
+# a drone at 2 m/s moves 3 cm in between); contacts (floor impact, touching drones) every tick.
+SAFETY_GEOMETRY_TICKS = 4
 # Independent random streams derived from the scenario seed.
 STREAM_LINK = 3001
 
@@ -302,6 +305,8 @@ class LabWorld:
         apply_torque = pb.applyExternalTorque
         world_frame = pb.WORLD_FRAME
         a = self._decay
+        mix_t = self.airframe.mix.T
+        drag = self.airframe.drag_force
         for _ in range(ticks):
             tick = self.tick
             t = tick * self._dt
@@ -322,14 +327,16 @@ class LabWorld:
             m = self.motor_thrust_n
             m *= a
             m += (1.0 - a) * self.firmware.motor_command
-            wrench = self.airframe.body_wrench(m)
+            wrench = m @ mix_t
+            wrench[:, 3] += self.firmware.yaw_torque_n_m
             force = self._rot[:, :, 2] * wrench[:, :1]
-            force += self.airframe.drag_force(self._vel)
+            force += drag(self._vel)
             force += self.external_force_n
-            torque = np.einsum("nij,nj->ni", self._rot, wrench[:, 1:])
+            torque = (self._rot @ wrench[:, 1:, None])[:, :, 0]
+            forces, torques, positions = force.tolist(), torque.tolist(), self._pos.tolist()
             for i, body in enumerate(self.body_ids):
-                apply_force(body, -1, force[i], self._pos[i], world_frame, physicsClientId=client)
-                apply_torque(body, -1, torque[i], world_frame, physicsClientId=client)
+                apply_force(body, -1, forces[i], positions[i], world_frame, physicsClientId=client)
+                apply_torque(body, -1, torques[i], world_frame, physicsClientId=client)
             pb.stepSimulation(physicsClientId=client)
             self.tick = tick + 1
             impact = self._vel
@@ -347,15 +354,22 @@ class LabWorld:
         client = self.client_id
         get_pose = pb.getBasePositionAndOrientation
         get_vel = pb.getBaseVelocity
-        pose = [get_pose(b, physicsClientId=client) for b in self.body_ids]
-        vel = [get_vel(b, physicsClientId=client) for b in self.body_ids]
-        self._pos = np.array([p[0] for p in pose])
-        self._quat = np.array([p[1] for p in pose])
-        self._vel = np.array([v[0] for v in vel])
-        self._omega = np.array([v[1] for v in vel])
+        flat: list[float] = []
+        for b in self.body_ids:
+            (p, q) = get_pose(b, physicsClientId=client)
+            (v, w) = get_vel(b, physicsClientId=client)
+            flat += p
+            flat += q
+            flat += v
+            flat += w
+        rows = np.array(flat).reshape(self.n, 13)
+        self._pos = rows[:, 0:3]
+        self._quat = rows[:, 3:7]
+        self._vel = rows[:, 7:10]
+        self._omega = rows[:, 10:13]
         self._rot = rotation_matrices(self._quat)
         self._euler = euler_zyx(self._rot)
-        self._rates_body = np.einsum("nji,nj->ni", self._rot, self._omega)
+        self._rates_body = (self._omega[:, None, :] @ self._rot)[:, 0, :]
 
     def _contacts(self) -> tuple[BoolArray, BoolArray]:
         floor = np.zeros(self.n, dtype=bool)
@@ -373,7 +387,16 @@ class LabWorld:
 
     def _check_safety(self, impact_velocity: FloatArray) -> list[CrashEvent]:
         floor, pair = self._contacts()
-        reasons = check(self.limits, self.names, self._pos, self._rot, impact_velocity, floor, pair)
+        reasons = check(
+            self.limits,
+            self.names,
+            self._pos,
+            self._rot,
+            impact_velocity,
+            floor,
+            pair,
+            geometry=self.tick % SAFETY_GEOMETRY_TICKS == 0,
+        )
         new = [i for i, r in enumerate(reasons) if r and not self.crashed[i]]
         events = []
         for i in new:
