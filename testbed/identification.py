@@ -270,25 +270,38 @@ def fit_axes(
     return out
 
 
-def compare_to_reference(fits: Mapping[str, FirstOrderFit]) -> dict[str, dict[str, float | str]]:
-    """Per axis: fitted tau and gain, the reference values, and fitted / reference ratios."""
-    out: dict[str, dict[str, float | str]] = {}
+def compare_to_reference(
+    fits: Mapping[str, FirstOrderFit],
+    targets: Mapping[str, tuple[float, float]] | None = None,
+) -> dict[str, dict[str, object]]:
+    """Per axis: fitted tau, gain and delay, tum_ardrone's reference values beside them and the
+    fitted / reference ratios; with ``targets`` ({axis: (tau_s, gain)}, e.g. the scenario's
+    requested response) also those and the fitted / target ratios."""
+    out: dict[str, dict[str, object]] = {}
     for axis, fit in fits.items():
         ref = REFERENCE[axis]
-        out[axis] = {
+        row: dict[str, object] = {
             "tau_s": fit.tau_s,
             "gain": fit.gain,
-            "reference_tau_s": ref.tau_s,
-            "reference_gain": ref.gain,
+            "delay_s": fit.delay_s,
+            "reference": {
+                "tau_s": ref.tau_s,
+                "gain": ref.gain,
+                "delay_s": TUM_CONTROL_LATENCY_S,
+                "unit": ref.unit,
+                "source": ref.source,
+            },
             "tau_ratio": fit.tau_s / ref.tau_s,
             "gain_ratio": fit.gain / ref.gain,
-            "gain_unit": ref.unit,
-            "reference_source": ref.source,
-            "delay_s": fit.delay_s,
-            "reference_delay_s": TUM_CONTROL_LATENCY_S,
             "rmse": fit.rmse,
             "r2": fit.r2,
         }
+        if targets is not None and axis in targets:
+            tau_t, gain_t = targets[axis]
+            row["target"] = {"tau_s": tau_t, "gain": gain_t}
+            row["tau_ratio_target"] = fit.tau_s / tau_t
+            row["gain_ratio_target"] = fit.gain / gain_t
+        out[axis] = row
     return out
 
 

@@ -62,7 +62,9 @@ def doublet(axis: str, t_s: float, amplitude: float = 1.0) -> FloatArray:
     return cmd
 
 
-def fly_axis(scenario: Scenario, axis: str, amplitude: float = 1.0) -> AxisFlight:
+def fly_axis(
+    scenario: Scenario, axis: str, amplitude: float = 1.0, gui: bool = False
+) -> AxisFlight:
     """Fly ``axis``'s doublet on one airborne drone at the capture volume's centre."""
     if axis not in DOUBLETS:
         raise InputError(f"axis: {axis!r}; expected one of {', '.join(DOUBLETS)}")
@@ -76,7 +78,7 @@ def fly_axis(scenario: Scenario, axis: str, amplitude: float = 1.0) -> AxisFligh
     # the zero-order-hold pairing the first-order fit assumes.
     rows: list[tuple[float, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]] = []
     with LabWorld.create(
-        scenario, 1, initial_positions=start[None, :], airborne=True, geofence=False
+        scenario, 1, initial_positions=start[None, :], airborne=True, geofence=False, gui=gui
     ) as world:
         ticks = round(duration * scenario.physics.rate_hz)
         s = world.state()
