@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import signal
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 
@@ -223,3 +227,81 @@ def test_type_without_definition(tmp_path):
             list(bag.messages())
     with pytest.raises(BagError, match="no topic /nope"), open_bag(path) as bag:
         list(bag.messages(["/nope"]))
+
+
+@pytest.mark.parametrize("fmt", BAG_FORMATS)
+def test_memory_stays_flat(tmp_path, fmt):
+    """40 MB streamed out (2000 messages of 20 kB): Python's peak allocation stays a few MB."""
+    import tracemalloc
+
+    msg = msgs.string_msg("x" * 20_000)
+    n = 2000
+    path = bag_path(tmp_path, fmt)
+    with bag_writer(path, fmt, msgs.typestore()) as bag:
+        tracemalloc.start()
+        for k in range(n):
+            bag.write("/b/text", msgs.STRING, k * 1000, msg)
+        _, peak = tracemalloc.get_traced_memory()
+        tracemalloc.stop()
+    assert peak < 6_000_000, f"peak {peak / 1e6:.1f} MB for 40 MB written"
+    with open_bag(path) as bag:
+        assert bag.topics["/b/text"].count == n
+
+
+INTERRUPTED_SCRIPT = """
+import sys, time
+import signal
+import subprocess
+import sys
+
+import numpy as np
+from pathlib import Path
+from scenarios import load_scenario
+from testbed.recorder import open_recorder
+from testbed.runs import install_signal_handlers
+
+install_signal_handlers()
+scenario = load_scenario("lab_2drone")
+with open_recorder(Path(sys.argv[1]), scenario, fmt=sys.argv[2]) as rec:
+    k = 0
+    while True:
+        rec.record_commands(k / 48, ("ardrone1", "ardrone2"), np.full((2, 4), 0.1))
+        k += 1
+        if k == 2000:
+            print("recording", flush=True)
+        if k > 2000:
+            time.sleep(0.0005)
+"""
+
+
+@pytest.mark.parametrize(
+    ("fmt", "sig"),
+    [
+        ("mcap", signal.SIGTERM),
+        ("sqlite3", signal.SIGINT),
+        ("ros1", signal.SIGTERM),
+        ("mcap", signal.SIGINT),
+    ],
+)
+def test_interrupted_recording_is_readable(tmp_path, fmt, sig):
+    proc = subprocess.Popen(
+        [sys.executable, "-c", INTERRUPTED_SCRIPT, str(tmp_path), fmt],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert proc.stdout is not None
+        assert proc.stdout.readline().strip() == "recording"
+        proc.send_signal(sig)
+        proc.wait(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode != 0  # it was interrupted, not finished
+    with open_bag(bag_path(tmp_path, fmt)) as bag:
+        n = bag.topics[msgs.cmd_topic("ardrone1")].count
+        assert n >= 2000
+        assert len(list(bag.messages())) == bag.message_count == 2 * n + 1
+        (s,) = list(bag.messages([msgs.SCENARIO_TOPIC]))
+        assert 'name = "lab_2drone"' in s.message.data
