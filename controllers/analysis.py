@@ -82,7 +82,7 @@ def discrete_bandwidth(sys: control.StateSpace, dbdrop: float = -3.0) -> float:
 def predict(p: DiscretePlant, g: Gains, step: float, duration_s: float) -> Prediction:
     """Step response, step metrics, margins and bandwidth of the sampled, delayed loop."""
     cl = closed_loop(p, g)
-    t = np.arange(round(duration_s / p.dt) + 1) * p.dt
+    t: Array = np.arange(round(duration_s / p.dt) + 1, dtype=np.float64) * p.dt
     resp = control.step_response(cl, t, squeeze=False)
     out = np.asarray(resp.outputs)  # (outputs, inputs, N)
     y = out[0, 0] * step

@@ -89,7 +89,8 @@ def simulate_steps(
         y_out[:, k] = y
         u_out[:, k] = u
         x = x @ At + u[:, None] * p.B
-    return StepBatch(np.arange(steps) * p.dt, y_out, u_out)
+    t: Array = np.arange(steps, dtype=np.float64) * p.dt
+    return StepBatch(t, y_out, u_out)
 
 
 def step_metrics(
@@ -111,7 +112,7 @@ def step_metrics(
     has_hi = reach_hi.any(axis=1)
     rise = np.where(has_hi, t[np.argmax(reach_hi, axis=1)] - t[np.argmax(reach_lo, axis=1)], np.nan)
     finite = np.isfinite(y).all(axis=1)
-    ok = finite if stable is None else (finite & stable)
+    ok: NDArray[np.bool_] = np.asarray(finite if stable is None else (finite & stable), dtype=bool)
     settling = np.where(ok, settling, np.nan)
     overshoot = np.where(ok, overshoot, np.nan)
     peak_cmd = np.abs(batch.u).max(axis=1)
@@ -164,32 +165,32 @@ def phase_margins(
     margin is +inf. Valid for stable closed loops (check :func:`closed_loop_stable`).
     """
     if omega is None:
-        omega = np.logspace(-3, np.log10(np.pi / p.dt * 0.999), 1500)
+        omega = np.logspace(-3, np.log10(np.pi / p.dt * 0.999), 800)
     gy, gv = p.frequency_response(omega)
     z = np.exp(1j * omega * p.dt)
     a = filter_pole(p.dt, filter_tau_s)
     f = (1 - a) * z / (z - a)
-    kp = np.asarray(kp, dtype=float)[:, None]
-    kd = np.asarray(kd, dtype=float)[:, None]
-    ki_col = np.broadcast_to(np.asarray(ki, dtype=float), (kp.shape[0],))[:, None]
-    L = kp * gy[None, :] + kd * (f * gv)[None, :] + ki_col * (p.dt / (z - 1) * gy)[None, :]
-    mag = np.abs(L)
-    phase = np.unwrap(np.angle(L), axis=1)
-    above = mag >= 1.0
-    cross = above[:, :-1] & ~above[:, 1:]
-    cross |= ~above[:, :-1] & above[:, 1:]
-    # Interpolate the phase at each crossing in log |L|.
-    lm = np.log(np.maximum(mag, 1e-300))
-    denom = lm[:, 1:] - lm[:, :-1]
-    frac = np.where(cross, -lm[:, :-1] / np.where(denom == 0, 1.0, denom), 0.0)
-    ph = phase[:, :-1] + frac * (phase[:, 1:] - phase[:, :-1])
-    pm_all = np.degrees(ph) + 180.0
-    # Bring each margin into (-180, 180].
-    pm_all = (pm_all + 180.0) % 360.0 - 180.0
-    pm_all = np.where(cross, pm_all, np.inf)
-    idx = np.argmin(pm_all, axis=1)
-    rows = np.arange(pm_all.shape[0])
-    pm = pm_all[rows, idx]
-    w = omega[idx] + frac[rows, idx] * (omega[idx + 1] - omega[idx])
-    wc = np.where(np.isfinite(pm), w, np.nan)
+    kp = np.asarray(kp, dtype=float)
+    kd = np.asarray(kd, dtype=float)
+    m = kp.size
+    ki_arr = np.broadcast_to(np.asarray(ki, dtype=float), (m,))
+    L = kp[:, None] * gy + kd[:, None] * (f * gv) + ki_arr[:, None] * (p.dt / (z - 1) * gy)
+    lm = np.log(np.maximum(np.abs(L), 1e-300))
+    above = lm >= 0.0
+    rows, cols = np.nonzero(above[:, :-1] != above[:, 1:])
+    # Only the crossings matter: interpolate L there (in log |L|) and read its angle; the
+    # margin is taken modulo 360 deg, so the phase needs no unwrapping.
+    l0, l1 = lm[rows, cols], lm[rows, cols + 1]
+    frac = -l0 / np.where(l1 == l0, 1.0, l1 - l0)
+    Lc = L[rows, cols] + frac * (L[rows, cols + 1] - L[rows, cols])
+    pm_c = (np.degrees(np.angle(Lc)) + 360.0) % 360.0 - 180.0
+    wc_c = omega[cols] + frac * (omega[cols + 1] - omega[cols])
+    pm = np.full(m, np.inf)
+    wc = np.full(m, np.nan)
+    if rows.size:
+        order = np.lexsort((pm_c, rows))
+        first = np.unique(rows[order], return_index=True)[1]
+        pick = order[first]
+        pm[rows[pick]] = pm_c[pick]
+        wc[rows[pick]] = wc_c[pick]
     return pm, wc

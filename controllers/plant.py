@@ -130,7 +130,9 @@ class DiscretePlant:
         """The sampled plant as a discrete python-control system (timebase ``dt``)."""
         return control.ss(self.A, self.B[:, None], self.C, np.zeros((2, 1)), self.dt)
 
-    def frequency_response(self, omega: Array) -> tuple[NDArray[np.complex128], ...]:
+    def frequency_response(
+        self, omega: Array
+    ) -> tuple[NDArray[np.complex128], NDArray[np.complex128]]:
         """Position and rate responses at ``omega`` (rad/s, shape (w,)), each complex (w,)."""
         z = np.exp(1j * omega * self.dt)
         n = self.A.shape[0]
@@ -138,7 +140,7 @@ class DiscretePlant:
         # (zI - A)^-1 B for every frequency at once.
         rhs = np.broadcast_to(self.B[:, None], (z.size, n, 1))
         sol = np.linalg.solve(z[:, None, None] * eye - self.A, rhs)[:, :, 0]
-        resp = sol @ self.C.T
+        resp: NDArray[np.complex128] = (sol @ self.C.T).astype(np.complex128)
         return resp[:, 0], resp[:, 1]
 
 
