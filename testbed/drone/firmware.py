@@ -58,9 +58,12 @@ YAW_RATE_K_PER_S = 60.0
 VZ_K_PER_S = 6.0
 # Hover (all-zero command): horizontal velocity brake and altitude hold.
 HOVER_BRAKE_PER_S = 1.5
-HOVER_ALTITUDE_K_PER_S = 1.2
+HOVER_ALTITUDE_K_PER_S = 0.5  # through the vz reference (1.25 s): damping about 0.6
+# Take-off: climb at up to 0.6 m/s, slowing within about 0.4 m of the take-off altitude;
+# the firmware's own manoeuvre, so its vertical speed bypasses the command's reference model.
 TAKEOFF_SPEED_M_S = 0.6
-TAKEOFF_ALTITUDE_TOL_M = 0.05
+TAKEOFF_K_PER_S = 1.5
+TAKEOFF_ALTITUDE_TOL_M = 0.03
 LANDED_TOL_M = 0.02
 
 # Tilt calibration, measured with ``testbed identify`` on the default airframe (first-order
@@ -204,11 +207,9 @@ class FirmwareEmulator:
         self._hovering_f = (mode == HOVERING).astype(float)
         self._cmd_target = self.command * self.ref_model.scale * self._active
         self._update_deadline()
-        self._vz_const = np.where(
-            mode == TAKING_OFF,
-            TAKEOFF_SPEED_M_S,
-            np.where(mode == LANDING, -s.landing_speed_m_s, 0.0),
-        )
+        self._taking_off = mode == TAKING_OFF
+        self._maneuver = self._taking_off | (mode == LANDING)
+        self._vz_const = np.where(mode == LANDING, -s.landing_speed_m_s, 0.0)
         self._dirty = False
 
     def _update_deadline(self) -> None:
@@ -360,6 +361,14 @@ class FirmwareEmulator:
         np.maximum(hold, -vz_max, out=hold)
         out[:, VZ] = hold * self._hovering_f + self._vz_const
         out[:, YAW_RATE] = 0.0
+        if self._any_takeoff or self._any_landing:
+            climb = np.minimum(
+                np.maximum(TAKEOFF_K_PER_S * (self.section.takeoff_altitude_m - z), 0.1),
+                TAKEOFF_SPEED_M_S,
+            )
+            np.copyto(out[:, VZ], climb, where=self._taking_off)
+            # Take-off and landing speeds are the firmware's own, not the command's response.
+            np.copyto(self.ref[:, VZ], out[:, VZ], where=self._maneuver)
         return out
 
     def _transitions(self, t_s: float, z: FloatArray) -> None:
