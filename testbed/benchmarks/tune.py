@@ -4,7 +4,8 @@ Two ways a candidate (kp, kd) is evaluated:
 
 * simulated: one step-response flight in the full loop (PyBullet, firmware, link, mocap,
   filter), as ``testbed tune`` sweeps; the same candidates are flown with 1 worker process
-  and with 2 (pools started before the clock runs), ``speedup_2_workers`` = time 1 / time 2,
+  and with 2 (pools started before the clock runs; the two alternate, best of 2 rounds each),
+  ``speedup_2_workers`` = time 1 / time 2,
   ``candidates_per_s`` = flights per wall second with 2 workers;
 * predicted: the batched numpy evaluation (step metrics and phase margins of the sampled,
   delayed loop) of a grid of candidates, ``numpy_candidates_per_s``, against one
@@ -49,8 +50,13 @@ def run(args: argparse.Namespace) -> dict[str, float]:
     design = design_scenario(scenario, axes=("xy", "z", "yaw"))
     factors = np.array([0.8, 1.25]) if quick else np.array([0.8, 1.0, 1.25])
     flights = sweep_flights(design, factors, axes=("xy",))
-    t1 = _time_flights(scenario, flights, 1)
-    t2 = _time_flights(scenario, flights, 2)
+    # Alternate the two set-ups and keep each one's best round: the machine is shared, and a
+    # burst of someone else's work should not decide the ratio.
+    rounds = 1 if quick else 2
+    t1 = t2 = float("inf")
+    for _ in range(rounds):
+        t1 = min(t1, _time_flights(scenario, flights, 1))
+        t2 = min(t2, _time_flights(scenario, flights, 2))
 
     d = design.axes["xy"]
     m = 500 if quick else 4000
@@ -78,6 +84,7 @@ def run(args: argparse.Namespace) -> dict[str, float]:
     t_info = time.perf_counter() - t0
     return {
         "candidates_flown": len(flights),
+        "rounds": rounds,
         "flight_sim_s": float(flights[0].duration_s + 1.0),
         "candidates_per_s": len(flights) / t2,
         "candidates_per_s_1_worker": len(flights) / t1,
