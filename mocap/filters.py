@@ -11,8 +11,10 @@ the process noise are those of a continuous white-noise model over the actual in
 :meth:`FilterBank.estimate` predicts to the current time without changing the filter: the
 latency of the stream is compensated. A frame whose squared Mahalanobis distance (NIS)
 exceeds ``gate_chi2`` is rejected and counted. A body re-initialises on the next frame after
-``reinit_after_s`` without an accepted frame, or after :data:`REINIT_AFTER_REJECTIONS`
-rejections in a row (the filter locked onto a wrong pose, or the body really jumped).
+``reinit_after_s`` without an accepted frame (rates zero, initial covariance), and re-acquires
+after :data:`REINIT_AFTER_REJECTIONS` rejections in a row (the filter locked onto a wrong
+pose, the body really jumped, or it out-manoeuvred the model): position and yaw from the
+frame, rates kept from the prediction with a widened covariance.
 
 filterpy 2.0.0 pitfalls (``shared/reference/ardrone2-and-lab.md``): ``kinematic_kf`` builds a
 wrong H, so H is built here by hand; a 1-D ``z`` broadcasts silently in ``update``, so ``z``
@@ -307,6 +309,27 @@ class BodyFilter:
         self.rejected_in_row = 0
         self.reinits += 1
 
+    def reacquire(self, t: float, z: FloatArray) -> None:
+        """Re-initialise on ``z`` after a run of rejections, keeping the predicted rates.
+
+        The frames disagreed with the filter, not necessarily with the motion: after a real
+        jump the rates are what they were, after a manoeuvre the prediction is closer than
+        zero. The rates keep their predicted covariance widened by the initial one.
+        """
+        kf = self.kf
+        x = kf.x.copy()
+        x[:DIM_Z, 0] = z
+        x[3, 0] = _wrap(float(z[3]))
+        P = kf.P.copy()
+        P[:DIM_Z, :] = 0.0
+        P[:, :DIM_Z] = 0.0
+        P[:DIM_Z, :DIM_Z] = kf.R
+        P[DIM_Z:, DIM_Z:] += np.diag(self.model.p0[DIM_Z:])
+        kf.x, kf.P = x, P
+        self.t_accepted = t
+        self.rejected_in_row = 0
+        self.reinits += 1
+
     def process(self, t: float, z: FloatArray) -> tuple[float, bool]:
         """Apply one measurement ``z`` = (x, y, z, yaw) captured at ``t``.
 
@@ -321,17 +344,16 @@ class BodyFilter:
             self.stale += 1
             return float("nan"), False
         self.t_seen = t
-        if (
-            not self.initialised
-            or t - self.t_accepted > self.model.reinit_after_s
-            or self.rejected_in_row >= REINIT_AFTER_REJECTIONS
-        ):
+        if not self.initialised or t - self.t_accepted > self.model.reinit_after_s:
             self.initialise(t, z)
             return float("nan"), True
         kf = self.kf
         F, Q = self.kin.matrices(t - self.t_state)
         kf.predict(F=F, Q=Q)
         self.t_state = t
+        if self.rejected_in_row >= REINIT_AFTER_REJECTIONS:
+            self.reacquire(t, z)
+            return float("nan"), True
         x_prior, P_prior = kf.x, kf.P
         # The yaw measurement unwrapped next to the state's, so the innovation is wrapped.
         yaw = float(kf.x[3, 0])

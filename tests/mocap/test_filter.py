@@ -195,6 +195,26 @@ def test_reinitialise_after_a_long_loss_or_a_real_jump(lab: Scenario) -> None:
     assert bank.estimate(2.1).stale[0] == 1
 
 
+def test_reacquire_after_a_jump_keeps_the_velocity(lab: Scenario) -> None:
+    """A body at 1 m/s whose pose jumps by 0.5 m (re-calibrated mocap): the filter re-acquires
+    the new position after a run of rejections and does not forget that it moves."""
+    bank = FilterBank.from_scenario(lab, bodies=["a"])
+    q = quaternion_from_yaw(np.zeros(1))[0]
+    frames = [
+        Frame("a", t, t, np.array([t + (0.5 if t >= 1.0 else 0.0), 0.0, 1.0]), q)
+        for t in np.arange(240) / 120
+    ]
+    bank.update(frames[:120])
+    assert abs(bank.estimate(1.0).velocity_m_s[0, 0] - 1.0) < 0.02
+    bank.update(frames[120 : 120 + REINIT_AFTER_REJECTIONS + 1])
+    est = bank.estimate(frames[120 + REINIT_AFTER_REJECTIONS].capture_time_s)
+    assert est.rejected[0] == REINIT_AFTER_REJECTIONS and est.reinits[0] == 2
+    assert abs(est.velocity_m_s[0, 0] - 1.0) < 0.05
+    bank.update(frames[120 + REINIT_AFTER_REJECTIONS + 1 :])
+    est = bank.estimate(2.0)
+    assert abs(est.position_m[0, 0] - 2.5) < 0.002 and est.rejected[0] == REINIT_AFTER_REJECTIONS
+
+
 def test_estimate_before_any_frame_is_flagged_invalid(lab: Scenario) -> None:
     est = FilterBank.from_scenario(lab).estimate(0.0)
     assert not est.valid.any()
