@@ -345,6 +345,10 @@ class BodyFilter:
             return float("nan"), False
         self.t_seen = t
         if not self.initialised or t - self.t_accepted > self.model.reinit_after_s:
+            if self.initialised:
+                log.debug(
+                    "re-initialised at %.3f s after %.3f s without a frame", t, t - self.t_accepted
+                )
             self.initialise(t, z)
             return float("nan"), True
         kf = self.kf
@@ -352,6 +356,7 @@ class BodyFilter:
         kf.predict(F=F, Q=Q)
         self.t_state = t
         if self.rejected_in_row >= REINIT_AFTER_REJECTIONS:
+            log.debug("re-acquired at %.3f s after %d rejections", t, self.rejected_in_row)
             self.reacquire(t, z)
             return float("nan"), True
         x_prior, P_prior = kf.x, kf.P
