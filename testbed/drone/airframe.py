@@ -35,6 +35,7 @@ ROTOR_ANGLES_RAD = np.deg2rad([45.0, 135.0, 225.0, 315.0])
 # +1: the rotor's drag torque on the body is +z (rotor spins clockwise seen from above).
 ROTOR_YAW_SIGN = np.array([1.0, -1.0, 1.0, -1.0])
 AIR_DENSITY_KG_M3 = 1.204  # dry air at 20 C, sea level
+_ONES_3 = np.ones((3, 1))
 
 
 def _quadratic_form_table() -> FloatArray:
@@ -74,18 +75,14 @@ def rotation_matrices(q_xyzw: FloatArray) -> FloatArray:
 
 def euler_zyx(r: FloatArray) -> FloatArray:
     """ZYX (roll, pitch, yaw) in radians, (n, 3), from rotation matrices (n, 3, 3)."""
-    flat = r.reshape(len(r), 9)
     out = np.empty((len(r), 3))
-    # roll = atan2(R21, R22), yaw = atan2(R10, R00) in one call.
-    both = np.arctan2(flat[:, _ATAN_NUM], flat[:, _ATAN_DEN])
-    out[:, 0] = both[:, 0]
-    out[:, 2] = both[:, 1]
-    out[:, 1] = np.arcsin(np.minimum(np.maximum(-flat[:, 6], -1.0), 1.0))
+    np.arctan2(r[:, 2, 1], r[:, 2, 2], out=out[:, 0])
+    np.arctan2(r[:, 1, 0], r[:, 0, 0], out=out[:, 2])
+    sin_pitch = np.negative(r[:, 2, 0], out=out[:, 1])
+    np.minimum(sin_pitch, 1.0, out=sin_pitch)
+    np.maximum(sin_pitch, -1.0, out=sin_pitch)
+    np.arcsin(sin_pitch, out=sin_pitch)
     return out
-
-
-_ATAN_NUM = np.array([7, 3])
-_ATAN_DEN = np.array([8, 0])
 
 
 def quaternion_from_yaw(yaw_rad: FloatArray) -> FloatArray:
@@ -161,5 +158,5 @@ class Airframe:
     def drag_force(self, velocity_m_s: FloatArray) -> FloatArray:
         """World-frame body drag (n, 3): linear on the horizontal velocity (tum_ardrone's c1)
         plus quadratic on the whole velocity (paparazzi's Cd*A)."""
-        speed = np.sqrt((velocity_m_s * velocity_m_s).sum(axis=1, keepdims=True))
+        speed = np.sqrt((velocity_m_s * velocity_m_s) @ _ONES_3)
         return velocity_m_s * (self.linear_drag_vector - self.quadratic_drag_kg_m * speed)

@@ -326,7 +326,7 @@ class LabWorld:
                 )
             m = self.motor_thrust_n
             m *= a
-            m += (1.0 - a) * self.firmware.motor_command
+            m += (1.0 - a) * self.firmware.motor_command  # exact ZOH step of the motor lag
             wrench = m @ mix_t
             wrench[:, 3] += self.firmware.yaw_torque_n_m
             force = self._rot[:, :, 2] * wrench[:, :1]
@@ -341,7 +341,9 @@ class LabWorld:
             self.tick = tick + 1
             impact = self._vel
             self._read_state()
-            events.extend(self._check_safety(impact))
+            contacts = pb.getContactPoints(physicsClientId=client)
+            if contacts or self.tick % SAFETY_GEOMETRY_TICKS == 0:
+                events.extend(self._check_safety(impact, contacts))
         if self._overlay is not None:
             self._overlay.draw_fov(self._pos)
         return tuple(events)
@@ -371,11 +373,12 @@ class LabWorld:
         self._euler = euler_zyx(self._rot)
         self._rates_body = (self._omega[:, None, :] @ self._rot)[:, 0, :]
 
-    def _contacts(self) -> tuple[BoolArray, BoolArray]:
+    def _contacts(self, contacts: tuple) -> tuple[BoolArray, BoolArray]:  # type: ignore[type-arg]
+        """Drones touching the floor (n,) and each other (n, n) from PyBullet's contact list."""
         floor = np.zeros(self.n, dtype=bool)
         pair = np.zeros((self.n, self.n), dtype=bool)
         index = self._index
-        for c in pb.getContactPoints(physicsClientId=self.client_id):
+        for c in contacts:
             a, b = index.get(c[1]), index.get(c[2])
             if a is not None and b is not None:
                 pair[a, b] = pair[b, a] = True
@@ -385,8 +388,8 @@ class LabWorld:
                 floor[b] = True
         return floor, pair
 
-    def _check_safety(self, impact_velocity: FloatArray) -> list[CrashEvent]:
-        floor, pair = self._contacts()
+    def _check_safety(self, impact_velocity: FloatArray, contacts: tuple) -> list[CrashEvent]:  # type: ignore[type-arg]
+        floor, pair = self._contacts(contacts)
         reasons = check(
             self.limits,
             self.names,
