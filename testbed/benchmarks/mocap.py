@@ -5,8 +5,8 @@ filterpy bank (one KalmanFilter per body), its estimate at the control rate, and
 batch step (:func:`mocap.filters.batch_step`, all bodies at once) as the vectorised reference
 for filterpy's per-call overhead. ``core_share_2_bodies_240hz`` is the share of one core the
 emulator, the filterpy bank and the estimates take for 2 bodies streamed at 240 Hz
-(target: under 5 %, issue 4). Each figure is the best of several repetitions, since the
-machine is shared.
+(target: under 5 %, issue 4). Each figure is the best of several repetitions of this
+process's CPU time, since the machine is shared; the wall-clock share is reported next to it.
 """
 
 from __future__ import annotations
@@ -28,14 +28,22 @@ RATE_HZ = 240
 TARGET_CORE_SHARE = 0.05
 
 
-def _best(fn: Callable[[], int], repeats: int) -> tuple[float, int]:
-    """(best wall time in seconds, the count ``fn`` returns) over ``repeats`` runs."""
+def _best(fn: Callable[[], int], repeats: int, wall: list[float]) -> tuple[float, int]:
+    """(best CPU time of this process in seconds, the count ``fn`` returns) over ``repeats``.
+
+    CPU time rather than wall time: on a shared machine the wall clock also counts the time
+    other processes hold the core. The best wall time is appended to ``wall``.
+    """
     best = np.inf
+    best_wall = np.inf
     count = 0
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        w0 = time.perf_counter()
+        t0 = time.process_time()
         count = fn()
-        best = min(best, time.perf_counter() - t0)
+        best = min(best, time.process_time() - t0)
+        best_wall = min(best_wall, time.perf_counter() - w0)
+    wall.append(best_wall)
     return best, count
 
 
@@ -64,6 +72,7 @@ def measure(bodies: int, seconds: float, repeats: int) -> dict[str, float]:
     ticks = int(seconds * RATE_HZ)
     times, pos, quat = _poses(bodies, ticks)
     batches: list[FrameBatch] = []
+    wall: list[float] = []
 
     def emulate() -> int:
         batches.clear()
@@ -73,7 +82,7 @@ def measure(bodies: int, seconds: float, repeats: int) -> dict[str, float]:
             batches.append(emu.arrived(times[k]))
         return ticks * bodies
 
-    t_emu, n_emu = _best(emulate, repeats)
+    t_emu, n_emu = _best(emulate, repeats, wall)
     frames = sum(len(b) for b in batches)
 
     def filterpy_bank() -> int:
@@ -82,7 +91,7 @@ def measure(bodies: int, seconds: float, repeats: int) -> dict[str, float]:
             bank.update(b)
         return frames
 
-    t_filt, _ = _best(filterpy_bank, repeats)
+    t_filt, _ = _best(filterpy_bank, repeats, wall)
 
     bank = FilterBank.from_scenario(s)
     for b in batches:
@@ -94,7 +103,7 @@ def measure(bodies: int, seconds: float, repeats: int) -> dict[str, float]:
             bank.estimate(float(t))
         return len(control_ticks)
 
-    t_est, n_est = _best(estimates, repeats)
+    t_est, n_est = _best(estimates, repeats, wall)
 
     # The numpy reference: every tick's frames as one batch step over the bodies.
     model = NoiseModel.from_sections(s.filter, s.mocap)
@@ -112,7 +121,7 @@ def measure(bodies: int, seconds: float, repeats: int) -> dict[str, float]:
             x, P, _, _ = batch_step(kin, x, P, dt, z[k], R, model.gate_chi2)
         return (ticks - 1) * bodies
 
-    t_np, n_np = _best(numpy_bank, repeats)
+    t_np, n_np = _best(numpy_bank, repeats, wall)
 
     # filterpy's own predict + update, without the bank around it.
     one = BodyFilter(model, kin)
@@ -127,13 +136,19 @@ def measure(bodies: int, seconds: float, repeats: int) -> dict[str, float]:
             kf.update(zc)
         return ticks
 
-    t_raw, n_raw = _best(raw_filterpy, repeats)
+    t_raw, n_raw = _best(raw_filterpy, repeats, wall)
 
     us = 1e6
     per_s_emu = t_emu / ticks * RATE_HZ
     per_s_filt = t_filt / max(frames, 1) * (frames / ticks) * RATE_HZ
     per_s_est = t_est / n_est * s.controller.rate_hz
+    wall_share = (
+        wall[0] / ticks * RATE_HZ
+        + wall[1] / ticks * RATE_HZ
+        + wall[2] / n_est * s.controller.rate_hz
+    )
     return {
+        "core_share_wall": wall_share,
         "us_per_frame_emulator": t_emu / n_emu * us,
         "us_per_frame_filter": t_filt / max(frames, 1) * us,
         "us_per_estimate_all_bodies": t_est / n_est * us,
@@ -155,6 +170,7 @@ def run(args: argparse.Namespace) -> dict[str, float | int | bool]:
         "us_per_frame_emulator": two["us_per_frame_emulator"],
         "us_per_frame_filter": two["us_per_frame_filter"],
         "core_share_2_bodies_240hz": two["core_share"],
+        "core_share_2_bodies_240hz_wall_clock": two["core_share_wall"],
         "core_share_target": TARGET_CORE_SHARE,
         "meets_target": bool(two["core_share"] < TARGET_CORE_SHARE),
         "us_per_estimate_2_bodies": two["us_per_estimate_all_bodies"],
