@@ -42,6 +42,7 @@ Order inside one tick: link (send, deliver), firmware (at its rate), motor lag, 
 from __future__ import annotations
 
 import logging
+import time
 from collections.abc import Sequence
 from types import TracebackType
 
@@ -72,6 +73,7 @@ BoolArray = NDArray[np.bool_]
 # Geofence, tilt and separation are checked every this many physics ticks (60 Hz at 240 Hz:
 # a drone at 2 m/s moves 3 cm in between); contacts (floor impact, touching drones) every tick.
 SAFETY_GEOMETRY_TICKS = 4
+GUI_DRAW_HZ = 30
 # Independent random streams derived from the scenario seed.
 STREAM_LINK = 3001
 
@@ -138,6 +140,8 @@ class LabWorld:
         self.crashed = np.zeros(self.n, dtype=bool)
         self.crash_reason = [""] * self.n
         self._overlay = overlay
+        self._gui_drawn_tick = -(10**9)
+        self._gui_wall0 = time.perf_counter()
         self._closed = False
         self._dt = clock.dt_s()
         self._decay = airframe.motor_decay(self._dt)
@@ -345,8 +349,18 @@ class LabWorld:
             if contacts or self.tick % SAFETY_GEOMETRY_TICKS == 0:
                 events.extend(self._check_safety(impact, contacts))
         if self._overlay is not None:
-            self._overlay.draw_fov(self._pos)
+            self._gui_frame()
         return tuple(events)
+
+    def _gui_frame(self) -> None:
+        """In the GUI: redraw the FOV footprints at about 30 Hz and pace to real time."""
+        if self.tick - self._gui_drawn_tick >= self.clock.physics_hz // GUI_DRAW_HZ:
+            self._gui_drawn_tick = self.tick
+            assert self._overlay is not None
+            self._overlay.draw_fov(self._pos)
+        ahead = self.t_s - (time.perf_counter() - self._gui_wall0)
+        if ahead > 0:
+            time.sleep(ahead)
 
     def run_for(self, seconds: float) -> tuple[CrashEvent, ...]:
         """Step for ``seconds`` of simulation time (rounded to ticks)."""

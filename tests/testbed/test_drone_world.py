@@ -142,3 +142,37 @@ def test_gust_pushes_a_hovering_drone(lab) -> None:
         _hold(w, 1.0)
         assert w.state().position_m[0, 0] > 0.02
         assert w.state().external_force_n[0, 0] == 0.3
+
+
+def test_gui_overlay_draws_in_any_client(lab) -> None:
+    """The GUI drawings (grid, FOV footprints, targets) run; headless they draw nothing."""
+    from testbed.drone import scene
+
+    client = scene.connect(False)
+    try:
+        overlay = scene.GuiOverlay(client, lab, 2)
+        overlay.draw_fov(np.array([[0.0, 0.0, 1.0], [0.5, 0.5, 0.8]]))
+        overlay.draw_targets(np.array([[0.0, 0.0, 1.05], [0.3, 0.3, 0.7]]))
+        assert len(overlay._target_items) == 4
+    finally:
+        scene.pb.disconnect(physicsClientId=client)
+
+
+def test_field_markers_at_the_field_cells(lab) -> None:
+    from testbed.drone.scene import cell_centres_m, pb
+
+    with LabWorld.create(lab, 1) as w:
+        cells = lab.field_cells()
+        # floor, one marker per field cell, the drone
+        assert pb.getNumBodies(physicsClientId=w.client_id) == 1 + len(cells) + 1
+        markers = np.array(
+            [
+                pb.getBasePositionAndOrientation(
+                    pb.getBodyUniqueId(i, physicsClientId=w.client_id), physicsClientId=w.client_id
+                )[0]
+                for i in range(1, 1 + len(cells))
+            ]
+        )
+        np.testing.assert_allclose(markers[:, :2], cell_centres_m(lab, cells), atol=1e-9)
+        # e.g. cell (1, 5) of lab_2drone: origin -1.05 + 1.5 * 0.3 = -0.6, -1.05 + 5.5 * 0.3 = 0.6
+        assert (1, 5) in cells
