@@ -177,6 +177,23 @@ class BagWriter:
         # its first field the ROS 1 bytes are the ROS 2 type's ROS 1 bytes behind a zero seq.
         return b"\0\0\0\0" + raw if seq_prefix else raw
 
+    @property
+    def encoding(self) -> str:
+        """The bytes a message takes in this bag: ``cdr`` (ROS 2) or ``ros1``."""
+        return "ros1" if self.format == "ros1" else "cdr"
+
+    def write_raw(self, topic: str, msgtype: str, stamp_ns: int, data: bytes) -> None:
+        """Write one message already serialised in this bag's :attr:`encoding` (the fast path).
+
+        For ROS 1 the bytes are those of the ROS 1 definition (Header with ``seq``).
+        """
+        entry = self._topics.get(topic) or self._add(topic, msgtype)
+        if entry.msgtype != msgtype:
+            raise ValueError(f"topic {topic} carries {entry.msgtype}, not {msgtype}")
+        assert self._writer is not None
+        self._writer.write(entry.connection, int(stamp_ns), data)
+        self.counts[topic] += 1
+
     def write(self, topic: str, msgtype: str, stamp_ns: int, message: object) -> None:
         """Write one message (a ROS 2 typestore object) at ``stamp_ns`` (integer nanoseconds)."""
         entry = self._topics.get(topic) or self._add(topic, msgtype)

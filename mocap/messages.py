@@ -30,7 +30,8 @@ from numpy.typing import NDArray
 from rosbags.typesys import get_types_from_msg
 from rosbags.typesys.store import Typestore
 
-from mocap import rosmsg
+from mocap import rosmsg, wire
+from mocap.frames import FrameBatch, to_ns
 
 FloatArray = NDArray[np.float64]
 
@@ -86,7 +87,28 @@ _TwistCov = _T["geometry_msgs/msg/TwistWithCovariance"]
 _Odometry = _T[ODOMETRY]
 _String = _T[STRING]
 _Decision = _T[DECISION]
-_ZERO_COV = np.zeros(36)
+
+
+def pose_records_bytes(encoding: str, batch: FrameBatch) -> list[tuple[str, int, bytes]]:
+    """``(topic, log_time_ns, bytes)`` of every frame, as :func:`mocap.rosmsg.batch_to_records`
+    gives them but already serialised (``cdr`` or ``ros1``): capture time in the header,
+    frame ``world``, arrival time as the log time.
+    """
+    capture = to_ns(batch.capture_time_s).tolist()
+    arrival = to_ns(batch.arrival_time_s).tolist()
+    topics = [rosmsg.pose_topic(b) for b in batch.bodies]
+    fid = rosmsg.FRAME_ID
+    return [
+        (topics[i], a, wire.pose_stamped(encoding, c, fid, p, q))
+        for i, c, a, p, q in zip(
+            batch.body_index.tolist(),
+            capture,
+            arrival,
+            batch.position_m.tolist(),
+            batch.quaternion_xyzw.tolist(),
+            strict=True,
+        )
+    ]
 
 
 def cmd_topic(body: str) -> str:
@@ -130,6 +152,12 @@ def twist_from_command(cmd: FloatArray) -> object:
     )
 
 
+def twist_bytes(encoding: str, cmd: FloatArray) -> bytes:
+    """The wire bytes (``cdr`` or ``ros1``) of :func:`twist_from_command`."""
+    left, forward, climb, turn = (float(v) for v in cmd)
+    return wire.twist(encoding, (forward, left, climb), (0.0, 0.0, turn))
+
+
 def command_from_twist(msg: object) -> FloatArray:
     """(4,) command row ``(linear.y, linear.x, linear.z, angular.z)`` of a Twist (ROS 1 or 2)."""
     lin, ang = msg.linear, msg.angular  # type: ignore[attr-defined]
@@ -162,14 +190,85 @@ class Odom:
 
 def rotation_matrix(q_xyzw: FloatArray) -> FloatArray:
     """(3, 3) body-to-world rotation of a unit quaternion ``(x, y, z, w)``."""
-    x, y, z, w = (float(v) for v in q_xyzw)
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
+    return rotation_matrices(np.asarray(q_xyzw, dtype=np.float64)[None, :])[0]
+
+
+def rotation_matrices(q: FloatArray) -> FloatArray:
+    """(n, 3, 3) body-to-world rotations of (n, 4) unit quaternions ``(x, y, z, w)``."""
+    x, y, z, w = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    r = np.empty((len(q), 3, 3))
+    r[:, 0, 0] = 1 - 2 * (y * y + z * z)
+    r[:, 0, 1] = 2 * (x * y - z * w)
+    r[:, 0, 2] = 2 * (x * z + y * w)
+    r[:, 1, 0] = 2 * (x * y + z * w)
+    r[:, 1, 1] = 1 - 2 * (x * x + z * z)
+    r[:, 1, 2] = 2 * (y * z - x * w)
+    r[:, 2, 0] = 2 * (x * z - y * w)
+    r[:, 2, 1] = 2 * (y * z + x * w)
+    r[:, 2, 2] = 1 - 2 * (x * x + y * y)
+    return r
+
+
+# Odometry as 85 doubles in message order: pose position (3) and orientation (4), pose
+# covariance (36), twist linear (3) and angular (3), twist covariance (36).
+ODOM_VALUES = 85
+
+
+def odometry_values(
+    position_m: FloatArray,
+    quaternion_xyzw: FloatArray,
+    velocity_world_m_s: FloatArray,
+    angular_velocity_body_rad_s: FloatArray,
+    pose_covariance: FloatArray | None = None,
+    twist_covariance: FloatArray | None = None,
+) -> FloatArray:
+    """(n, 85) Odometry values of n states (arrays (n, 3), (n, 4), (n, 3), (n, 3), (n, 6, 6)).
+
+    The one definition of the mapping: pose in ``world``, the twist's linear velocity rotated
+    into the body frame (nav_msgs: twist in ``child_frame_id``), angular velocity as given.
+    """
+    p = np.asarray(position_m, dtype=np.float64).reshape(-1, 3)
+    n = len(p)
+    q = np.asarray(quaternion_xyzw, dtype=np.float64).reshape(n, 4)
+    v = np.asarray(velocity_world_m_s, dtype=np.float64).reshape(n, 3)
+    out = np.zeros((n, ODOM_VALUES))
+    out[:, 0:3] = p
+    out[:, 3:7] = q
+    out[:, 43:46] = np.einsum("nji,nj->ni", rotation_matrices(q), v)
+    out[:, 46:49] = np.asarray(angular_velocity_body_rad_s, dtype=np.float64).reshape(n, 3)
+    if pose_covariance is not None:
+        out[:, 7:43] = np.asarray(pose_covariance, dtype=np.float64).reshape(n, 36)
+    if twist_covariance is not None:
+        out[:, 49:85] = np.asarray(twist_covariance, dtype=np.float64).reshape(n, 36)
+    return out
+
+
+def odometry_from_values(body: str, stamp_ns: int, values: FloatArray) -> object:
+    """The ``nav_msgs/Odometry`` object of one row of :func:`odometry_values`."""
+    v = [float(x) for x in values]
+    return _Odometry(
+        header=header(stamp_ns),
+        child_frame_id=body,
+        pose=_PoseCov(
+            pose=_Pose(
+                position=_Point(x=v[0], y=v[1], z=v[2]),
+                orientation=_Quaternion(x=v[3], y=v[4], z=v[5], w=v[6]),
+            ),
+            covariance=np.array(v[7:43]),
+        ),
+        twist=_TwistCov(
+            twist=_Twist(
+                linear=_Vector3(x=v[43], y=v[44], z=v[45]),
+                angular=_Vector3(x=v[46], y=v[47], z=v[48]),
+            ),
+            covariance=np.array(v[49:85]),
+        ),
     )
+
+
+def odometry_bytes(encoding: str, body: str, stamp_ns: int, values: FloatArray) -> bytes:
+    """The wire bytes (``cdr`` or ``ros1``) of one row of :func:`odometry_values`."""
+    return wire.odometry(encoding, int(stamp_ns), WORLD_FRAME, body, values.tolist())
 
 
 def odometry_msg(
@@ -183,69 +282,78 @@ def odometry_msg(
     twist_covariance: FloatArray | None = None,
 ) -> object:
     """A ``nav_msgs/Odometry``: pose in ``world``, twist rotated into the body frame ``body``."""
-    p = np.asarray(position_m, dtype=np.float64)
-    q = np.asarray(quaternion_xyzw, dtype=np.float64)
-    v_body = rotation_matrix(q).T @ np.asarray(velocity_world_m_s, dtype=np.float64)
-    w = np.asarray(angular_velocity_body_rad_s, dtype=np.float64)
-    pcov = _ZERO_COV if pose_covariance is None else np.ascontiguousarray(pose_covariance).ravel()
-    tcov = _ZERO_COV if twist_covariance is None else np.ascontiguousarray(twist_covariance).ravel()
-    return _Odometry(
-        header=header(stamp_ns),
-        child_frame_id=body,
-        pose=_PoseCov(
-            pose=_Pose(
-                position=_Point(x=float(p[0]), y=float(p[1]), z=float(p[2])),
-                orientation=_Quaternion(x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])),
-            ),
-            covariance=pcov.astype(np.float64),
-        ),
-        twist=_TwistCov(
-            twist=_Twist(
-                linear=_Vector3(x=float(v_body[0]), y=float(v_body[1]), z=float(v_body[2])),
-                angular=_Vector3(x=float(w[0]), y=float(w[1]), z=float(w[2])),
-            ),
-            covariance=tcov.astype(np.float64),
-        ),
+    vals = odometry_values(
+        position_m,
+        quaternion_xyzw,
+        velocity_world_m_s,
+        angular_velocity_body_rad_s,
+        None if pose_covariance is None else np.asarray(pose_covariance)[None],
+        None if twist_covariance is None else np.asarray(twist_covariance)[None],
     )
+    return odometry_from_values(body, stamp_ns, vals[0])
 
 
 # The filter's state [x, y, z, yaw, vx, vy, vz, yaw_rate] maps onto Odometry's 6-vectors
 # (x, y, z, roll, pitch, yaw) and (vx, vy, vz, wx, wy, wz) at these indices; roll and pitch
 # are not estimated (their covariance rows stay zero).
 _POSE_IDX = np.array([0, 1, 2, 5])
-_EST_POSE = np.array([0, 1, 2, 3])
-_EST_TWIST = np.array([4, 5, 6, 7])
+# Flat (row-major 6 x 6) positions of the 4 x 4 block [x, y, z, yaw] (or [vx, vy, vz, wz]).
+_FLAT = (_POSE_IDX[:, None] * 6 + _POSE_IDX[None, :]).ravel()
+
+
+def estimate_values(
+    position_m: FloatArray,
+    yaw_rad: FloatArray,
+    velocity_world_m_s: FloatArray,
+    yaw_rate_rad_s: FloatArray,
+    covariance: FloatArray,
+) -> FloatArray:
+    """(n, 85) Odometry values of n filter estimates; ``covariance`` (n, 8, 8) over
+    ``[x, y, z, yaw, vx, vy, vz, yaw_rate]`` (world velocity), its velocity block rotated
+    into the body frame (level attitude at the estimated yaw).
+    """
+    yaw = np.asarray(yaw_rad, dtype=np.float64).reshape(-1)
+    n = len(yaw)
+    cy, sy = np.cos(yaw), np.sin(yaw)
+    q = np.zeros((n, 4))
+    q[:, 2] = np.sin(0.5 * yaw)
+    q[:, 3] = np.cos(0.5 * yaw)
+    c = np.asarray(covariance, dtype=np.float64).reshape(n, 8, 8)
+    pose_cov = np.zeros((n, 36))
+    pose_cov[:, _FLAT] = c[:, 0:4, 0:4].reshape(n, 16)
+    # World to body for a level attitude at yaw: rotate (vx, vy) by -yaw; vz, yaw rate unchanged.
+    r4 = np.zeros((n, 4, 4))
+    r4[:, 0, 0] = cy
+    r4[:, 0, 1] = sy
+    r4[:, 1, 0] = -sy
+    r4[:, 1, 1] = cy
+    r4[:, 2, 2] = 1.0
+    r4[:, 3, 3] = 1.0
+    twist_cov = np.zeros((n, 36))
+    twist_cov[:, _FLAT] = (r4 @ c[:, 4:8, 4:8] @ np.transpose(r4, (0, 2, 1))).reshape(n, 16)
+    w = np.zeros((n, 3))
+    w[:, 2] = np.asarray(yaw_rate_rad_s, dtype=np.float64).reshape(n)
+    return odometry_values(position_m, q, velocity_world_m_s, w, pose_cov, twist_cov)
 
 
 def estimate_odometry(
     body: str,
     stamp_ns: int,
     position_m: FloatArray,
-    quaternion_xyzw: FloatArray,
+    yaw_rad: float,
     velocity_world_m_s: FloatArray,
     yaw_rate_rad_s: float,
     covariance: FloatArray,
 ) -> object:
-    """A filter estimate as ``nav_msgs/Odometry``; ``covariance`` (8, 8) over
-    ``[x, y, z, yaw, vx, vy, vz, yaw_rate]`` (world velocity), rotated for the body-frame twist.
-    """
-    c = np.asarray(covariance, dtype=np.float64)
-    pose_cov = np.zeros((6, 6))
-    pose_cov[np.ix_(_POSE_IDX, _POSE_IDX)] = c[np.ix_(_EST_POSE, _EST_POSE)]
-    r4 = np.eye(4)
-    r4[:3, :3] = rotation_matrix(np.asarray(quaternion_xyzw, dtype=np.float64)).T
-    twist_cov = np.zeros((6, 6))
-    twist_cov[np.ix_(_POSE_IDX, _POSE_IDX)] = r4 @ c[np.ix_(_EST_TWIST, _EST_TWIST)] @ r4.T
-    return odometry_msg(
-        body,
-        stamp_ns,
-        position_m,
-        quaternion_xyzw,
-        velocity_world_m_s,
-        np.array([0.0, 0.0, float(yaw_rate_rad_s)]),
-        pose_cov,
-        twist_cov,
+    """One filter estimate as a ``nav_msgs/Odometry`` object (see :func:`estimate_values`)."""
+    vals = estimate_values(
+        np.asarray(position_m)[None],
+        np.array([yaw_rad]),
+        np.asarray(velocity_world_m_s)[None],
+        np.array([yaw_rate_rad_s]),
+        np.asarray(covariance)[None],
     )
+    return odometry_from_values(body, stamp_ns, vals[0])
 
 
 def odom_from_msg(msg: object) -> Odom:

@@ -27,8 +27,8 @@ from numpy.typing import NDArray
 
 from mocap import messages as msgs
 from mocap.bags import BagError, BagReader, CorruptBagError
-from mocap.frames import FrameBatch, from_ns
-from mocap.rosmsg import POSE_MSGTYPE, message_to_frame
+from mocap.frames import NS_PER_S, FrameBatch, from_ns
+from mocap.rosmsg import FRAME_ID, POSE_MSGTYPE
 from scenarios import InputError
 
 FloatArray = NDArray[np.float64]
@@ -215,9 +215,11 @@ class Recorded:
         return tuple(b.body for b in self.bodies)
 
 
-def _odom_row(m: Any) -> list[float]:
-    o = msgs.odom_from_msg(m)
-    return [*o.position_m, *o.quaternion_xyzw, *o.velocity_world_m_s]
+def _odom_row(m: Any) -> tuple[float, ...]:
+    """Position, quaternion, body-frame linear velocity of an Odometry (rotated later, batched)."""
+    pp = m.pose.pose
+    p, o, v = pp.position, pp.orientation, m.twist.twist.linear
+    return (p.x, p.y, p.z, o.x, o.y, o.z, o.w, v.x, v.y, v.z)
 
 
 class _Acc:
@@ -226,9 +228,47 @@ class _Acc:
         self.v: list[Any] = []
         self.width = width
 
-    def series(self) -> Series:
-        vals = np.array(self.v, dtype=np.float64).reshape(-1, self.width)
-        return Series(np.array(self.t, dtype=np.int64), vals)
+    def values(self) -> FloatArray:
+        return np.array(self.v, dtype=np.float64).reshape(-1, self.width)
+
+    def stamps(self) -> IntArray:
+        return np.array(self.t, dtype=np.int64)
+
+
+def _odom_series(acc: _Acc) -> Series:
+    """Rows ``x, y, z, qx, qy, qz, qw, vx, vy, vz`` with the velocity rotated into the world."""
+    vals = acc.values()
+    if len(vals):
+        r = msgs.rotation_matrices(vals[:, 3:7])
+        vals[:, 7:10] = np.einsum("nij,nj->ni", r, vals[:, 7:10])
+    return Series(acc.stamps(), vals)
+
+
+def _pose_row(msg: Any, body: str) -> tuple[float, ...]:
+    """The fields :func:`mocap.rosmsg.message_to_frame` reads, without building a Frame.
+
+    Same mapping (capture stamp, position, orientation; ``frame_id`` must be ``world``),
+    batched into a :class:`FrameBatch` at the end: replay reads at bag speed.
+    """
+    h = msg.header
+    if h.frame_id != FRAME_ID:
+        raise ValueError(f"pose of {body!r}: frame_id {h.frame_id!r}; expected {FRAME_ID!r}")
+    p, q = msg.pose.position, msg.pose.orientation
+    return (h.stamp.sec * NS_PER_S + h.stamp.nanosec, p.x, p.y, p.z, q.x, q.y, q.z, q.w)
+
+
+def _frame_batch(
+    names: tuple[str, ...], rows: list[tuple[float, ...]], meta: list[tuple[int, int]]
+) -> FrameBatch:
+    if not rows:
+        return FrameBatch.empty(names)
+    capture_ns = np.array([r[0] for r in rows], dtype=np.int64)
+    vals = np.array([r[1:] for r in rows], dtype=np.float64)
+    m = np.array(meta, dtype=np.int64)
+    arrival_ns = np.maximum(m[:, 1], capture_ns)  # a Frame never arrives before its capture
+    return FrameBatch(
+        names, m[:, 0], from_ns(capture_ns), from_ns(arrival_ns), vals[:, 0:3], vals[:, 3:7]
+    )
 
 
 def read_recorded(bag: BagReader, tmap: TopicMap | None = None) -> Recorded:
@@ -247,7 +287,9 @@ def read_recorded(bag: BagReader, tmap: TopicMap | None = None) -> Recorded:
         if topic is not None:
             wanted[topic] = (kind, "")
     names = tuple(b.body for b in bodies)
-    frames: list[Any] = []
+    index = {n: i for i, n in enumerate(names)}
+    pose_rows: list[tuple[float, ...]] = []
+    pose_meta: list[tuple[int, int]] = []  # (body index, arrival ns)
     acc = {
         (kind, b.body): _Acc(4 if kind == "cmd_vel" else 10)
         for b in bodies
@@ -260,13 +302,15 @@ def read_recorded(bag: BagReader, tmap: TopicMap | None = None) -> Recorded:
             kind, body = wanted[m.topic]
             if kind == "pose":
                 try:
-                    frames.append(message_to_frame(m.message, body, m.stamp_ns))
+                    pose_rows.append(_pose_row(m.message, body))
                 except ValueError as exc:
                     raise InputError(f"{bag.path}: {m.topic}: {exc}") from None
+                pose_meta.append((index[body], m.stamp_ns))
             elif kind == "cmd_vel":
                 a = acc[(kind, body)]
                 a.t.append(m.stamp_ns)
-                a.v.append(msgs.command_from_twist(m.message))
+                lin, ang = m.message.linear, m.message.angular
+                a.v.append((lin.y, lin.x, lin.z, ang.z))  # as msgs.command_from_twist
             elif kind in ("estimate", "ground_truth"):
                 a = acc[(kind, body)]
                 a.t.append(m.stamp_ns)
@@ -278,15 +322,15 @@ def read_recorded(bag: BagReader, tmap: TopicMap | None = None) -> Recorded:
     except CorruptBagError as exc:
         counts = ", ".join(f"{t}: {n}" for t, n in sorted(exc.read.items()))
         raise CorruptBagError(f"{exc} (read before the damage: {counts})", exc.read) from None
-    batch = FrameBatch.from_frames(names, frames)
+    batch = _frame_batch(names, pose_rows, pose_meta)
     records = tuple(
         BodyRecord(
             b.body,
             b.topics,
             batch.of_body(b.body),
-            acc[("cmd_vel", b.body)].series(),
-            acc[("estimate", b.body)].series(),
-            acc[("ground_truth", b.body)].series(),
+            Series(acc[("cmd_vel", b.body)].stamps(), acc[("cmd_vel", b.body)].values()),
+            _odom_series(acc[("estimate", b.body)]),
+            _odom_series(acc[("ground_truth", b.body)]),
         )
         for b in bodies
     )

@@ -30,8 +30,8 @@ from numpy.typing import NDArray
 from mocap import messages as msgs
 from mocap.bags import BAG_FORMATS, BagFormat, BagWriter, bag_path, check_format
 from mocap.filters import Estimate
-from mocap.frames import FrameBatch, quaternion_from_yaw
-from mocap.rosmsg import POSE_MSGTYPE, batch_to_records
+from mocap.frames import FrameBatch
+from mocap.rosmsg import POSE_MSGTYPE
 from scenarios import Scenario, to_toml
 from scenarios.run import Recording
 from testbed.drone.state import WorldState
@@ -113,8 +113,8 @@ class Recorder:
         w = self.writer
         if w is None or not len(frames):
             return
-        for topic, stamp, msg in batch_to_records(frames):
-            w.write(topic, POSE_MSGTYPE, stamp, msg)
+        for topic, stamp, data in msgs.pose_records_bytes(w.encoding, frames):
+            w.write_raw(topic, POSE_MSGTYPE, stamp, data)
 
     def record_commands(self, t_s: float, names: Sequence[str], cmd: FloatArray) -> None:
         """Commands sent at ``t_s``: ``cmd`` (n, 4) rows in the drone's order, each in [-1, 1].
@@ -127,8 +127,9 @@ class Recorder:
             return
         stamp = _to_ns(t_s)
         c = np.asarray(cmd, dtype=np.float64).reshape(len(names), 4)
+        enc = w.encoding
         for name, row in zip(names, c, strict=True):
-            w.write(self._topic("cmd", name), msgs.TWIST, stamp, msgs.twist_from_command(row))
+            w.write_raw(self._topic("cmd", name), msgs.TWIST, stamp, msgs.twist_bytes(enc, row))
 
     def record_estimates(self, t_s: float, estimate: Estimate) -> None:
         """The filter bank's estimates at ``t_s`` (bodies without an accepted frame skipped)."""
@@ -136,24 +137,21 @@ class Recorder:
         if w is None:
             return
         stamp = _to_ns(t_s)
-        q = quaternion_from_yaw(estimate.yaw_rad)
-        for i, body in enumerate(estimate.bodies):
-            if not estimate.valid[i]:
-                continue
-            w.write(
-                self._topic("est", body),
-                msgs.ODOMETRY,
-                stamp,
-                msgs.estimate_odometry(
-                    body,
-                    stamp,
-                    estimate.position_m[i],
-                    q[i],
-                    estimate.velocity_m_s[i],
-                    float(estimate.yaw_rate_rad_s[i]),
-                    estimate.covariance[i],
-                ),
-            )
+        valid = np.flatnonzero(estimate.valid)
+        if not len(valid):
+            return
+        vals = msgs.estimate_values(
+            estimate.position_m[valid],
+            estimate.yaw_rad[valid],
+            estimate.velocity_m_s[valid],
+            estimate.yaw_rate_rad_s[valid],
+            estimate.covariance[valid],
+        )
+        enc = w.encoding
+        for row, i in zip(vals, valid.tolist(), strict=True):
+            body = estimate.bodies[i]
+            data = msgs.odometry_bytes(enc, body, stamp, row)
+            w.write_raw(self._topic("est", body), msgs.ODOMETRY, stamp, data)
 
     def record_ground_truth(self, t_s: float, state: WorldState) -> None:
         """The simulator's true state; written at ``recording.ground_truth_hz`` at most.
@@ -164,24 +162,17 @@ class Recorder:
         if w is None or not self.recording.ground_truth:
             return
         stamp = _to_ns(t_s)
-        # Half a physics tick of slack: ticks at 240 Hz are not whole nanoseconds.
+        # 2 ms of slack: ticks at 240 Hz are not whole nanoseconds.
         if self._gt_next_ns is not None and stamp < self._gt_next_ns - 2_000_000:
             return
         self._gt_next_ns = stamp + self._gt_period_ns
-        for i, body in enumerate(state.names):
-            w.write(
-                self._topic("gt", body),
-                msgs.ODOMETRY,
-                stamp,
-                msgs.odometry_msg(
-                    body,
-                    stamp,
-                    state.position_m[i],
-                    state.quaternion_xyzw[i],
-                    state.velocity_m_s[i],
-                    state.body_rates_rad_s[i],
-                ),
-            )
+        vals = msgs.odometry_values(
+            state.position_m, state.quaternion_xyzw, state.velocity_m_s, state.body_rates_rad_s
+        )
+        enc = w.encoding
+        for row, body in zip(vals, state.names, strict=True):
+            data = msgs.odometry_bytes(enc, body, stamp, row)
+            w.write_raw(self._topic("gt", body), msgs.ODOMETRY, stamp, data)
 
     def record_decision(
         self,

@@ -305,3 +305,69 @@ def test_interrupted_recording_is_readable(tmp_path, fmt, sig):
         assert len(list(bag.messages())) == bag.message_count == 2 * n + 1
         (s,) = list(bag.messages([msgs.SCENARIO_TOPIC]))
         assert 'name = "lab_2drone"' in s.message.data
+
+
+@pytest.mark.parametrize("encoding", ["cdr", "ros1"])
+def test_fast_encoders_match_rosbags_bytes(encoding):
+    """The recorder's struct encoders write exactly the bytes rosbags writes for the objects."""
+    from rosbags.typesys import Stores
+
+    from mocap import rosmsg
+    from mocap.frames import FrameBatch
+
+    frames = _frames(6)
+    batch = FrameBatch.from_frames(("ardrone1", "ardrone2"), frames)
+    store = Stores.ROS2_HUMBLE if encoding == "cdr" else Stores.ROS1_NOETIC
+    fast = msgs.pose_records_bytes(encoding, batch)
+    slow = rosmsg.batch_to_records(batch)
+    for (t1, s1, b1), (t2, s2, m2) in zip(fast, slow, strict=True):
+        assert (t1, s1) == (t2, s2)
+        obj = rosmsg.frame_to_message(rosmsg.record_to_frame(t2, s2, m2), store)
+        assert b1 == rosmsg.serialize(obj, store)
+
+    ts = msgs.typestore()
+
+    def reference(obj, msgtype, header_first):
+        if encoding == "cdr":
+            return bytes(ts.serialize_cdr(obj, msgtype))
+        raw = bytes(ts.serialize_ros1(obj, msgtype))
+        return b"\0\0\0\0" + raw if header_first else raw
+
+    cmd = np.array([0.25, -0.5, 0.125, 1.0])
+    assert msgs.twist_bytes(encoding, cmd) == reference(
+        msgs.twist_from_command(cmd), msgs.TWIST, False
+    )
+    rng = np.random.default_rng(1)
+    q = rng.normal(size=(3, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    vals = msgs.odometry_values(
+        rng.normal(size=(3, 3)),
+        q,
+        rng.normal(size=(3, 3)),
+        rng.normal(size=(3, 3)),
+        rng.normal(size=(3, 6, 6)),
+        rng.normal(size=(3, 6, 6)),
+    )
+    for body, row in zip(("a", "drone_12", "xyz"), vals, strict=True):
+        obj = msgs.odometry_from_values(body, 123_456_789_012, row)
+        assert msgs.odometry_bytes(encoding, body, 123_456_789_012, row) == reference(
+            obj, msgs.ODOMETRY, True
+        )
+
+
+def test_estimate_odometry_mapping():
+    """Filter estimate -> Odometry: covariance blocks placed and rotated, velocity back in world."""
+    rng = np.random.default_rng(2)
+    a = rng.normal(size=(8, 8))
+    cov = a @ a.T
+    yaw, v = 0.7, np.array([0.3, -0.2, 0.1])
+    msg = msgs.estimate_odometry("b", 5, np.array([1.0, 2.0, 3.0]), yaw, v, 0.4, cov)
+    o = msgs.odom_from_msg(msg)
+    idx = [0, 1, 2, 5]
+    assert np.allclose(o.pose_covariance[np.ix_(idx, idx)], cov[:4, :4], atol=0, rtol=0)
+    r = np.eye(4)
+    r[:2, :2] = [[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]]
+    assert np.allclose(o.twist_covariance[np.ix_(idx, idx)], r.T @ cov[4:, 4:] @ r, atol=1e-12)
+    assert np.allclose(o.velocity_world_m_s, v, atol=1e-12)
+    assert np.isclose(o.angular_velocity_body_rad_s[2], 0.4)
+    assert np.isclose(2 * np.arctan2(o.quaternion_xyzw[2], o.quaternion_xyzw[3]), yaw)

@@ -261,3 +261,21 @@ def test_bad_input_type_without_definition(tmp_path, capsys):
     )
     assert s["topics"]["/testbed/decision"]["decodable"] is False
     assert s["topics"]["/vrpn_client_node/ardrone1/pose"]["count"] == 10
+
+
+def test_replay_reading_matches_rosmsg_definition(sim_bag):
+    """read_recorded's batched pose decoding gives the frames mocap.rosmsg defines."""
+    from mocap.frames import FrameBatch
+    from mocap.recorded import read_recorded
+    from mocap.rosmsg import is_pose_topic, record_to_frame
+
+    with open_bag(sim_bag) as bag:
+        rec = read_recorded(bag)
+        topics = [t for t in bag.topics if is_pose_topic(t)]
+        frames = [record_to_frame(m.topic, m.stamp_ns, m.message) for m in bag.messages(topics)]
+    for body in rec.names:
+        want = FrameBatch.from_frames(rec.names, [f for f in frames if f.body == body])
+        got = rec.body(body).frames
+        assert got.frames() == want.frames()
+    gt = rec.body("ardrone1").ground_truth
+    assert gt.values.shape[1] == 10 and len(gt) > 100

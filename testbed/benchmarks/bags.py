@@ -1,0 +1,171 @@
+"""``testbed bench bags``: bag write and read speed per format, and recording's share of a trial.
+
+Side by side in one run, per format (mcap, sqlite3, ros1):
+
+- ``write_msgs_per_s_<fmt>``: the recorder's path (message objects built from frames,
+  commands, estimates and ground truth, serialised, written), a trial's mix of messages;
+- ``read_msgs_per_s_<fmt>``: reading that bag back with deserialising (what replay does);
+  ``read_raw_msgs_per_s_<fmt>``: without deserialising;
+- ``replay_read_msgs_per_s``: the replay's whole reading pass (``read_recorded``: decoding
+  into frames and arrays) on the mcap bag.
+
+Times are the main thread's CPU time (``time.thread_time``; PyBullet DIRECT runs in it), which
+a machine shared with other work disturbs less than wall time (``*_wall`` figures beside).
+
+``recording_share_of_trial``: the trial loop does not exist yet, so a representative loop
+stands in for it: 2 drones in the LabWorld (physics 240 Hz, firmware, link), the mocap
+emulator and the filter bank at their rates, a constant command at the control rate. The
+recorder's own time inside that loop (summed around its calls) over the loop's wall time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mocap.bags import BAG_FORMATS, open_bag
+from mocap.emulator import MocapEmulator, mocap_rng
+from mocap.filters import FilterBank
+from mocap.recorded import read_recorded
+from scenarios import load_scenario
+from testbed.drone import LabWorld
+from testbed.recorder import Recorder, open_recorder
+
+NAME = "bags"
+HELP = "bag write/read messages per second per format; recording's share of a trial loop"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--bags-seconds", type=float, default=None, help="simulated seconds of the trial loop"
+    )
+
+
+class _Timed:
+    """Wraps a :class:`Recorder`, summing the time spent in its calls (wall and thread CPU)."""
+
+    def __init__(self, rec: Recorder) -> None:
+        self.rec = rec
+        self.seconds = 0.0
+        self.cpu_seconds = 0.0
+
+    def __getattr__(self, name: str) -> Any:
+        fn = getattr(self.rec, name)
+
+        def timed(*args: Any, **kwargs: Any) -> Any:
+            t0, c0 = time.perf_counter(), time.thread_time()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                self.seconds += time.perf_counter() - t0
+                self.cpu_seconds += time.thread_time() - c0
+
+        return timed
+
+
+def _trial_loop(folder: Path, seconds: float, record: bool, fmt: str = "mcap") -> dict[str, float]:
+    """The stand-in trial loop; returns wall time, recorder time, ticks and messages."""
+    scenario = load_scenario("lab_2drone")
+    names = tuple(u.name for u in scenario.uavs_by_rank())
+    emu = MocapEmulator(
+        scenario.mocap, names, scenario.world.capture_volume, mocap_rng(scenario.seed)
+    )
+    bank = FilterBank.from_scenario(scenario, names)
+    pads = np.array([[-0.6, 0.0, 0.9], [0.6, 0.0, 0.9]])
+    cmd = np.array([[0.05, 0.1, 0.0, 0.05], [-0.05, 0.1, 0.0, -0.05]])
+    with (
+        LabWorld.create(
+            scenario, names, initial_positions=pads, airborne=True, geofence=False
+        ) as w,
+        open_recorder(folder, scenario if record else _disabled(scenario), fmt=fmt) as raw_rec,
+    ):
+        rec = _Timed(raw_rec)
+        ticks = 0
+        t0, c0 = time.perf_counter(), time.thread_time()
+        while w.t_s < seconds:
+            t = w.t_s
+            st = w.state()
+            if w.is_tick("mocap"):
+                emu.capture(t, st.position_m, st.quaternion_xyzw)
+            frames = emu.arrived(t)
+            if len(frames):
+                bank.update(frames)
+                rec.record_frames(frames)
+            rec.record_ground_truth(t, st)
+            if w.is_tick("control"):
+                est = bank.estimate(t)
+                w.send_command(cmd)
+                rec.record_commands(t, names, cmd)
+                rec.record_estimates(t, est)
+            w.step()
+            ticks += 1
+        wall, cpu = time.perf_counter() - t0, time.thread_time() - c0
+        messages = sum(raw_rec.counts.values())
+    return {
+        "wall_s": wall,
+        "cpu_s": cpu,
+        "recorder_s": rec.seconds,
+        "recorder_cpu_s": rec.cpu_seconds,
+        "ticks": ticks,
+        "messages": messages,
+    }
+
+
+def _disabled(scenario: Any) -> Any:
+    from scenarios import with_overrides
+
+    return with_overrides(scenario, {"recording.enabled": False})
+
+
+def _read_rates(path: Path) -> tuple[float, float, int]:
+    """(decoded, raw) messages per second of CPU time, and the message count."""
+    with open_bag(path) as bag:
+        t0 = time.thread_time()
+        n = sum(1 for _ in bag.messages())
+        t_dec = time.thread_time() - t0
+        t0 = time.thread_time()
+        n_raw = sum(1 for _ in bag.messages(deserialize=False))
+        t_raw = time.thread_time() - t0
+    return n / t_dec, n_raw / t_raw, n
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    quick = bool(getattr(args, "quick", False))
+    seconds = getattr(args, "bags_seconds", None) or (3.0 if quick else 20.0)
+    out: dict[str, Any] = {}
+    tmp = Path(tempfile.mkdtemp(prefix="bench_bags_"))
+    try:
+        for fmt in BAG_FORMATS:
+            # Warm-up: rosbags generates its (de)serialisers on first use.
+            _trial_loop(tmp / f"warm_{fmt}", 0.5, True, fmt)
+            r = _trial_loop(tmp / fmt, seconds, True, fmt)
+            out[f"write_msgs_per_s_{fmt}"] = r["messages"] / r["recorder_cpu_s"]
+            bag = next(p for p in (tmp / fmt).iterdir() if p.name.startswith("trial"))
+            dec, raw, n = _read_rates(bag)
+            out[f"read_msgs_per_s_{fmt}"] = dec
+            out[f"read_raw_msgs_per_s_{fmt}"] = raw
+            if fmt == "mcap":
+                out["recording_share_of_trial"] = r["recorder_cpu_s"] / r["cpu_s"]
+                out["recording_share_of_trial_wall"] = r["recorder_s"] / r["wall_s"]
+                out["trial_loop_us_per_tick"] = 1e6 * r["cpu_s"] / r["ticks"]
+                out["recorder_us_per_tick"] = 1e6 * r["recorder_cpu_s"] / r["ticks"]
+                out["messages_per_sim_s"] = r["messages"] / seconds
+                with open_bag(bag) as b:
+                    t0 = time.thread_time()
+                    read_recorded(b)
+                    out["replay_read_msgs_per_s"] = n / (time.thread_time() - t0)
+        base = _trial_loop(tmp / "none", seconds, False)
+        out["trial_loop_unrecorded_us_per_tick"] = 1e6 * base["cpu_s"] / base["ticks"]
+        out["simulated_s"] = seconds
+        out["recording_share_note"] = (
+            "no trial yet: a 2-drone LabWorld + mocap + filter loop stands in (see module doc)"
+        )
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return out
