@@ -20,6 +20,7 @@ from __future__ import annotations
 import logging
 import math
 import multiprocessing
+import time
 from collections.abc import Callable, Iterable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, replace
@@ -61,7 +62,7 @@ class FlownStep:
     """A flown step: time after the step (N,) s, response (N,) in m, commands (N, 4).
 
     ``metrics`` are ``control.step_info``'s figures (``Overshoot`` in %, times in s);
-    ``crashed`` is the crash reason, empty if none.
+    ``crashed`` is the crash reason, empty if none; ``cpu_s`` the flight's CPU time.
     """
 
     flight: Flight
@@ -70,6 +71,7 @@ class FlownStep:
     command: Array
     metrics: dict[str, float]
     crashed: str
+    cpu_s: float = 0.0
 
     def summary(self) -> dict[str, Any]:
         m = self.metrics
@@ -104,6 +106,7 @@ def _step_vector(flight: Flight) -> Array:
 
 def fly_step(s: Scenario, flight: Flight) -> FlownStep:
     """Fly one step response in the full loop (PyBullet, firmware, link, mocap, filter)."""
+    cpu0 = time.process_time()
     name = s.uavs_by_rank()[0].name
     start = np.array([START_M])
     target = start + _step_vector(flight)
@@ -141,7 +144,8 @@ def fly_step(s: Scenario, flight: Flight) -> FlownStep:
                 crashed = events[0].reason
     t_arr, y_arr = np.asarray(times), np.asarray(ys)
     metrics = _metrics(t_arr, y_arr, flight.step) if not crashed else {}
-    return FlownStep(flight, t_arr, y_arr, np.asarray(cmds).reshape(-1, 4), metrics, crashed)
+    cpu = time.process_time() - cpu0
+    return FlownStep(flight, t_arr, y_arr, np.asarray(cmds).reshape(-1, 4), metrics, crashed, cpu)
 
 
 def _control(

@@ -6,7 +6,8 @@ Two ways a candidate (kp, kd) is evaluated:
   filter), as ``testbed tune`` sweeps; the same candidates are flown with 1 worker process
   and with 2 (pools started before the clock runs; the two alternate, best of 2 rounds each),
   ``speedup_2_workers`` = time 1 / time 2,
-  ``candidates_per_s`` = flights per wall second with 2 workers;
+  ``candidates_per_s`` = flights per wall second with 2 workers; ``cpu_s_per_candidate`` is
+  one flight's CPU time, steadier than wall time on a shared machine;
 * predicted: the batched numpy evaluation (step metrics and phase margins of the sampled,
   delayed loop) of a grid of candidates, ``numpy_candidates_per_s``, against one
   python-control ``step_info`` per candidate (``step_info_candidates_per_s``).
@@ -33,15 +34,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tune-scenario", default="lab_2drone", help="scenario for bench tune")
 
 
-def _time_flights(scenario: Scenario, flights: list[Flight], workers: int) -> float:
+def _time_flights(scenario: Scenario, flights: list[Flight], workers: int) -> tuple[float, float]:
+    """(wall seconds, CPU seconds summed over the flights) of flying ``flights``."""
     if workers == 1:
         t0 = time.perf_counter()
-        fly_many(scenario, flights, 1)
-        return time.perf_counter() - t0
+        flown = fly_many(scenario, flights, 1)
+        return time.perf_counter() - t0, sum(f.cpu_s for f in flown)
     with make_pool(workers) as pool:
         t0 = time.perf_counter()
-        fly_many(scenario, flights, workers, pool=pool)
-        return time.perf_counter() - t0
+        flown = fly_many(scenario, flights, workers, pool=pool)
+        return time.perf_counter() - t0, sum(f.cpu_s for f in flown)
 
 
 def run(args: argparse.Namespace) -> dict[str, float]:
@@ -53,10 +55,11 @@ def run(args: argparse.Namespace) -> dict[str, float]:
     # Alternate the two set-ups and keep each one's best round: the machine is shared, and a
     # burst of someone else's work should not decide the ratio.
     rounds = 1 if quick else 2
-    t1 = t2 = float("inf")
+    t1 = t2 = cpu = float("inf")
     for _ in range(rounds):
-        t1 = min(t1, _time_flights(scenario, flights, 1))
-        t2 = min(t2, _time_flights(scenario, flights, 2))
+        wall, cpu1 = _time_flights(scenario, flights, 1)
+        t1, cpu = min(t1, wall), min(cpu, cpu1)
+        t2 = min(t2, _time_flights(scenario, flights, 2)[0])
 
     d = design.axes["xy"]
     m = 500 if quick else 4000
@@ -89,6 +92,7 @@ def run(args: argparse.Namespace) -> dict[str, float]:
         "candidates_per_s": len(flights) / t2,
         "candidates_per_s_1_worker": len(flights) / t1,
         "speedup_2_workers": t1 / t2,
+        "cpu_s_per_candidate": cpu / len(flights),
         "numpy_candidates_per_s": m / t_numpy,
         "step_info_candidates_per_s": k / t_info,
         "numpy_speedup_vs_step_info": (m / t_numpy) / (k / t_info),
