@@ -103,6 +103,8 @@ class MocapEmulator:
         rate = config.occlusion_rate
         self._p_leave = 1.0 / config.burst_mean_frames
         self._p_enter = rate * self._p_leave / (1.0 - rate)
+        self._any_loss = config.loss_rate > 0.0 or rate > 0.0
+        self._any_outlier = config.outlier_prob > 0.0 or config.swap_prob > 0.0
         # Start in the stationary distribution, so the long-run rate holds from the first frame.
         self._occluded = rng.random(n) < rate
         self._counts = {
@@ -199,23 +201,31 @@ class MocapEmulator:
         # effect does not shift when another effect is changed.
         normal = rng.standard_normal((n, 10))
         uniform = rng.random((n, 6))
-        pos, quat = self._outliers(pos, quat, normal[:, 6:9], uniform[:, 0:3])
+        if self._any_outlier:
+            pos, quat = self._outliers(pos, quat, normal[:, 6:9], uniform[:, 0:3])
         pos = pos + cfg.position_noise_m * normal[:, 0:3]
         if cfg.orientation_noise_rad > 0.0:
             dq = quaternion_from_rotvec(cfg.orientation_noise_rad * normal[:, 3:6])
             quat = quaternion_multiply(dq, quat)
             quat /= np.sqrt(np.sum(quat * quat, axis=1))[:, None]
-        inside = ((pos >= self._lo) & (pos <= self._hi)).all(axis=1)
-        self._step_occlusion(uniform[:, 3])
-        lost = (uniform[:, 4] < cfg.loss_rate) | self._occluded
+        # Only the effects that are on cost array operations: this runs at every mocap tick.
         counts = self._counts
-        counts["outside_volume"] += ~inside
-        counts["occluded"] += inside & self._occluded
-        counts["lost"] += inside & lost
-        keep = inside & ~lost
+        keep = ((pos >= self._lo) & (pos <= self._hi)).all(axis=1)
+        if not keep.all():
+            counts["outside_volume"] += ~keep
+        if self._any_loss:
+            self._step_occlusion(uniform[:, 3])
+            lost = keep & ((uniform[:, 4] < cfg.loss_rate) | self._occluded)
+            counts["occluded"] += keep & self._occluded
+            counts["lost"] += lost
+            keep = keep & ~lost
         counts["delivered"] += keep
-        delay = np.maximum(cfg.latency_s + cfg.jitter_s * normal[:, 9], 0.0)
-        arrival = np.maximum(np.rint((t + delay) * NS_PER_S) / NS_PER_S, self._last_arrival)
+        if cfg.jitter_s > 0.0:
+            delay = np.maximum(cfg.latency_s + cfg.jitter_s * normal[:, 9], 0.0)
+            arrival = np.rint((t + delay) * NS_PER_S) / NS_PER_S
+        else:
+            arrival = np.full(n, round((t + cfg.latency_s) * NS_PER_S) / NS_PER_S)
+        arrival = np.maximum(arrival, self._last_arrival)
         self._last_arrival = np.where(keep, arrival, self._last_arrival)
         idx = keep.nonzero()[0]
         if idx.shape[0] > 1:
