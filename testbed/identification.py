@@ -112,8 +112,8 @@ def _response(u: FloatArray, y0: float, a: float, n_delay: int) -> tuple[FloatAr
     """Unit-gain forced response and free response of the ZOH first-order model."""
     if n_delay:
         u = np.concatenate((np.full(n_delay, u[0]), u[:-n_delay]))
-    forced = lfilter([0.0, 1.0 - a], [1.0, -a], u)
-    free = y0 * a ** np.arange(len(u))
+    forced = np.asarray(lfilter([0.0, 1.0 - a], [1.0, -a], u), dtype=float)
+    free = y0 * a ** np.arange(len(u), dtype=float)
     return forced, free
 
 

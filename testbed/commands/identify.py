@@ -117,7 +117,7 @@ def run(args: argparse.Namespace) -> int:
         )
     targets = scenario_targets(scenario)
     with open_run(args.out, "identify", scenario) as run_folder:
-        summary_axes: dict[str, object] = {}
+        summary_axes: dict[str, dict[str, object]] = {}
         arrays: dict[str, np.ndarray] = {}
         for axis in progress(axes, desc="identify", quiet=args.quiet):
             flight = fly_axis(scenario, axis, gui=args.gui)
@@ -147,13 +147,11 @@ def run(args: argparse.Namespace) -> int:
                 arrays[f"{axis}__{key}"] = getattr(flight, key)
             run_folder.summary["axes"] = summary_axes
             run_folder.save_summary()
-        np.savez_compressed(run_folder.file("flights.npz"), **arrays)
+        np.savez_compressed(run_folder.file("flights.npz"), **arrays)  # type: ignore[arg-type]
         run_folder.summary["all_within_25pct"] = all(
-            bool(r["within_25pct"])
-            for r in summary_axes.values()  # type: ignore[index]
+            bool(r["within_25pct"]) for r in summary_axes.values()
         )
     for axis, r in summary_axes.items():
-        r = dict(r)  # type: ignore[call-overload]
         print(
             f"{axis:9s} tau {r['tau_s']:.3f} s (x{r['tau_ratio']:.2f} tum, x{r['tau_ratio_target']:.2f} scenario)"
             f"  gain {r['gain']:.3g} (x{r['gain_ratio']:.2f} tum, x{r['gain_ratio_target']:.2f} scenario)"

@@ -75,7 +75,7 @@ class MultiRateClock:
     def divisor(self, name: str) -> int:
         """Physics ticks per tick of loop ``name``."""
         try:
-            return self._divisors[name]  # type: ignore[attr-defined,no-any-return]
+            return self._divisors[name]  # type: ignore[attr-defined]
         except KeyError:
             known = ", ".join(self._divisors)  # type: ignore[attr-defined]
             raise KeyError(f"no loop {name!r} on this clock; loops: {known}") from None

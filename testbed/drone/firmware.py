@@ -188,6 +188,15 @@ class FirmwareEmulator:
         self._alloc_lead = self._alloc * (1.0 + self._lead)
         self._ff_slope = self._ff * self._slope
         self._hover_n = airframe.hover_thrust_n(gravity_m_s2)
+        brake = HOVER_BRAKE_PER_S / gravity_m_s2
+        self._hover_map = np.zeros((3, 4))
+        self._hover_map[1, ROLL] = brake  # drifting left (+y body): roll right (+roll)
+        self._hover_map[0, PITCH] = -brake  # drifting forward: pitch nose up (-pitch)
+        self._hover_map[2, VZ] = HOVER_ALTITUDE_K_PER_S
+        tilt_max = self.ref_model.tilt_max_rad
+        self._hover_limit = np.array(
+            [tilt_max, tilt_max, max(self.ref_model.scale[VZ], firmware.landing_speed_m_s), 0.0]
+        )
         self._refresh_masks()
 
     def _refresh_masks(self) -> None:
@@ -346,21 +355,17 @@ class FirmwareEmulator:
         self, velocity_m_s: FloatArray, rot: FloatArray, z: FloatArray
     ) -> FloatArray:
         """Targets of the drones not flying a command: hover brake (tilt against the body-frame
-        horizontal velocity), altitude hold, take-off climb, landing descent."""
-        out = np.empty((self.n, 4))
-        v_body = (velocity_m_s[:, None, :] @ rot)[:, 0, :]
-        tilt_max = self.ref_model.tilt_max_rad
-        brake = HOVER_BRAKE_PER_S / self.g
-        out[:, ROLL] = brake * v_body[:, 1]
-        out[:, PITCH] = -brake * v_body[:, 0]
-        np.minimum(out[:, :2], tilt_max, out=out[:, :2])
-        np.maximum(out[:, :2], -tilt_max, out=out[:, :2])
-        vz_max = float(self.ref_model.scale[VZ])
-        hold = HOVER_ALTITUDE_K_PER_S * (self.hold_z - z)
-        np.minimum(hold, vz_max, out=hold)
-        np.maximum(hold, -vz_max, out=hold)
-        out[:, VZ] = hold * self._hovering_f + self._vz_const
-        out[:, YAW_RATE] = 0.0
+        horizontal velocity), altitude hold, take-off climb, landing descent.
+
+        One matrix product maps (v_body_x, v_body_y, altitude error) to the four channels.
+        """
+        x = (velocity_m_s[:, None, :] @ rot)[:, 0, :]
+        x[:, 2] = self.hold_z - z
+        out = x @ self._hover_map
+        out[:, VZ] *= self._hovering_f
+        out[:, VZ] += self._vz_const
+        np.minimum(out, self._hover_limit, out=out)
+        np.maximum(out, -self._hover_limit, out=out)
         if self._any_takeoff or self._any_landing:
             climb = np.minimum(
                 np.maximum(TAKEOFF_K_PER_S * (self.section.takeoff_altitude_m - z), 0.1),

@@ -123,16 +123,15 @@ def _reasons(
     n = len(names)
     reasons = [""] * n
     lo, hi = limits.volume_min_m, limits.volume_max_m
+    outside: BoolArray = np.zeros(n, dtype=bool)
     if limits.geofence and geometry:
-        outside = ((position_m < lo) | (position_m > hi)).any(axis=1)
-    else:
-        outside = np.zeros(n, dtype=bool)
-    flipped = (rot[:, 2, 2] < limits.min_cos_tilt) & geometry
+        outside = np.asarray(((position_m < lo) | (position_m > hi)).any(axis=1))
+    flipped: BoolArray = np.logical_and(rot[:, 2, 2] < limits.min_cos_tilt, geometry)
     speed = np.sqrt((impact_velocity_m_s * impact_velocity_m_s).sum(axis=1))
-    hard = floor_contact & (speed > limits.max_landing_speed_m_s)
-    close = (dist < limits.min_separation_m) | drone_contact
+    hard: BoolArray = np.logical_and(floor_contact, speed > limits.max_landing_speed_m_s)
+    close: BoolArray = np.logical_or(dist < limits.min_separation_m, drone_contact)
     np.fill_diagonal(close, False)
-    collided = close.any(axis=1)
+    collided: BoolArray = np.asarray(close.any(axis=1))
     if not (outside.any() or flipped.any() or hard.any() or collided.any()):
         return reasons
     for i in range(n):  # only when something happened: reasons are text

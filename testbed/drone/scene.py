@@ -129,7 +129,7 @@ def add_drone(
 
 
 class GuiOverlay:
-    """GUI-only drawings: the grid, each drone's FOV footprint and target cells."""
+    """GUI-only drawings: the grid, the capture volume, each drone's FOV footprint, targets."""
 
     def __init__(self, client: int, s: Scenario, n: int) -> None:
         self.client = client
@@ -149,6 +149,21 @@ class GuiOverlay:
             pb.addUserDebugLine(
                 [x0, y, 0.003], [x1, y, 0.003], [0.4, 0.4, 0.4], 1.0, physicsClientId=client
             )
+        lo = s.world.capture_volume.min_m
+        hi = s.world.capture_volume.max_m
+        corners = [
+            (x, y, z) for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])
+        ]
+        for a in range(8):
+            for b in range(a + 1, 8):
+                if sum(corners[a][k] != corners[b][k] for k in range(3)) == 1:  # a box edge
+                    pb.addUserDebugLine(
+                        list(corners[a]),
+                        list(corners[b]),
+                        [0.2, 0.6, 0.9],
+                        1.0,
+                        physicsClientId=client,
+                    )
         pb.configureDebugVisualizer(pb.COV_ENABLE_GUI, 0, physicsClientId=client)
         pb.resetDebugVisualizerCamera(4.0, 0.0, -60.0, [0.0, 0.0, 0.0], physicsClientId=client)
 

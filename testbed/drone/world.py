@@ -45,6 +45,7 @@ import logging
 import time
 from collections.abc import Sequence
 from types import TracebackType
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -387,7 +388,7 @@ class LabWorld:
         self._euler = euler_zyx(self._rot)
         self._rates_body = (self._omega[:, None, :] @ self._rot)[:, 0, :]
 
-    def _contacts(self, contacts: tuple) -> tuple[BoolArray, BoolArray]:  # type: ignore[type-arg]
+    def _contacts(self, contacts: tuple[Any, ...]) -> tuple[BoolArray, BoolArray]:
         """Drones touching the floor (n,) and each other (n, n) from PyBullet's contact list."""
         floor = np.zeros(self.n, dtype=bool)
         pair = np.zeros((self.n, self.n), dtype=bool)
@@ -402,7 +403,9 @@ class LabWorld:
                 floor[b] = True
         return floor, pair
 
-    def _check_safety(self, impact_velocity: FloatArray, contacts: tuple) -> list[CrashEvent]:  # type: ignore[type-arg]
+    def _check_safety(
+        self, impact_velocity: FloatArray, contacts: tuple[Any, ...]
+    ) -> list[CrashEvent]:
         floor, pair = self._contacts(contacts)
         reasons = check(
             self.limits,
@@ -431,7 +434,7 @@ class LabWorld:
     def state(self) -> WorldState:
         """The true state after the last tick (frozen, read-only copies)."""
 
-        def ro(a: NDArray) -> NDArray:  # type: ignore[type-arg]
+        def ro(a: NDArray[Any]) -> NDArray[Any]:
             a = np.array(a)
             a.setflags(write=False)
             return a
