@@ -20,6 +20,7 @@ API (all arrays have one row per drone, in the order of ``world.names``)::
     w.takeoff(mask=None), w.land(mask=None), w.emergency(mask=None), w.reset(mask=None)
     w.state() -> WorldState                  # frozen, read-only arrays (testbed.drone.state)
     w.set_external_force(force_n: (n, 3) | (3,)) -> None   # world frame, held until changed
+    w.reset_pose(position_m: (n, 3), yaw_rad=None | (n,), velocity_m_s=None | (n, 3)) -> None
     w.show_targets(points_m: (k, 3)) -> None                # GUI only (no-op headless)
     w.is_tick(loop: str) -> bool             # is the current tick a tick of that loop
     w.clock: MultiRateClock, w.tick: int, w.t_s: float, w.n: int, w.names: tuple[str, ...]
@@ -295,6 +296,32 @@ class LabWorld:
         """World-frame force on every drone's centre of mass (a gust), (n, 3) or (3,); held."""
         f = np.broadcast_to(np.asarray(force_n, dtype=float), (self.n, 3))
         self.external_force_n = np.array(f)
+
+    def reset_pose(
+        self,
+        position_m: ArrayLike,
+        yaw_rad: ArrayLike | None = None,
+        velocity_m_s: ArrayLike | None = None,
+    ) -> None:
+        """Place every drone: positions (n, 3), level with heading ``yaw_rad`` (n,), moving at
+        ``velocity_m_s`` (n, 3) world frame, not rotating; hovering drones hold the new altitude.
+        """
+        pos = np.asarray(position_m, dtype=float).reshape(self.n, 3)
+        yaw = np.zeros(self.n) if yaw_rad is None else np.asarray(yaw_rad, dtype=float)
+        vel = np.zeros((self.n, 3)) if velocity_m_s is None else np.asarray(velocity_m_s, float)
+        quat = quaternion_from_yaw(yaw.reshape(self.n))
+        for i, body in enumerate(self.body_ids):
+            pb.resetBasePositionAndOrientation(
+                body, pos[i].tolist(), quat[i].tolist(), physicsClientId=self.client_id
+            )
+            pb.resetBaseVelocity(
+                body,
+                vel.reshape(self.n, 3)[i].tolist(),
+                [0.0, 0.0, 0.0],
+                physicsClientId=self.client_id,
+            )
+        self._read_state()
+        self.firmware.hold_z[:] = self._pos[:, 2]
 
     def show_targets(self, points_m: ArrayLike) -> None:
         """Draw target points (k, 3) in the GUI; nothing headless."""

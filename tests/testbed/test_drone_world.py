@@ -176,3 +176,16 @@ def test_field_markers_at_the_field_cells(lab) -> None:
         np.testing.assert_allclose(markers[:, :2], cell_centres_m(lab, cells), atol=1e-9)
         # e.g. cell (1, 5) of lab_2drone: origin -1.05 + 1.5 * 0.3 = -0.6, -1.05 + 5.5 * 0.3 = 0.6
         assert (1, 5) in cells
+
+
+def test_reset_pose_places_the_drones(lab) -> None:
+    with LabWorld.create(lab, 1, airborne=True) as w:
+        w.reset_pose([[0.2, 0.3, 1.0]], yaw_rad=[1.0], velocity_m_s=[[0.5, 0.0, 0.0]])
+        s = w.state()
+        np.testing.assert_allclose(s.position_m[0], [0.2, 0.3, 1.0])
+        assert s.yaw_rad[0] == pytest.approx(1.0)
+        assert s.velocity_m_s[0, 0] == pytest.approx(0.5)
+        _hold(w, 3.0)  # hover brakes the drift and holds the new altitude
+        s = w.state()
+        assert abs(s.velocity_m_s[0]).max() < 0.05
+        assert s.position_m[0, 2] == pytest.approx(1.0, abs=0.03)
