@@ -214,6 +214,27 @@ def rotation_matrices(q: FloatArray) -> FloatArray:
 ODOM_VALUES = 85
 
 
+_ZEROS36 = [0.0] * 36
+
+
+def odometry_row(
+    p: list[float], q: list[float], v_world: list[float], w_body: list[float]
+) -> list[float]:
+    """The 85 Odometry values of one state, covariances zero (plain floats: the recorder's
+    hot path, where numpy's per-call cost on 3-vectors would dominate).
+
+    The one definition of the mapping: pose in ``world``, the twist's linear velocity rotated
+    into the body frame (nav_msgs: twist in ``child_frame_id``), angular velocity as given.
+    """
+    x, y, z, w = q
+    vx, vy, vz = v_world
+    # v_body = R(q)^T v_world, R as in rotation_matrices.
+    bx = (1 - 2 * (y * y + z * z)) * vx + 2 * (x * y + z * w) * vy + 2 * (x * z - y * w) * vz
+    by = 2 * (x * y - z * w) * vx + (1 - 2 * (x * x + z * z)) * vy + 2 * (y * z + x * w) * vz
+    bz = 2 * (x * z + y * w) * vx + 2 * (y * z - x * w) * vy + (1 - 2 * (x * x + y * y)) * vz
+    return [*p, *q, *_ZEROS36, bx, by, bz, *w_body, *_ZEROS36]
+
+
 def odometry_values(
     position_m: FloatArray,
     quaternion_xyzw: FloatArray,
@@ -222,20 +243,21 @@ def odometry_values(
     pose_covariance: FloatArray | None = None,
     twist_covariance: FloatArray | None = None,
 ) -> FloatArray:
-    """(n, 85) Odometry values of n states (arrays (n, 3), (n, 4), (n, 3), (n, 3), (n, 6, 6)).
-
-    The one definition of the mapping: pose in ``world``, the twist's linear velocity rotated
-    into the body frame (nav_msgs: twist in ``child_frame_id``), angular velocity as given.
-    """
+    """(n, 85) Odometry values of n states (arrays (n, 3), (n, 4), (n, 3), (n, 3), (n, 6, 6)),
+    by :func:`odometry_row`, with the covariances when given."""
     p = np.asarray(position_m, dtype=np.float64).reshape(-1, 3)
     n = len(p)
-    q = np.asarray(quaternion_xyzw, dtype=np.float64).reshape(n, 4)
-    v = np.asarray(velocity_world_m_s, dtype=np.float64).reshape(n, 3)
-    out = np.zeros((n, ODOM_VALUES))
-    out[:, 0:3] = p
-    out[:, 3:7] = q
-    out[:, 43:46] = np.einsum("nji,nj->ni", rotation_matrices(q), v)
-    out[:, 46:49] = np.asarray(angular_velocity_body_rad_s, dtype=np.float64).reshape(n, 3)
+    rows = [
+        odometry_row(pi, qi, vi, wi)
+        for pi, qi, vi, wi in zip(
+            p.tolist(),
+            np.asarray(quaternion_xyzw, dtype=np.float64).reshape(n, 4).tolist(),
+            np.asarray(velocity_world_m_s, dtype=np.float64).reshape(n, 3).tolist(),
+            np.asarray(angular_velocity_body_rad_s, dtype=np.float64).reshape(n, 3).tolist(),
+            strict=True,
+        )
+    ]
+    out = np.array(rows, dtype=np.float64).reshape(n, ODOM_VALUES)
     if pose_covariance is not None:
         out[:, 7:43] = np.asarray(pose_covariance, dtype=np.float64).reshape(n, 36)
     if twist_covariance is not None:
@@ -266,9 +288,12 @@ def odometry_from_values(body: str, stamp_ns: int, values: FloatArray) -> object
     )
 
 
-def odometry_bytes(encoding: str, body: str, stamp_ns: int, values: FloatArray) -> bytes:
+def odometry_bytes(
+    encoding: str, body: str, stamp_ns: int, values: FloatArray | list[float]
+) -> bytes:
     """The wire bytes (``cdr`` or ``ros1``) of one row of :func:`odometry_values`."""
-    return wire.odometry(encoding, int(stamp_ns), WORLD_FRAME, body, values.tolist())
+    row = values.tolist() if isinstance(values, np.ndarray) else values
+    return wire.odometry(encoding, int(stamp_ns), WORLD_FRAME, body, row)
 
 
 def odometry_msg(

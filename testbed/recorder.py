@@ -166,12 +166,16 @@ class Recorder:
         if self._gt_next_ns is not None and stamp < self._gt_next_ns - 2_000_000:
             return
         self._gt_next_ns = stamp + self._gt_period_ns
-        vals = msgs.odometry_values(
-            state.position_m, state.quaternion_xyzw, state.velocity_m_s, state.body_rates_rad_s
-        )
         enc = w.encoding
-        for row, body in zip(vals, state.names, strict=True):
-            data = msgs.odometry_bytes(enc, body, stamp, row)
+        for body, p, q, v, r in zip(
+            state.names,
+            state.position_m.tolist(),
+            state.quaternion_xyzw.tolist(),
+            state.velocity_m_s.tolist(),
+            state.body_rates_rad_s.tolist(),
+            strict=True,
+        ):
+            data = msgs.odometry_bytes(enc, body, stamp, msgs.odometry_row(p, q, v, r))
             w.write_raw(self._topic("gt", body), msgs.ODOMETRY, stamp, data)
 
     def record_decision(

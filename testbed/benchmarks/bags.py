@@ -14,7 +14,8 @@ a machine shared with other work disturbs less than wall time (``*_wall`` figure
 
 ``recording_share_of_trial``: the trial loop does not exist yet, so a representative loop
 stands in for it: 2 drones in the LabWorld (physics 240 Hz, firmware, link), the mocap
-emulator and the filter bank at their rates, a constant command at the control rate. The
+emulator and the filter bank at their rates, a P-D loop on the estimates flying a slow
+circle at the control rate. The
 recorder's own time inside that loop (summed around its calls) over the loop's wall time.
 """
 
@@ -78,7 +79,7 @@ def _trial_loop(folder: Path, seconds: float, record: bool, fmt: str = "mcap") -
     )
     bank = FilterBank.from_scenario(scenario, names)
     pads = np.array([[-0.6, 0.0, 0.9], [0.6, 0.0, 0.9]])
-    cmd = np.array([[0.05, 0.1, 0.0, 0.05], [-0.05, 0.1, 0.0, -0.05]])
+    cmd = np.zeros((2, 4))
     with (
         LabWorld.create(
             scenario, names, initial_positions=pads, airborne=True, geofence=False
@@ -100,6 +101,14 @@ def _trial_loop(folder: Path, seconds: float, record: bool, fmt: str = "mcap") -
             rec.record_ground_truth(t, st)
             if w.is_tick("control"):
                 est = bank.estimate(t)
+                # A P-D loop on the estimates around a slow circle keeps both drones flying
+                # inside the capture volume (yaw held near 0, so world = body axes).
+                target = pads + 0.3 * np.array([np.cos(0.5 * t), np.sin(0.5 * t), 0.0])
+                err = np.where(est.valid[:, None], target - est.position_m, 0.0)
+                vel = np.where(est.valid[:, None], est.velocity_m_s, 0.0)
+                cmd[:, 0] = np.clip(0.5 * err[:, 1] - 0.35 * vel[:, 1], -1, 1)  # left = +y
+                cmd[:, 1] = np.clip(0.5 * err[:, 0] - 0.35 * vel[:, 0], -1, 1)  # forward = +x
+                cmd[:, 2] = np.clip(0.6 * err[:, 2], -1, 1)
                 w.send_command(cmd)
                 rec.record_commands(t, names, cmd)
                 rec.record_estimates(t, est)
