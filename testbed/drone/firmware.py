@@ -213,6 +213,7 @@ class FirmwareEmulator:
         self._any_takeoff = bool((mode == TAKING_OFF).any())
         self._any_landing = bool((mode == LANDING).any())
         self._all_active = bool(self._active.all())
+        self._all_airborne = bool(self._airborne.all())
         self._hovering_f = (mode == HOVERING).astype(float)
         self._cmd_target = self.command * self.ref_model.scale * self._active
         self._update_deadline()
@@ -241,8 +242,14 @@ class FirmwareEmulator:
 
     def receive(self, delivery: Delivery, t_s: float) -> None:
         """Apply what the link delivered: AT*REF requests first, then fresh commands."""
+        if self._dirty:
+            self._refresh_masks()
         req = delivery.request
         mode = self.mode
+        fresh = delivery.fresh
+        if self._all_airborne and fresh.all() and not req.any():
+            self._receive_all_airborne(delivery.command, t_s)
+            return
         before = mode.copy()
         if req.any():
             airborne = (mode == TAKING_OFF) | (mode == HOVERING) | (mode == FLYING)
@@ -253,7 +260,6 @@ class FirmwareEmulator:
             mode[(req == REQUEST_RESET) & (before == EMERGENCY) & ~self.locked] = LANDED
             self.last_rx_s[takeoff] = t_s
             self.ref[takeoff] = 0.0
-        fresh = delivery.fresh
         if fresh.any():
             self.command[fresh] = np.minimum(np.maximum(delivery.command[fresh], -1.0), 1.0)
             self.last_rx_s[fresh] = t_s
@@ -265,6 +271,17 @@ class FirmwareEmulator:
         if not np.array_equal(before, mode):
             self._dirty = True
         self._update_deadline()
+
+    def _receive_all_airborne(self, command: FloatArray, t_s: float) -> None:
+        """Fast path of :meth:`receive`: every drone airborne, every one got a command."""
+        self.command = np.minimum(np.maximum(command, -1.0), 1.0)
+        self.last_rx_s[:] = t_s
+        self._watchdog_at = t_s + self.section.watchdog_s
+        self._cmd_target = self.command * self.ref_model.scale
+        flying = self.command.any(axis=1)
+        if not np.array_equal(flying, self._flying):
+            self.mode[:] = np.where(flying, FLYING, HOVERING)
+            self._dirty = True
 
     def lock_emergency(self, mask: BoolArray) -> None:
         """A crashed drone: motors off for good (reset does not bring it back)."""

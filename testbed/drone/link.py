@@ -63,8 +63,12 @@ class CommandLink:
 
     def offer_command(self, command: FloatArray, mask: BoolArray) -> None:
         """Queue (n, 4) commands for the drones in ``mask``; sent at the next command tick."""
-        self._pending_cmd[mask] = command[mask]
-        self._pending_fresh |= mask
+        if mask.all():
+            self._pending_cmd[:] = command
+            self._pending_fresh[:] = True
+        else:
+            self._pending_cmd[mask] = command[mask]
+            self._pending_fresh |= mask
         self._has_command = True
 
     def offer_request(self, request: int, mask: BoolArray) -> None:
@@ -76,13 +80,13 @@ class CommandLink:
         """Put this tick's packets on the wire (requests every tick, commands at command ticks)."""
         if not (self._has_request or (command_tick and self._has_command)):
             return
-        fresh = self._pending_fresh & command_tick
+        fresh = self._pending_fresh.copy() if command_tick else np.zeros(self.n, dtype=bool)
         request = self._pending_request
         if fresh.any() and self.loss_prob > 0.0:
             lost = fresh & (self._rng.random(self.n) < self.loss_prob)
             self.lost += int(lost.sum())
             fresh = fresh & ~lost
-        self.sent += int((self._pending_fresh & command_tick).sum())
+        self.sent += int(np.count_nonzero(self._pending_fresh)) if command_tick else 0
         self._in_flight.append(
             (tick + self.delay_ticks, Delivery(self._pending_cmd.copy(), fresh, request.copy()))
         )
@@ -96,6 +100,8 @@ class CommandLink:
         """Everything due by ``tick`` (later packets overwrite earlier ones), or None."""
         if not self._in_flight or self._in_flight[0][0] > tick:
             return None
+        if len(self._in_flight) == 1 or self._in_flight[1][0] > tick:
+            return self._in_flight.popleft()[1]  # the common case: one packet due
         cmd = np.zeros((self.n, 4))
         fresh = np.zeros(self.n, dtype=bool)
         request = np.zeros(self.n, dtype=np.int8)

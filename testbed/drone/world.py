@@ -150,6 +150,8 @@ class LabWorld:
         self._fw_div = clock.divisor("firmware")
         self._cmd_div = clock.divisor("command")
         self._index = {b: i for i, b in enumerate(body_ids)}
+        self._everyone = np.ones(self.n, dtype=bool)
+        self._everyone.setflags(write=False)
         self._read_state()
 
     # -- construction ----------------------------------------------------------------------
@@ -261,7 +263,7 @@ class LabWorld:
     # -- ground station --------------------------------------------------------------------
     def _mask(self, mask: ArrayLike | None) -> BoolArray:
         if mask is None:
-            return np.ones(self.n, dtype=bool)
+            return self._everyone
         m = np.asarray(mask, dtype=bool)
         if m.shape != (self.n,):
             raise ValueError(f"mask: shape {m.shape}; expected ({self.n},) booleans")
@@ -274,7 +276,7 @@ class LabWorld:
             raise ValueError(f"command: shape {cmd.shape}; expected ({self.n}, 4)")
         if not np.isfinite(cmd).all():
             raise ValueError("command: expected finite numbers, got NaN or inf")
-        self.link.offer_command(np.clip(cmd, -1.0, 1.0), self._mask(mask))
+        self.link.offer_command(np.minimum(np.maximum(cmd, -1.0), 1.0), self._mask(mask))
 
     def takeoff(self, mask: ArrayLike | None = None) -> None:
         """ardrone_autonomy ``takeoff``: landed drones climb to ``firmware.takeoff_altitude_m``."""
