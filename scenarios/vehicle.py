@@ -37,8 +37,11 @@ class Drone(Section):
     # Firmware command scaling: ardronelib config_keys.h, indoor defaults.
     euler_angle_max_deg: float = Field(12.0, gt=0, le=30)
     control_vz_max_m_s: float = Field(0.7, gt=0, le=2.0)
+    # The firmware's default yaw limit, 100 deg/s, is followed (tum_ardrone fitted c6 = 90 deg/s).
     control_yaw_deg_s: float = Field(100.0, gt=0, le=350)
-    # Closed-loop time constants identified by tum_ardrone (c3 = 7, c5 = 25, c7 = 0.8).
+    # Closed-loop time constants identified by tum_ardrone (c3 = 7, c5 = 25, c7 = 0.8): the
+    # emulated firmware makes the drone do these (testbed identify fits them back; the tilt
+    # response also shows a dead time of about 85 ms, tum_ardrone's control latency is ~100 ms).
     tilt_tau_s: Pos = 0.143
     yaw_rate_tau_s: Pos = 0.04
     vz_tau_s: Pos = 1.25

@@ -6,7 +6,15 @@ Public API (see :mod:`testbed.drone.world` for signatures and command signs)::
 """
 
 from testbed.drone.clock import MultiRateClock, RateError
-from testbed.drone.state import CrashEvent, Mode, WorldState
+from testbed.drone.state import NAVDATA_STATE, CrashEvent, Mode, WorldState
 from testbed.drone.world import LabWorld
 
-__all__ = ["CrashEvent", "LabWorld", "Mode", "MultiRateClock", "RateError", "WorldState"]
+__all__ = [
+    "NAVDATA_STATE",
+    "CrashEvent",
+    "LabWorld",
+    "Mode",
+    "MultiRateClock",
+    "RateError",
+    "WorldState",
+]

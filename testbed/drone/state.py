@@ -27,6 +27,18 @@ class Mode(IntEnum):
     EMERGENCY = 5
 
 
+# ardrone_autonomy's Navdata ``state`` codes (0 unknown, 2 landed, 3 flying, 4 hovering,
+# 6 taking off, 8 landing); it has no emergency state (that is a flag), so emergency is 0.
+NAVDATA_STATE: dict[Mode, int] = {
+    Mode.LANDED: 2,
+    Mode.TAKING_OFF: 6,
+    Mode.HOVERING: 4,
+    Mode.FLYING: 3,
+    Mode.LANDING: 8,
+    Mode.EMERGENCY: 0,
+}
+
+
 @dataclass(frozen=True)
 class CrashEvent:
     """A drone marked crashed at ``t_s``; ``reason`` is one human-readable line."""
