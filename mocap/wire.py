@@ -36,16 +36,25 @@ def pose_stamped_layout(encoding: str, frame_id: str) -> struct.Struct:
     return struct.Struct(f"<IIII{len(fid)}s7d")
 
 
+@cache
+def _pose_packer(
+    encoding: str, frame_id: str
+) -> tuple[object, tuple[object, ...], tuple[object, ...]]:
+    """(pack, fields before the stamp, fields between stamp and pose) of one layout."""
+    fid = frame_id.encode()
+    lay = pose_stamped_layout(encoding, frame_id)
+    if encoding == "cdr":
+        return lay.pack, (_CDR_LE,), (len(fid) + 1, fid)
+    return lay.pack, (0,), (len(fid), fid)
+
+
 def pose_stamped(
-    encoding: str, stamp_ns: int, frame_id: str, p: tuple[float, ...], q: tuple[float, ...]
+    encoding: str, stamp_ns: int, frame_id: str, p: list[float], q: list[float]
 ) -> bytes:
     """PoseStamped bytes: ``p`` (x, y, z) metres, ``q`` (x, y, z, w)."""
+    pack, head, mid = _pose_packer(encoding, frame_id)
     sec, nsec = divmod(stamp_ns, NS_PER_S)
-    lay = pose_stamped_layout(encoding, frame_id)
-    fid = frame_id.encode()
-    if encoding == "cdr":
-        return lay.pack(_CDR_LE, sec, nsec, len(fid) + 1, fid, *p, *q)
-    return lay.pack(0, sec, nsec, len(fid), fid, *p, *q)
+    return pack(*head, sec, nsec, *mid, *p, *q)  # type: ignore[operator]
 
 
 _TWIST = {"cdr": struct.Struct("<4s6d"), "ros1": struct.Struct("<6d")}

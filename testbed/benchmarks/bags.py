@@ -171,6 +171,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                     out["replay_read_msgs_per_s"] = n / (time.thread_time() - t0)
         base = _trial_loop(tmp / "none", seconds, False)
         out["trial_loop_unrecorded_us_per_tick"] = 1e6 * base["cpu_s"] / base["ticks"]
+        # The same share seen from outside: the loop with recording against without (noisier).
+        out["recording_overhead_vs_unrecorded"] = 1.0 - (
+            out["trial_loop_unrecorded_us_per_tick"] / out["trial_loop_us_per_tick"]
+        )
         out["simulated_s"] = seconds
         out["recording_share_note"] = (
             "no trial yet: a 2-drone LabWorld + mocap + filter loop stands in (see module doc)"
