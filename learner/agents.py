@@ -35,6 +35,16 @@ from learner.messaging import InProcessHub, Message, Transport
 _BLOCK = 8192
 
 
+def masked(q: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Q with the inadmissible joint actions set below every admissible one: the stage game
+    on the admissible joint actions (deviating to an inadmissible action never pays)."""
+    if mask.all():
+        return q
+    adm = q[mask]
+    floor = float(adm.min()) - 1.0 - float(adm.max() - adm.min())
+    return np.where(mask, q, floor)
+
+
 class SharedStream:
     """Uniforms in [0, 1) from a seeded generator, ``per_step`` of them per step."""
 
@@ -78,7 +88,9 @@ class CeqAgent:
         backup: str = "max",
         shared_seed: int = 0,
         theta: np.ndarray | None = None,
+        admissible_only: bool = True,
     ) -> None:
+        self.admissible_only = admissible_only
         self.i = i
         self.game = game
         self.m = game.m
@@ -101,6 +113,7 @@ class CeqAgent:
         self.higher = game.rank_order[: self.turn]
         self.learning = True
         self.pending: tuple[np.ndarray, int, float] | None = None
+        self.mask: np.ndarray | None = None
         self.cell: tuple[int, int, int] = (0, 0, 0)
         self.state: np.ndarray | None = None
         self.enc: np.ndarray | None = None
@@ -130,6 +143,7 @@ class CeqAgent:
         self.state = self._joint_state(step)
         self.enc = self.features.encode(self.state)
         self.q = self.features.q_all(self.theta, self.enc)
+        self.mask = self.game.admissible(self.state) if self.admissible_only else None
         self.t.broadcast(Message("q", self.name, step, {"q": self.q}))
 
     # -- phase 3 ---------------------------------------------------------------------------
@@ -137,7 +151,8 @@ class CeqAgent:
         c = self._ce_cache
         if c is not None and c[0] == step:
             return c[1]
-        res = self.solver.solve_rows(self.qs)
+        rows = self.qs if self.mask is None else [masked(q, self.mask) for q in self.qs]
+        res = self.solver.solve_rows(rows)
         self._ce_cache = (step, res)
         return res
 
@@ -243,7 +258,10 @@ class BaselineAgent:
         gamma: float,
         seed: int = 0,
         theta: np.ndarray | None = None,
+        admissible_only: bool = True,
     ) -> None:
+        self.admissible_only = admissible_only
+        self.own_ok: np.ndarray | None = None
         self.i = i
         self.game = game
         self.m = game.m
@@ -278,19 +296,26 @@ class BaselineAgent:
             )
         self.enc = self.features.encode(np.array(rows, dtype=np.int64))
         self.q = self.features.q_all(self.theta, self.enc)
+        if self.admissible_only:
+            # Its own moves that stay inside the space (it knows nothing of the others' plans).
+            c = self.cell
+            self.own_ok = np.array([self.game.target(c, a) != c for a in range(N_ACTIONS)])
+            self.qv = np.where(self.own_ok, self.q, -np.inf)
+        else:
+            self.qv = self.q
 
     def decide(self, step: int, epsilon: float, act: bool = True) -> int:
         if self.pending is not None:
             enc, a, r = self.pending
             self.pending = None
             if self.learning:
-                self._update(enc, a, r + self.gamma * float(self.q.max()))
+                self._update(enc, a, r + self.gamma * float(self.qv.max()))
         if not act:
             return -1
         if self.rng.random() < epsilon:
             self.action = int(self.rng.integers(N_ACTIONS))
         else:
-            best = np.flatnonzero(self.q >= self.q.max() - 1e-12)
+            best = np.flatnonzero(self.qv >= self.qv.max() - 1e-12)
             self.action = int(best[self.rng.integers(len(best))]) if len(best) > 1 else int(best[0])
         return self.action
 
@@ -328,6 +353,7 @@ class Team:
         backup: str | None = None,
         thetas: list[np.ndarray] | None = None,
         serialise: bool = False,
+        admissible_only: bool = True,
     ) -> None:
         s = game.scenario
         lr = s.learner
@@ -347,6 +373,7 @@ class Team:
                     BaselineAgent(
                         i, game, self.features, self.hub.endpoint(name),
                         alpha=lr.alpha, gamma=lr.gamma, seed=own, theta=th,
+                        admissible_only=admissible_only,
                     )
                 )  # fmt: skip
             else:
@@ -358,6 +385,7 @@ class Team:
                         solver=solver or ("auto" if lr.ce_solver == "auto" else lr.ce_solver),
                         backup=backup or lr.backup,
                         shared_seed=shared_seed, theta=th,
+                        admissible_only=admissible_only,
                     )
                 )  # fmt: skip
         self.order = game.rank_order

@@ -361,21 +361,23 @@ class OsqpQp:
             A = sp.vstack([sp.csr_matrix(G), sp.csr_matrix(np.ones((1, n))), sp.eye(n)]).tocsc()
             lo = np.concatenate([np.zeros(len(G)), [1.0], np.zeros(n)])
             up = np.concatenate([np.full(len(G), np.inf), [1.0], np.ones(n)])
-        prob = osqp.OSQP()
-        prob.setup(
-            P, q, A, lo, up, verbose=False, eps_abs=1e-8, eps_rel=1e-8, polish=True,
-            max_iter=50000,
-        )  # fmt: skip
-        res = prob.solve()
-        if res.x is not None and res.info.status_val not in (1, 2):
-            # Iteration limit: keep the iterate only if it is (nearly) feasible.
+        scale_g = 1.0 + float(np.abs(G).max())
+        last = "not run"
+        # Degenerate games (ties) converge slowly: retry looser, with a larger quadratic.
+        for boost, eps in ((1.0, 1e-8), (1.0, 1e-6), (10.0, 1e-6)):
+            prob = osqp.OSQP()
+            prob.setup(
+                P * boost, q, A, lo, up, verbose=False, eps_abs=eps, eps_rel=eps,
+                polishing=True, max_iter=20000,
+            )  # fmt: skip
+            res = prob.solve(raise_error=False)
+            last = res.info.status
+            if res.x is None:
+                continue
             x = _clean(np.asarray(res.x[:n], dtype=float))
-            scale = 1.0 + float(np.abs(G).max())
-            if (G @ x).min() >= -1e-6 * scale:
+            if res.info.status_val in (1, 2) or (G @ x).min() >= -1e-6 * scale_g:
                 return x
-        if res.x is None or res.info.status_val not in (1, 2):
-            raise RuntimeError(f"OSQP: strictly convex CE not solved ({res.info.status})")
-        return _clean(np.asarray(res.x[:n], dtype=float))
+        raise RuntimeError(f"OSQP: strictly convex CE not solved ({last})")
 
 
 def _clean(x: np.ndarray) -> np.ndarray:

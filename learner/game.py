@@ -180,6 +180,7 @@ class CoverageGame:
         self.full_bits = (1 << self.n_points) - 1
         self.f_counts = self.cover_table.sum(axis=1)
         self.f_list = [int(c) for c in self.f_counts]
+        self._admissible: dict[tuple[int, ...], np.ndarray] = {}
 
     # -- cells --------------------------------------------------------------------------
     def flat(self, cell: tuple[int, int, int] | np.ndarray) -> int:
@@ -219,6 +220,40 @@ class CoverageGame:
             if t != nxt[i] and t not in nxt:
                 nxt[i] = t
         return np.array(nxt, dtype=np.int64)
+
+    def admissible(self, state: np.ndarray) -> np.ndarray:
+        """(6**m,) bool: the joint actions that execute as intended from ``state``: every UAV
+        stays inside the space, and no two UAVs end in one cell or swap cells. Cached."""
+        key = tuple(np.asarray(state).ravel().tolist())
+        hit = self._admissible.get(key)
+        if hit is not None:
+            return hit
+        cells = [tuple(key[3 * i : 3 * i + 3]) for i in range(self.m)]
+        tgt = [[self.target(c, a) for a in range(N_ACTIONS)] for c in cells]
+        ok_own = [np.array([t != c for t in tg]) for c, tg in zip(cells, tgt, strict=True)]
+        shape = (N_ACTIONS,) * self.m
+        ok = np.ones(shape, dtype=bool)
+        for i in range(self.m):
+            sh = [1] * self.m
+            sh[i] = N_ACTIONS
+            ok &= ok_own[i].reshape(sh)
+        for i in range(self.m):
+            for j in range(i + 1, self.m):
+                clash = np.array(
+                    [
+                        [ti == tj or (ti == cells[j] and tj == cells[i]) for tj in tgt[j]]
+                        for ti in tgt[i]
+                    ]
+                )
+                sh = [1] * self.m
+                sh[i] = N_ACTIONS
+                sh[j] = N_ACTIONS
+                ok &= ~clash.reshape(sh)
+        out = ok.ravel()
+        if len(self._admissible) > 500_000:
+            self._admissible.clear()
+        self._admissible[key] = out
+        return out
 
     def joint_index(self, actions: np.ndarray | list[int]) -> int:
         j = 0

@@ -1,0 +1,126 @@
+"""Learning: the greedy target on lab_2drone, determinism, checkpoints, the trial-facing API."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from learner.agents import Team
+from learner.game import CoverageGame
+from learner.policy import TeamPolicy
+from learner.train import evaluate_greedy, load_policy, save_policy, train
+from scenarios import InputError, load_scenario, with_overrides
+from testbed.commands.learn import learn_run
+
+TIMING_KEYS = {"wall_s", "train_wall_s", "steps_per_s", "started_utc", "argv"}
+
+
+def test_greedy_success_on_lab_2drone() -> None:
+    """Within a test-sized budget (600 episodes, about 2 s) the greedy policy from 200
+    random starts reaches full coverage without overlap in at most 100 steps."""
+    s = load_scenario("lab_2drone")
+    g = CoverageGame(s)
+    team = Team(g, "fsr", s.seed)
+    res = train(g, team, 600, seed=s.seed)
+    assert sum(res.steps_per_episode[:50]) > 4 * sum(res.steps_per_episode[-50:])
+    ev = evaluate_greedy(g, team, starts=200, max_steps=100, seed=s.seed)
+    assert ev["greedy_success_rate"] >= 0.95, ev
+
+
+def _quick():
+    """lab_2drone with a short greedy evaluation (20 starts of at most 30 steps)."""
+    return with_overrides(
+        load_scenario("lab_2drone"), {"learner.eval_starts": 20, "learner.eval_max_steps": 30}
+    )
+
+
+def test_same_seed_same_summary(tmp_path: Path) -> None:
+    s = _quick()
+    a = learn_run(s, "fsr", 40, tmp_path / "a")
+    b = learn_run(s, "fsr", 40, tmp_path / "b")
+    strip = lambda d: {k: v for k, v in d.items() if k not in TIMING_KEYS}  # noqa: E731
+    assert strip(a) == strip(b)
+    for name in ("summary.json", "steps_per_episode.csv", "steps_per_episode.png",
+                 "policy.npz", "scenario.toml"):  # fmt: skip
+        assert (tmp_path / "a" / name).is_file()
+    assert (tmp_path / "a" / "steps_per_episode.csv").read_text() == (
+        tmp_path / "b" / "steps_per_episode.csv"
+    ).read_text()
+    for key in ("scenario", "approx", "episodes", "steps_per_episode", "wall_s", "steps_per_s",
+                "greedy_success_rate", "greedy_mean_steps"):  # fmt: skip
+        assert key in a
+    assert len(a["steps_per_episode"]) == 40
+
+
+def test_checkpoint_round_trip_and_resume(tmp_path: Path) -> None:
+    s = _quick()
+    g = CoverageGame(s)
+    team = Team(g, "fsr", 1)
+    train(g, team, 30, seed=1)
+    path = tmp_path / "policy.npz"
+    save_policy(path, s, team, episodes_done=30)
+    ck = load_policy(path)
+    assert ck.approx == "fsr" and ck.meta["episodes_done"] == 30
+    assert ck.scenario == s
+    assert all(np.array_equal(x, a.theta) for x, a in zip(ck.thetas, team.agents, strict=True))
+    # Resuming continues from the saved theta and episode count.
+    summary = learn_run(s, "fsr", 10, tmp_path / "resumed", resume=path)
+    assert summary["first_episode"] == 30
+    assert load_policy(tmp_path / "resumed" / "policy.npz").meta["episodes_done"] == 40
+    with pytest.raises(InputError):
+        learn_run(s, "rbf", 10, tmp_path / "bad", resume=path)
+    with pytest.raises(InputError):
+        load_policy(tmp_path / "missing.npz")
+    (tmp_path / "junk.npz").write_bytes(b"not a zip")
+    with pytest.raises(InputError):
+        load_policy(tmp_path / "junk.npz")
+
+
+def test_rbf_and_baseline_train() -> None:
+    s = load_scenario("lab_2drone")
+    g = CoverageGame(s)
+    for approx in ("rbf", "baseline"):
+        team = Team(g, approx, 2)
+        res = train(g, team, 5, seed=2, max_steps=300)
+        assert len(res.steps_per_episode) == 5
+        assert np.abs(team.agents[0].theta).sum() > 0
+
+
+def test_team_policy_api(tmp_path: Path) -> None:
+    s = load_scenario("lab_2drone")
+    g = CoverageGame(s)
+    team = Team(g, "fsr", s.seed)
+    train(g, team, 300, seed=s.seed)
+    save_policy(tmp_path / "p.npz", s, team, episodes_done=300)
+    pol = TeamPolicy.load(tmp_path / "p.npz")
+    rng = np.random.default_rng(0)
+    cells = g.random_state(rng)
+    est = pol.cell_to_m(cells) + rng.normal(scale=0.02, size=(2, 3))
+    assert (pol.snap(est) == cells).all()
+    for _ in range(100):
+        actions, targets = pol.decide(pol.snap(est))
+        assert actions.shape == (2,) and targets.shape == (2, 3)
+        wp = pol.cell_to_m(targets)
+        r, done = pol.observe(targets)
+        # the continuous rule at the waypoints agrees with the discrete game
+        assert pol.reward_of(wp) == (r, done)
+        est = wp
+        if done:
+            break
+    assert done
+    with pytest.raises(RuntimeError):
+        pol.observe(targets)
+    # Online learning changes theta; greedy playing does not.
+    before = [a.theta.copy() for a in pol.team.agents]
+    pol.decide(g.random_state(rng))
+    pol.observe(g.random_state(rng))
+    assert all(np.array_equal(b, a.theta) for b, a in zip(before, pol.team.agents, strict=True))
+    learner = TeamPolicy.load(tmp_path / "p.npz", learning=True)
+    c = g.random_state(rng)
+    _, t = learner.decide(c, epsilon=0.0)
+    learner.observe(t, reward=0.1, done=True)
+    assert any(
+        not np.array_equal(b, a.theta) for b, a in zip(before, learner.team.agents, strict=True)
+    )
