@@ -1,7 +1,8 @@
 """Where a sweep's runs execute: a local pool of ``testbed`` processes, or a Ray cluster.
 
-Each run is the real command line, ``python -m testbed <command> <scenario> --out <run dir>``,
-in its own process, so a sweep computes exactly what a user running the commands by hand
+Each run is the real command line, ``testbed <command> <scenario> --out <run dir>``, in its
+own process (forked from a server that imported the testbed once, so a short run does not pay
+for an interpreter start), so a sweep computes exactly what a user running the commands by hand
 would. A run whose folder already holds a completed ``summary.json`` for the same input is
 skipped. On SIGINT or SIGTERM the running children are sent SIGTERM (they end their runs as
 interrupted) and nothing completed is lost.
@@ -17,9 +18,13 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import multiprocessing
+import multiprocessing.context
+import multiprocessing.process
 import os
+import pkgutil
 import signal
-import subprocess
+import socket
 import sys
 import threading
 from collections.abc import Callable, Iterator, Sequence
@@ -64,14 +69,14 @@ class Children:
     """The running child processes of this sweep process, so an interruption can stop them."""
 
     stopping: threading.Event = field(default_factory=threading.Event)
-    _procs: set[subprocess.Popen[bytes]] = field(default_factory=set)
+    _procs: set[multiprocessing.process.BaseProcess] = field(default_factory=set)
     _lock: threading.Lock = field(default_factory=threading.Lock)
 
-    def add(self, proc: subprocess.Popen[bytes]) -> None:
+    def add(self, proc: multiprocessing.process.BaseProcess) -> None:
         with self._lock:
             self._procs.add(proc)
 
-    def discard(self, proc: subprocess.Popen[bytes]) -> None:
+    def discard(self, proc: multiprocessing.process.BaseProcess) -> None:
         with self._lock:
             self._procs.discard(proc)
 
@@ -81,8 +86,9 @@ class Children:
         with self._lock:
             procs = list(self._procs)
         for proc in procs:
-            with contextlib.suppress(ProcessLookupError):
-                proc.send_signal(signal.SIGTERM)
+            if proc.pid is not None and proc.exitcode is None:
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(proc.pid, signal.SIGTERM)
 
 
 def read_summary(run_dir: Path) -> dict[str, Any]:
@@ -112,8 +118,42 @@ def _last_line(path: Path) -> str:
     return lines[-1][-300:] if lines else ""
 
 
+def _forkserver() -> multiprocessing.context.ForkServerContext:
+    """Runs fork from a server that imported the testbed once (no interpreter start per run)."""
+    ctx = multiprocessing.get_context("forkserver")
+    from testbed import commands
+
+    # The CLI imports every command module when it builds its parser: preload them all.
+    names = [f"{commands.__name__}.{m.name}" for m in pkgutil.iter_modules(commands.__path__)]
+    ctx.set_forkserver_preload(["testbed.cli", *names])
+    return ctx
+
+
+def _run_cli(argv: tuple[str, ...], run_dir: str, log_path: str) -> None:
+    """In the run's own process: ``testbed <argv>`` exactly as the console script runs it."""
+    fd = os.open(log_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+    os.dup2(fd, 1)
+    os.dup2(fd, 2)
+    os.close(fd)
+    os.chdir(run_dir)
+    sys.argv = ["testbed", *argv]
+    from testbed.cli import main
+
+    try:
+        code = main(list(argv))
+    finally:
+        sys.stdout.flush()
+        sys.stderr.flush()
+    sys.exit(code)
+
+
 def execute(task: RunTask, children: Children | None = None) -> RunResult:
-    """Run one task as a real ``testbed`` process (or skip it when already completed)."""
+    """Run one task in its own process (or skip it when already completed).
+
+    The process is forked from a server that has imported the testbed, then runs the
+    ``testbed`` command line's ``main`` with the task's arguments in the run folder, output
+    to ``sweep_run.log``: what ``python -m testbed ...`` does, without the interpreter start.
+    """
     done = completed_summary(task)
     if done is not None:
         return RunResult(task.run_id, None, done, skipped=True)
@@ -124,32 +164,35 @@ def execute(task: RunTask, children: Children | None = None) -> RunResult:
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "summary.json").unlink(missing_ok=True)
     (run_dir / INPUT_FILE).write_text(task.scenario_toml)
-    cmd = [sys.executable, "-m", "testbed", *task.argv]
-    log.info("run %s: %s", task.run_id, " ".join(cmd))
-    with open(run_dir / LOG_FILE, "wb") as out:
-        proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, cwd=run_dir)
-        children.add(proc)
-        try:
-            code = proc.wait()
-        except BaseException:
-            # Interrupted (SIGTERM, SIGINT, a Ray cancel): let the run end itself as interrupted.
-            _terminate(proc)
-            raise
-        finally:
-            children.discard(proc)
+    log.info("run %s: testbed %s", task.run_id, " ".join(task.argv))
+    proc = _forkserver().Process(
+        target=_run_cli,
+        args=(task.argv, str(run_dir), str(run_dir / LOG_FILE)),
+        name=f"sweep-{task.run_id}",
+    )
+    proc.start()
+    children.add(proc)
+    try:
+        proc.join()
+    except BaseException:
+        # Interrupted (SIGTERM, SIGINT, a Ray cancel): let the run end itself as interrupted.
+        _terminate(proc)
+        raise
+    finally:
+        children.discard(proc)
     return RunResult(
-        task.run_id, code, read_summary(run_dir), log_tail=_last_line(run_dir / LOG_FILE)
+        task.run_id, proc.exitcode, read_summary(run_dir), log_tail=_last_line(run_dir / LOG_FILE)
     )
 
 
-def _terminate(proc: subprocess.Popen[bytes]) -> None:
-    with contextlib.suppress(ProcessLookupError):
-        proc.send_signal(signal.SIGTERM)
-    try:
-        proc.wait(TERMINATE_GRACE_S)
-    except subprocess.TimeoutExpired:
+def _terminate(proc: multiprocessing.process.BaseProcess) -> None:
+    if proc.pid is not None:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(proc.pid, signal.SIGTERM)
+    proc.join(TERMINATE_GRACE_S)
+    if proc.exitcode is None:
         proc.kill()
-        proc.wait()
+        proc.join()
 
 
 OnResult = Callable[[RunResult], None]
@@ -172,8 +215,34 @@ def run_local(tasks: Sequence[RunTask], workers: int, on_result: OnResult) -> No
     pool.shutdown(wait=True)
 
 
+LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1", "[::1]")
+
+
+def _host_port(address: str) -> tuple[str, int] | None:
+    """``(host, port)`` of a ``HOST:PORT`` address; None for ``auto`` or ``ray://`` forms."""
+    host, sep, port = address.rpartition(":")
+    if not sep or not port.isdigit() or "://" in address:
+        return None
+    return host, int(port)
+
+
+def _reachable(address: str, timeout_s: float = 3.0) -> None:
+    """Refuse at once an address where nothing listens (ray.init would wait for minutes)."""
+    hp = _host_port(address)
+    if hp is None:
+        return
+    try:
+        with socket.create_connection(hp, timeout=timeout_s):
+            pass
+    except OSError as exc:
+        raise InputError(
+            f"--address {address}: cannot connect to a Ray cluster ({exc.strerror or exc}); "
+            "expected the HOST:PORT of a running Ray head (ray start --head)"
+        ) from None
+
+
 def import_ray(local: bool) -> ModuleType:
-    """Import ray, or refuse in one line; a local instance is kept on loopback."""
+    """Import ray, or refuse in one line; a local (or loopback) instance is kept on loopback."""
     if local and "ray" not in sys.modules:
         # Read by ray at import: off, a local instance binds 127.0.0.1 instead of the host's IP.
         os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
@@ -192,7 +261,10 @@ def ray_session(address: str | None, workers: int) -> Iterator[ModuleType]:
 
     An already initialised Ray (a test's, a notebook's) is reused and left running.
     """
-    ray = import_ray(local=address is None)
+    hp = _host_port(address) if address else None
+    if address:
+        _reachable(address)
+    ray = import_ray(local=address is None or (hp is not None and hp[0] in LOOPBACK_HOSTS))
     if ray.is_initialized():
         yield ray
         return
@@ -247,13 +319,18 @@ def run_tasks(
     address: str | None = None,
 ) -> None:
     """Run ``tasks`` on ``backend`` (``local`` or ``ray``); ``on_result`` sees each as it ends."""
+    check_backend(backend, workers, address)
+    if backend == "local":
+        run_local(tasks, workers, on_result)
+    else:
+        run_ray(tasks, workers, address, on_result)
+
+
+def check_backend(backend: str, workers: int, address: str | None) -> None:
+    """Refuse a bad backend, worker count or address in one line."""
     if backend not in BACKENDS:
         raise InputError(f"--backend: expected one of {', '.join(BACKENDS)}, got {backend!r}")
     if workers < 1:
         raise InputError(f"--workers: expected at least 1, got {workers}")
-    if backend == "local":
-        if address:
-            raise InputError("--address: only with --backend ray")
-        run_local(tasks, workers, on_result)
-    else:
-        run_ray(tasks, workers, address, on_result)
+    if backend == "local" and address:
+        raise InputError("--address: only with --backend ray")

@@ -15,11 +15,6 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
-
 from testbed.sweep import RunTask, SweepSpec
 
 FIXED_COLUMNS = ("run", "point", "seed")
@@ -115,6 +110,12 @@ def _plot_one(
     others: Sequence[str],
     path: Path,
 ) -> None:
+    # Imported here: every testbed command imports the command modules, and pyplot is slow.
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
     xs_all = list(dict.fromkeys(_cell(r[col[key]]) for r in table))
     numeric = all(_number(r[col[key]]) is not None for r in table)
     groups: dict[str, dict[str, list[float]]] = {}

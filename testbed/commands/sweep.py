@@ -21,7 +21,14 @@ from testbed.commands._common import add_out, add_quiet
 from testbed.progress import bar
 from testbed.runs import default_out, open_run
 from testbed.sweep import load_spec, plan
-from testbed.sweep_backends import BACKENDS, RunResult, completed_summary, read_summary, run_tasks
+from testbed.sweep_backends import (
+    BACKENDS,
+    RunResult,
+    check_backend,
+    completed_summary,
+    read_summary,
+    run_tasks,
+)
 from testbed.sweep_table import columns, plot_figures, rows, to_csv
 
 NAME = "sweep"
@@ -54,6 +61,7 @@ def installed_commands() -> tuple[str, ...]:
 def run(args: argparse.Namespace) -> int:
     spec = load_spec(args.spec, installed_commands())
     workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
+    check_backend(args.backend, workers, args.address)
     out = args.out if args.out is not None else default_out("sweep", spec.name)
     tasks = plan(spec, Path(out) / "runs")
     summaries: dict[str, dict[str, Any]] = {}
