@@ -19,14 +19,27 @@ class Recording(Section):
 
 
 class Trial(Section):
-    """The hardware-in-the-loop trial: episodes of discrete steps flown by the PD controllers."""
+    """The hardware-in-the-loop trial: episodes of discrete steps flown by the PD controllers.
 
-    episodes: int = Field(1, ge=1)
+    A step ends when every drone's estimate is within ``settle_position_tol_m`` of its
+    waypoint and slower than ``settle_speed_tol_m_s``, or after ``step_timeout_s``. Without a
+    policy the trial first trains ``train_episodes`` episodes on the discrete game: 1000
+    give a greedy success rate of 0.99 on ``lab_2drone`` (300 give 0.83; measured with
+    ``learner.train.evaluate_greedy``, 300 starts, 60 steps). ``learn_online`` updates the
+    policy from the flown steps (the paper's lab run learns while flying); while learning,
+    the team explores (Algorithm 1's random joint action) with probability at least
+    ``explore_epsilon``, which also breaks the rare loops of a greedy policy (1 to 5 % of
+    starts after 1000 training episodes). ``--no-learn`` flies greedily (epsilon 0).
+    """
+
+    episodes: int = Field(3, ge=1)
     max_steps: int = Field(60, ge=1)
     settle_position_tol_m: float = Field(0.08, gt=0)
     settle_speed_tol_m_s: float = Field(0.12, gt=0)
     step_timeout_s: float = Field(8.0, gt=0)
-    train_episodes: int = Field(300, ge=0)
+    train_episodes: int = Field(1000, ge=0)
+    learn_online: bool = True
+    explore_epsilon: float = Field(0.1, ge=0, le=1)
 
 
 class Faults(Section):

@@ -1,0 +1,189 @@
+"""``testbed trial SCENARIO [--policy FILE] [--episodes N] [--learn | --no-learn] [--gui]
+[--seed S] [--out DIR] [--quiet] [--bag-format F]``: the hardware-in-the-loop trial.
+
+Two (or more) emulated AR.Drones take off from their pads, fly each episode from random
+cells, and cover the field as the CE-Q team decides, through the PD controllers, the mocap
+emulator and the Kalman filters (:mod:`testbed.trial`). Without ``--policy`` the team is
+first trained on the discrete game (``trial.train_episodes``) and saved as ``policy.npz``.
+
+Writes into DIR: ``summary.json``, the bag (``trial.mcap`` folder, or ``trial.bag`` /
+sqlite3), ``footprints.png``, ``trajectories.png``, ``tracking_error.png``,
+``scenario.toml``, ``policy.npz`` (trained here) and, after online learning,
+``policy_after_trial.npz``. Exit status 0 when the trial completed (goal reached or not:
+see ``goal_reached``), 1 after a crash, 2 for a bad flag or scenario, 130 when interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from learner.train import save_policy
+from scenarios import InputError, Scenario, load_scenario, with_overrides
+from testbed.commands._common import add_out, add_quiet, add_seed
+from testbed.progress import bar
+from testbed.recorder import add_bag_format, open_recorder
+from testbed.runs import Interrupted, RunFolder, open_run
+from testbed.trial import (
+    EpisodeRecord,
+    StepRecord,
+    TrialOptions,
+    TrialResult,
+    prepare_team,
+    run_trial,
+    trial_figures,
+)
+from testbed.trial_flight import DroneCrashError, FlightLoop
+from testbed.trial_plots import plot_all
+
+NAME = "trial"
+HELP = (
+    "hardware-in-the-loop trial: the CE-Q team flies emulated AR.Drones with mocap and PD control"
+)
+EXIT_CRASH = 1
+# Simulated seconds of landing after an interruption ("keep simulating for a moment").
+INTERRUPT_LANDING_S = 6.0
+log = logging.getLogger(__name__)
+
+
+def _positive(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected at least 1, got {value}")
+    return value
+
+
+def register(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("scenario", help="shipped scenario name or path to a .toml file")
+    parser.add_argument(
+        "--policy", type=Path, default=None, help="policy.npz to fly (default: train first)"
+    )
+    parser.add_argument(
+        "--episodes", type=_positive, default=None, help="episodes (default: trial.episodes)"
+    )
+    learn = parser.add_mutually_exclusive_group()
+    learn.add_argument(
+        "--learn", dest="learn", action="store_true", default=None,
+        help="update the policy online from the flown steps (default: trial.learn_online)",
+    )  # fmt: skip
+    learn.add_argument("--no-learn", dest="learn", action="store_false", help="fly greedily")
+    parser.add_argument("--gui", action="store_true", help="PyBullet GUI, paced to real time")
+    add_seed(parser)
+    add_out(parser)
+    add_quiet(parser)
+    add_bag_format(parser)
+
+
+def resolve(args: argparse.Namespace) -> Scenario:
+    """The scenario with ``--seed`` and ``--episodes`` applied; refuses bad flags in one line."""
+    s = load_scenario(args.scenario)
+    overrides: dict[str, Any] = {}
+    if args.seed is not None:
+        if args.seed < 0:
+            raise InputError(f"--seed: {args.seed}; expected a whole number >= 0")
+        overrides["seed"] = args.seed
+    if args.episodes is not None:
+        overrides["trial.episodes"] = args.episodes
+    if overrides:
+        s = with_overrides(s, overrides, f"{args.scenario} with flags")
+    if args.policy is not None and not args.policy.is_file():
+        raise InputError(f"--policy: {args.policy}: no such policy file")
+    return s
+
+
+def _progress(
+    quiet: bool, episodes: int
+) -> tuple[Any, Callable[[EpisodeRecord, StepRecord], None]]:
+    """A bar over episodes showing episode, step, coverage and overlap."""
+    pbar = bar(episodes, desc="trial", quiet=quiet)
+    done = [0]
+
+    def on_step(ep: EpisodeRecord, st: StepRecord) -> None:
+        pbar.set_postfix(episode=ep.episode, step=st.k, coverage=st.coverage, overlap=st.overlap)
+        finished = ep.episode + (1 if ep.goal_reached else 0)
+        if finished > done[0]:
+            pbar.update(finished - done[0])
+            done[0] = finished
+
+    return pbar, on_step
+
+
+def run(args: argparse.Namespace) -> int:
+    scenario = resolve(args)
+    learn = scenario.trial.learn_online if args.learn is None else bool(args.learn)
+    t_start = time.perf_counter()
+    status = 0
+    with open_run(args.out, NAME, scenario) as run_folder:
+        summary = run_folder.summary
+        summary.update(seed=scenario.seed, learn=learn, goal_reached=False, episodes=[])
+        team, game, info = prepare_team(scenario, args.policy, run_folder.path)
+        summary.update(info)
+        result = TrialResult()
+        pbar, on_step = _progress(args.quiet, scenario.trial.episodes)
+        options = TrialOptions(
+            scenario.trial.episodes, learn, first_episode=int(info.get("episodes_done", 0))
+        )
+        with (
+            open_recorder(run_folder.path, scenario, fmt=args.bag_format) as rec,
+            FlightLoop.create(scenario, rec, gui=args.gui) as loop,
+        ):
+            summary["bag"] = rec.path.name if rec.path is not None else None
+
+            def checkpoint(ep: EpisodeRecord, st: StepRecord) -> None:
+                on_step(ep, st)
+                summary.update(trial_figures(loop, result))
+                run_folder.save_summary()
+
+            try:
+                run_trial(loop, game, team, options, result, on_step=checkpoint)
+            except DroneCrashError as crash:
+                run_folder.fail(f"crash: {crash}")
+                result.landed = loop.land(ignore_crashes=True)
+                status = EXIT_CRASH
+            except (KeyboardInterrupt, Interrupted):
+                result.landed = loop.land(INTERRUPT_LANDING_S, ignore_crashes=True)
+                raise
+            finally:
+                pbar.close()
+                _finish(run_folder, loop, result, t_start)
+        if learn:
+            save_policy(
+                run_folder.path / "policy_after_trial.npz",
+                scenario,
+                team,
+                episodes_done=options.first_episode + len(result.episodes),
+            )
+        _report(run_folder, args.quiet)
+    return status
+
+
+def _finish(run_folder: RunFolder, loop: FlightLoop, result: TrialResult, t_start: float) -> None:
+    """The summary's figures and the plots, whatever ended the trial."""
+    summary = run_folder.summary
+    summary.update(trial_figures(loop, result))
+    summary["wall_s"] = time.perf_counter() - t_start
+    run_folder.save_summary()
+    try:
+        plot_all(run_folder.path, loop, result)
+    except Exception:  # a plot must never hide how the trial ended
+        log.exception("plots failed")
+
+
+def _report(run_folder: RunFolder, quiet: bool) -> None:
+    s = run_folder.summary
+    eps = s.get("episodes", [])
+    steps = ", ".join(str(e["steps"]) for e in eps)
+    print(
+        f"trial {s.get('scenario')}: goal {'reached' if s.get('goal_reached') else 'NOT reached'}"
+        f" ({len(eps)} episodes, steps {steps}); sim {s['sim_time_s']:.1f} s at "
+        f"{s['real_time_factor']:.1f}x real time; tracking RMSE {s['tracking_rmse_m']:.3f} m; "
+        f"min separation {s['min_separation_m']:.2f} m"
+    )
+    print(f"run folder: {run_folder.path}")

@@ -1,0 +1,348 @@
+"""The hardware-in-the-loop trial: the learner's discrete steps flown by emulated AR.Drones.
+
+One discrete step, as ``shared/design/architecture.md`` draws it::
+
+    filter estimates --snap--> joint state S_k --team.act--> joint action A_k
+        --game.step_cells--> target cells --cell_to_m--> waypoints (cell centres, level altitude)
+        --schedule_moves--> waves (paths that come too close are flown in rank order)
+        --FlightLoop.fly--> PD control through the firmware until settled or timed out
+    estimated poses --FOV pyramids on the floor vs the field markers--> f_i, o_i --> GR
+        --team.observe--> (online update when learning) --> S_{k+1} = snap(estimates)
+
+Episodes start from random cells (flown there from wherever the drones are); the trial takes
+off from the pads first and lands at the end. The decision step goes only through the
+learner's team interface (``act``, ``observe``, ``finish``, ``set_learning``), so that a
+process-backed team (``learner.process_team.ProcessTeam``) can be dropped in.
+
+API::
+
+    team, game, info = prepare_team(scenario, policy=None, out=run.path)   # trains if no policy
+    result = TrialResult()
+    with FlightLoop.create(scenario, recorder) as loop:
+        run_trial(loop, game, team, TrialOptions(episodes=1, learn=True), result)
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from learner.agents import Team
+from learner.game import CoverageGame, coverage_counts
+from learner.train import epsilon_at, load_policy, random_start, save_policy, train
+from scenarios import InputError, Scenario
+from testbed.trial_flight import FlightLoop
+from testbed.trial_paths import schedule_moves
+
+log = logging.getLogger(__name__)
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+# The trial's own random stream (start cells), derived from the scenario seed.
+STREAM_TRIAL_STARTS = 7002
+# The flight from the pads (or the last goal) to an episode's start cells is longer than a
+# one-cell step: this many step timeouts per wave.
+START_TIMEOUT_STEPS = 3.0
+
+
+class TeamLike(Protocol):
+    """What the trial needs of a team (``learner.agents.Team`` or a process-backed one)."""
+
+    approx: str
+
+    def act(self, state: IntArray, epsilon: float) -> IntArray: ...
+    def observe(self, rewards: FloatArray | float, done: bool) -> None: ...
+    def finish(self, state: IntArray) -> None: ...
+    def set_learning(self, on: bool) -> None: ...
+
+
+class GameLike(Protocol):
+    """What the trial needs of the game (``CoverageGame``, or one with a fallback rule)."""
+
+    def step_cells(self, state: IntArray, actions: IntArray) -> IntArray: ...
+
+
+@dataclass(frozen=True)
+class TrialOptions:
+    """How to run the trial: episodes, online learning, and the episodes already learnt."""
+
+    episodes: int
+    learn: bool
+    first_episode: int = 0
+
+
+@dataclass(frozen=True)
+class StepRecord:
+    """One discrete step: index (1-based), cells before and after, estimated poses, counts.
+
+    ``estimate_m`` (m, 3) is where the filters put the UAVs when the step ended; coverage and
+    overlap are sum_i f_i and sum_i o_i from those poses.
+    """
+
+    k: int
+    t_s: float
+    cells: IntArray
+    actions: IntArray
+    next_cells: IntArray
+    estimate_m: FloatArray
+    coverage: int
+    overlap: int
+    reward: float
+    settled: bool
+
+
+@dataclass
+class EpisodeRecord:
+    """One episode: its start cells and its steps, and whether the team goal held at the end."""
+
+    episode: int
+    start_cells: IntArray
+    start_estimate_m: FloatArray
+    steps: list[StepRecord] = field(default_factory=list)
+    goal_reached: bool = False
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "episode": self.episode,
+            "steps": len(self.steps),
+            "goal_reached": self.goal_reached,
+            "start_cells": self.start_cells.tolist(),
+            "final_cells": self.steps[-1].next_cells.tolist() if self.steps else None,
+            "timeouts": sum(not s.settled for s in self.steps),
+        }
+
+
+@dataclass
+class TrialResult:
+    """Filled while the trial runs, so an interrupted or crashed trial still reports."""
+
+    episodes: list[EpisodeRecord] = field(default_factory=list)
+    flight_wall_s: float = 0.0
+    landed: bool = False
+    started_wall: float = field(default_factory=time.perf_counter)
+
+    @property
+    def goal_reached(self) -> bool:
+        return bool(self.episodes) and all(e.goal_reached for e in self.episodes)
+
+
+# ---------------------------------------------------------------------------------- team
+def check_policy_fits(scenario: Scenario, policy_scenario: Scenario, path: Path) -> None:
+    """A policy flies a scenario only with the same UAVs (names, team order) and grid."""
+    names = [u.name for u in scenario.uavs]
+    theirs = [u.name for u in policy_scenario.uavs]
+    if names != theirs:
+        raise InputError(f"{path}: a policy for UAVs {theirs}; the scenario flies {names}")
+    g, h = scenario.grid, policy_scenario.grid
+    if (g.nx, g.ny, g.nz) != (h.nx, h.ny, h.nz):
+        raise InputError(
+            f"{path}: a policy for a {h.nx} x {h.ny} x {h.nz} grid; the scenario's grid is "
+            f"{g.nx} x {g.ny} x {g.nz}"
+        )
+
+
+def prepare_team(
+    scenario: Scenario,
+    policy: Path | None,
+    out: Path,
+    *,
+    on_episode: Callable[[int, int, bool], None] | None = None,
+) -> tuple[Team, CoverageGame, dict[str, Any]]:
+    """The team that flies: loaded from ``policy``, or trained on the discrete game first.
+
+    Without a policy, trains ``trial.train_episodes`` episodes (seconds, no physics) and saves
+    ``out/policy.npz``. Returns (team, game, facts for the summary).
+    """
+    game = CoverageGame(scenario)
+    if policy is not None:
+        ck = load_policy(policy)
+        check_policy_fits(scenario, ck.scenario, policy)
+        try:
+            team = Team(game, ck.approx, scenario.seed, thetas=ck.thetas)
+        except ValueError as exc:
+            raise InputError(f"{policy}: does not fit the scenario ({exc})") from None
+        done = int(ck.meta.get("episodes_done", 0))
+        return team, game, {"policy": str(policy), "trained_episodes": 0, "episodes_done": done}
+    team = Team(game, None, scenario.seed)
+    episodes = scenario.trial.train_episodes
+    t0 = time.perf_counter()
+    res = (
+        train(game, team, episodes, seed=scenario.seed, on_episode=on_episode) if episodes else None
+    )
+    path = out / "policy.npz"
+    save_policy(path, scenario, team, episodes_done=episodes)
+    info: dict[str, Any] = {
+        "policy": path.name,
+        "trained_episodes": episodes,
+        "episodes_done": episodes,
+        "train_wall_s": time.perf_counter() - t0,
+    }
+    if res is not None:
+        tail = res.steps_per_episode[-50:]
+        info["train_last50_mean_steps"] = float(np.mean(tail))
+    return team, game, info
+
+
+# ---------------------------------------------------------------------------------- steps
+def counts_from_estimates(
+    game: CoverageGame, positions_m: FloatArray
+) -> tuple[IntArray, IntArray, NDArray[np.bool_]]:
+    """f_i, o_i and the (m, P) cover mask of the field from estimated poses (eqs. 1 and 6)."""
+    over = game.cell_points_m if game.overlap_on == "cells" else None
+    return coverage_counts(positions_m, game.points_m, game.tan_half, overlap_points_m=over)
+
+
+def rewards_from_counts(
+    game: CoverageGame, team: TeamLike, f: IntArray, o: IntArray
+) -> tuple[FloatArray | float, bool]:
+    """GR (eq. 7) and the goal flag; the baseline's own rewards for a baseline team."""
+    done = bool(f.sum() >= game.fb and o.sum() <= 0)
+    if team.approx == "baseline":
+        pen = game.scenario.learner.baseline_overlap_penalty
+        return game.reward * f / max(game.n_points, 1) - pen * o, done
+    return (game.reward if done else 0.0), done
+
+
+def clearance_m(scenario: Scenario) -> float:
+    """How close two moving paths may come: ``world.min_separation_m`` plus the hull size."""
+    return scenario.world.min_separation_m + scenario.drone.hull_size_m
+
+
+def fly_moves(
+    loop: FlightLoop,
+    game: CoverageGame,
+    start_m: FloatArray,
+    goal_m: FloatArray,
+    timeout_s: float,
+) -> bool:
+    """Fly ``start_m`` -> ``goal_m`` (m, 3) in safe waves; True when every wave settled."""
+    s = game.scenario
+    waves = schedule_moves(
+        start_m, goal_m, game.rank_order, clearance_m(s), game.names, game.geo.cell_to_m(game.cells)
+    )
+    if not waves:
+        return loop.fly(goal_m, timeout_s).settled
+    ok = True
+    for wave in waves:
+        ok = loop.fly(wave.targets, timeout_s).settled and ok
+    return ok
+
+
+def fly_to_cells(loop: FlightLoop, game: CoverageGame, cells: IntArray, timeout_s: float) -> bool:
+    """Every drone from where the filters see it to the centre of its cell (m, 3), safely."""
+    return fly_moves(loop, game, loop.estimate.position_m, game.geo.cell_to_m(cells), timeout_s)
+
+
+def discrete_step(
+    loop: FlightLoop,
+    game: CoverageGame,
+    rules: GameLike,
+    team: TeamLike,
+    k: int,
+    epsilon: float,
+    episode: int,
+) -> StepRecord:
+    """One decision, its flight and its reward (see the module doc)."""
+    est = loop.estimate.position_m
+    cells = game.geo.snap(est)
+    t_decide = loop.t_s
+    actions = np.asarray(team.act(cells, epsilon), dtype=np.int64)
+    targets = np.asarray(rules.step_cells(cells, actions), dtype=np.int64)
+    goal = game.geo.cell_to_m(targets)
+    moving = (targets != cells).any(axis=1)
+    # A drone that stays holds its cell centre; a moving one flies from where it is.
+    start = np.where(moving[:, None], est, goal)
+    settled = fly_moves(loop, game, start, goal, game.scenario.trial.step_timeout_s)
+    reached = np.array(loop.estimate.position_m)
+    f, o, _ = counts_from_estimates(game, reached)
+    reward, done = rewards_from_counts(game, team, f, o)
+    next_cells = game.geo.snap(reached)
+    team.observe(reward, done)
+    gr = float(np.sum(reward)) / (game.m if np.ndim(reward) else 1)
+    loop.recorder.record_decision(
+        t_decide, k, cells, actions, next_cells, gr, int(f.sum()), int(o.sum()),
+        episode=episode, uavs=game.names,
+    )  # fmt: skip
+    return StepRecord(
+        k, loop.t_s, cells, actions, next_cells, reached, int(f.sum()), int(o.sum()), gr, settled
+    )
+
+
+def run_trial(
+    loop: FlightLoop,
+    game: CoverageGame,
+    team: TeamLike,
+    options: TrialOptions,
+    result: TrialResult,
+    *,
+    rules: GameLike | None = None,
+    on_step: Callable[[EpisodeRecord, StepRecord], None] | None = None,
+) -> TrialResult:
+    """Take off, fly ``options.episodes`` episodes, land; fills ``result`` as it goes.
+
+    Raises :class:`testbed.trial_flight.DroneCrashError` on a crash (the caller lands the rest)
+    and lets KeyboardInterrupt / ``testbed.runs.Interrupted`` through.
+    """
+    s = game.scenario
+    rules = game if rules is None else rules
+    rng = np.random.default_rng(np.random.SeedSequence([s.seed, STREAM_TRIAL_STARTS]))
+    team.set_learning(options.learn)
+    t0 = result.started_wall = time.perf_counter()
+    try:
+        loop.takeoff()
+        for e in range(options.episodes):
+            epsilon = (
+                max(epsilon_at(s, options.first_episode + e), s.trial.explore_epsilon)
+                if options.learn
+                else 0.0
+            )
+            start = random_start(game, rng)
+            fly_to_cells(loop, game, start, START_TIMEOUT_STEPS * s.trial.step_timeout_s)
+            rec = EpisodeRecord(e, start, np.array(loop.estimate.position_m))
+            result.episodes.append(rec)
+            for k in range(1, s.trial.max_steps + 1):
+                step = discrete_step(loop, game, rules, team, k, epsilon, e)
+                rec.steps.append(step)
+                if on_step is not None:
+                    on_step(rec, step)
+                if step.coverage >= game.fb and step.overlap == 0:
+                    rec.goal_reached = True
+                    break
+            else:
+                team.finish(game.geo.snap(loop.estimate.position_m))
+            log.info(
+                "episode %d: %d steps, goal %s", e, len(rec.steps), "reached" if rec.goal_reached
+                else "not reached",
+            )  # fmt: skip
+        result.landed = loop.land()
+    finally:
+        result.flight_wall_s = time.perf_counter() - t0
+    return result
+
+
+def trial_figures(loop: FlightLoop, result: TrialResult) -> dict[str, Any]:
+    """The summary's figures of a (possibly unfinished) trial."""
+    sim = loop.t_s
+    wall = result.flight_wall_s or time.perf_counter() - result.started_wall
+    return {
+        "goal_reached": result.goal_reached,
+        "landed": result.landed,
+        "episodes": [e.summary() for e in result.episodes],
+        "sim_time_s": sim,
+        "flight_wall_s": wall,
+        "real_time_factor": sim / wall if wall > 0 else math.nan,
+        "tracking_rmse_m": loop.tracking_rmse_m(),
+        "estimate_rmse_m": loop.estimate_rmse_m(),
+        "min_separation_m": loop.min_separation_m,
+        "mocap": loop.mocap_counts(),
+        "link": loop.link_counts(),
+    }

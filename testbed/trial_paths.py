@@ -1,0 +1,171 @@
+"""Safe execution order of simultaneous moves: the paper's social convention in flight.
+
+The discrete game keeps UAVs in distinct cells, but two drones flying straight to their
+targets at the same time can still cross or swap in flight. :func:`schedule_moves` splits one
+joint move into *waves* flown one after the other: in rank order, a drone joins the earliest
+wave where its straight path stays at least ``clearance_m`` from the path of every drone
+flying in the same wave, and no closer to every drone holding still than its own start and
+end points are (so a move next to a hovering drone, which the grid allows, is not blocked).
+When two paths come too close they are flown one after the other in rank order, as the
+paper's lab convention says: "UAVs take turns to carry out an action" (Sec. III).
+
+A drone that cannot fly straight past a hovering drone at all gets a detour: the shortest
+two-leg path through an L corner (vertical or horizontal leg first) or one of the given via
+points (the trial passes every cell centre) that keeps clear of the hovering drones. Positions are ENU metres, arrays (n, 3).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+# Below this a move is no move (metres).
+STILL_M = 1e-6
+EPS_M = 1e-9
+
+
+class NoSafePathError(RuntimeError):
+    """No order or detour keeps the drones apart (the reason names the drones)."""
+
+
+@dataclass(frozen=True)
+class Wave:
+    """Drones ``movers`` fly at once to ``targets`` (n, 3) m; the others hold their rows."""
+
+    movers: tuple[int, ...]
+    targets: FloatArray
+
+
+def segment_distance(p0: FloatArray, p1: FloatArray, q0: FloatArray, q1: FloatArray) -> float:
+    """Smallest distance (m) between segments p0-p1 and q0-q1 (3-D points, either may be a point)."""
+    d1 = p1 - p0
+    d2 = q1 - q0
+    r = p0 - q0
+    a = float(d1 @ d1)
+    e = float(d2 @ d2)
+    f = float(d2 @ r)
+    if a <= EPS_M and e <= EPS_M:
+        return float(np.linalg.norm(r))
+    if a <= EPS_M:
+        s, t = 0.0, min(max(f / e, 0.0), 1.0)
+    else:
+        c = float(d1 @ r)
+        if e <= EPS_M:
+            s, t = min(max(-c / a, 0.0), 1.0), 0.0
+        else:
+            b = float(d1 @ d2)
+            denom = a * e - b * b
+            s = min(max((b * f - c * e) / denom, 0.0), 1.0) if denom > EPS_M else 0.0
+            t = (b * s + f) / e
+            if t < 0.0:
+                s, t = min(max(-c / a, 0.0), 1.0), 0.0
+            elif t > 1.0:
+                s, t = min(max((b - c) / a, 0.0), 1.0), 1.0
+    return float(np.linalg.norm(p0 + s * d1 - (q0 + t * d2)))
+
+
+def _clear_of_still(a0: FloatArray, a1: FloatArray, still: FloatArray, clearance_m: float) -> bool:
+    """The path a0-a1 passes no closer to the hovering point than ``clearance_m`` or its ends do."""
+    need = min(clearance_m, float(np.linalg.norm(a0 - still)), float(np.linalg.norm(a1 - still)))
+    return segment_distance(a0, a1, still, still) >= need - EPS_M
+
+
+def schedule_moves(
+    start_m: FloatArray,
+    goal_m: FloatArray,
+    rank_order: Sequence[int],
+    clearance_m: float,
+    names: Sequence[str] | None = None,
+    via_points_m: FloatArray | None = None,
+) -> list[Wave]:
+    """Waves that take every drone from ``start_m`` to ``goal_m`` (n, 3) without close passes.
+
+    Args:
+        start_m, goal_m: (n, 3) positions, metres.
+        rank_order: drone indices, highest rank first (the order of turns).
+        clearance_m: the closest two moving paths may come (``world.min_separation_m`` plus
+            the hull size).
+        names: drone names for the error message.
+        via_points_m: (k, 3) points a detour may go through (e.g. every cell centre);
+            besides them, the two L corners of the straight path are tried.
+
+    Raises:
+        NoSafePathError: when even alone, and with a detour, a drone would pass too close to one
+            that holds still.
+    """
+    cur = np.array(start_m, dtype=float)
+    goal = np.asarray(goal_m, dtype=float)
+    n = cur.shape[0]
+    label = list(names) if names is not None else [str(i) for i in range(n)]
+    # Per drone, the remaining legs (a detour adds one).
+    legs: dict[int, list[FloatArray]] = {
+        i: [goal[i]] for i in rank_order if np.linalg.norm(goal[i] - cur[i]) > STILL_M
+    }
+    waves: list[Wave] = []
+    while legs:
+        movers: list[int] = []
+        for i in rank_order:
+            if i not in legs:
+                continue
+            a0, a1 = cur[i], legs[i][0]
+            ok = all(
+                segment_distance(a0, a1, cur[j], legs[j][0]) >= clearance_m - EPS_M for j in movers
+            ) and all(
+                _clear_of_still(a0, a1, cur[j], clearance_m)
+                for j in range(n)
+                if j != i and j not in movers
+            )
+            if ok:
+                movers.append(i)
+        if not movers:
+            i = next(k for k in rank_order if k in legs)
+            legs[i].insert(0, _detour(cur, i, legs[i][0], clearance_m, label, via_points_m))
+            continue
+        targets = cur.copy()
+        for i in movers:
+            targets[i] = legs[i].pop(0)
+            if not legs[i]:
+                del legs[i]
+        waves.append(Wave(tuple(movers), targets))
+        cur = targets
+    return waves
+
+
+def _detour(
+    cur: FloatArray,
+    i: int,
+    goal: FloatArray,
+    clearance_m: float,
+    label: list[str],
+    via_points_m: FloatArray | None,
+) -> FloatArray:
+    """An intermediate point for drone ``i`` around the hovering drones: the shortest two-leg
+    path through an L corner (vertical or horizontal leg first) or one of ``via_points_m``
+    (k, 3) that keeps ``clearance_m`` from every other drone."""
+    start = cur[i]
+    others = [j for j in range(cur.shape[0]) if j != i]
+    corners = [
+        np.array([start[0], start[1], goal[2]]),  # vertical leg first
+        np.array([goal[0], goal[1], start[2]]),  # horizontal leg first
+    ]
+    candidates = np.array(corners if via_points_m is None else [*corners, *via_points_m])
+    length = np.linalg.norm(candidates - start, axis=1) + np.linalg.norm(goal - candidates, axis=1)
+    for k in np.argsort(length, kind="stable"):
+        via = candidates[k]
+        if all(
+            np.linalg.norm(via - cur[j]) >= clearance_m - EPS_M
+            and _clear_of_still(start, via, cur[j], clearance_m)
+            and _clear_of_still(via, goal, cur[j], clearance_m)
+            for j in others
+        ):
+            return via
+    blockers = ", ".join(label[j] for j in others)
+    raise NoSafePathError(
+        f"{label[i]} cannot fly from {np.round(start, 2).tolist()} to "
+        f"{np.round(goal, 2).tolist()} m without passing closer than {clearance_m:.3f} m "
+        f"to {blockers}, even with a detour"
+    )

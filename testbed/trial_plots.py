@@ -1,0 +1,145 @@
+"""The trial's plots: FOV footprints over the field, 3-D trajectories, tracking error over time.
+
+- ``footprints.png``: the last episode at up to four steps spread over it (like the paper's
+  lab figure at k = 1, 10, 22, 35): field markers, grid, and each UAV's square FOV
+  footprint on the floor from its estimated pose (half-width ``z tan(theta)``, eq. 1).
+- ``trajectories.png``: true 3-D paths of every drone, waypoints, the field on the floor.
+- ``tracking_error.png``: per drone, the true distance to the waypoint and the filter's
+  position error over simulation time.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.patches import Rectangle
+
+from testbed.trial import EpisodeRecord, TrialResult
+from testbed.trial_flight import FlightLoop
+
+PANELS = 4
+COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown")
+
+
+def footprint_steps(n_steps: int, panels: int = PANELS) -> list[int]:
+    """Up to ``panels`` step indices 1..n spread over an episode, first and last included."""
+    if n_steps <= 0:
+        return []
+    return sorted({round(float(v)) for v in np.linspace(1, n_steps, min(panels, n_steps))})
+
+
+def _field(ax: plt.Axes, loop: FlightLoop) -> None:
+    s = loop.s
+    g = s.grid
+    x0, y0 = g.origin_m
+    c = g.cell_size_m
+    for i in range(g.nx + 1):
+        ax.plot([x0 + i * c] * 2, [y0, y0 + g.ny * c], color="0.85", lw=0.6)
+    for j in range(g.ny + 1):
+        ax.plot([x0, x0 + g.nx * c], [y0 + j * c] * 2, color="0.85", lw=0.6)
+    for x, y in s.field_cells():
+        cx, cy = x0 + (x + 0.5) * c, y0 + (y + 0.5) * c
+        ax.plot(cx, cy, "ks", ms=5)
+
+
+def plot_footprints(path: Path, loop: FlightLoop, episode: EpisodeRecord) -> None:
+    s = loop.s
+    tan = np.tan(np.radians(np.asarray(s.fov.half_angle_deg)))
+    ks = footprint_steps(len(episode.steps))
+    fig, axes = plt.subplots(1, max(len(ks), 1), figsize=(4 * max(len(ks), 1), 4.2), squeeze=False)
+    lo = np.asarray(s.world.capture_volume.min_m)
+    hi = np.asarray(s.world.capture_volume.max_m)
+    for ax, k in zip(axes[0], ks or [0], strict=False):
+        _field(ax, loop)
+        if k:
+            st = episode.steps[k - 1]
+            for i, name in enumerate(loop.names):
+                x, y, z = st.estimate_m[i]
+                hx, hy = max(z, 0.0) * tan
+                col = COLOURS[i % len(COLOURS)]
+                ax.add_patch(
+                    Rectangle((x - hx, y - hy), 2 * hx, 2 * hy, fc=col, alpha=0.25, ec=col, lw=1.5)
+                )
+                ax.plot(x, y, "o", color=col, label=f"{name} z={z:.2f} m")
+            ax.set_title(f"k = {k}: coverage {st.coverage}, overlap {st.overlap}")
+            ax.legend(fontsize=7, loc="upper right")
+        ax.set_xlim(lo[0], hi[0])
+        ax.set_ylim(lo[1], hi[1])
+        ax.set_aspect("equal")
+        ax.set_xlabel("x east (m)")
+    axes[0][0].set_ylabel("y north (m)")
+    fig.suptitle(f"{s.name}: FOV footprints from the estimates, episode {episode.episode}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_trajectories(path: Path, loop: FlightLoop) -> None:
+    t, true, _, wp = loop.log.arrays()
+    fig = plt.figure(figsize=(7, 6))
+    ax = fig.add_subplot(projection="3d")
+    s = loop.s
+    g = s.grid
+    cells = np.array(s.field_cells(), dtype=float)
+    if len(cells):
+        fx = g.origin_m[0] + (cells[:, 0] + 0.5) * g.cell_size_m
+        fy = g.origin_m[1] + (cells[:, 1] + 0.5) * g.cell_size_m
+        ax.scatter(fx, fy, np.zeros_like(fx), c="k", marker="s", s=12, label="field markers")
+    for i, name in enumerate(loop.names):
+        if not len(t):
+            break
+        col = COLOURS[i % len(COLOURS)]
+        ax.plot(true[:, i, 0], true[:, i, 1], true[:, i, 2], color=col, lw=1.0, label=name)
+        uniq = np.unique(np.round(wp[:, i], 3), axis=0)
+        ax.scatter(uniq[:, 0], uniq[:, 1], uniq[:, 2], color=col, marker="x", s=14)
+    ax.set_xlabel("x east (m)")
+    ax.set_ylabel("y north (m)")
+    ax.set_zlabel("z up (m)")
+    ax.set_title(f"{s.name}: true trajectories (x: waypoints)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_tracking(path: Path, loop: FlightLoop) -> None:
+    t, true, est, wp = loop.log.arrays()
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    for i, name in enumerate(loop.names):
+        if not len(t):
+            break
+        col = COLOURS[i % len(COLOURS)]
+        a1.plot(t, np.linalg.norm(true[:, i] - wp[:, i], axis=1), color=col, lw=0.8, label=name)
+        err = np.linalg.norm(est[:, i] - true[:, i], axis=1)
+        a2.semilogy(t, np.where(np.isfinite(err), np.maximum(err, 1e-5), np.nan), color=col, lw=0.6)
+    a1.axhline(loop.s.trial.settle_position_tol_m, color="grey", ls=":", lw=0.8)
+    a1.set_ylabel("|true - waypoint| (m)")
+    a1.legend(fontsize=8)
+    a2.set_ylabel("|estimate - true| (m)")
+    a2.set_xlabel("simulation time (s)")
+    a1.set_title(f"{loop.s.name}: tracking error (dotted: settle tolerance)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_all(folder: Path, loop: FlightLoop, result: TrialResult) -> list[Path]:
+    """Every plot of a trial into ``folder``; returns the files written."""
+    written = []
+    if result.episodes:
+        p = folder / "footprints.png"
+        plot_footprints(p, loop, result.episodes[-1])
+        written.append(p)
+    for name, fn in (
+        ("trajectories.png", plot_trajectories),
+        ("tracking_error.png", plot_tracking),
+    ):
+        p = folder / name
+        fn(p, loop)
+        written.append(p)
+    return written

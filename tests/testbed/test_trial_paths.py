@@ -1,0 +1,106 @@
+"""The trial's safe move order: paths that come too close are flown one after the other, in rank order."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from testbed.trial_paths import NoSafePathError, schedule_moves, segment_distance
+
+CLEAR = 0.815  # world.min_separation_m 0.3 + hull 0.515 (lab_2drone)
+
+
+def _sampled_distance(p0, p1, q0, q1, k=801):
+    s = np.linspace(0, 1, k)[:, None]
+    a = p0 + s * (p1 - p0)
+    b = q0 + s * (q1 - q0)
+    return np.min(np.linalg.norm(a[:, None, :] - b[None, :, :], axis=2))
+
+
+def test_segment_distance_matches_brute_force():
+    rng = np.random.default_rng(3)
+    for _ in range(40):
+        p0, p1, q0, q1 = rng.uniform(-2, 2, (4, 3))
+        assert segment_distance(p0, p1, q0, q1) == pytest.approx(
+            _sampled_distance(p0, p1, q0, q1), abs=5e-3
+        )
+    # Degenerate cases: points, and parallel segments.
+    z = np.zeros(3)
+    e = np.array([1.0, 0.0, 0.0])
+    assert segment_distance(z, z, e, e) == pytest.approx(1.0)
+    up = np.array([0.0, 0.6, 0.0])
+    assert segment_distance(z, e, z + up, e + up) == pytest.approx(0.6)
+    assert segment_distance(z, e, e * 2, e * 2) == pytest.approx(1.0)
+
+
+def test_a_swap_is_flown_in_two_waves_in_rank_order():
+    a = np.array([0.0, 0.0, 1.0])
+    b = np.array([0.6, 0.0, 1.0])
+    start = np.stack([a, b])
+    goal = np.stack([b, a])
+    # Rank order: drone 1 first. A straight swap cannot be made safe by order alone
+    # (each would fly through the other), so the scheduler detours one of them.
+    waves = schedule_moves(start, goal, [1, 0], CLEAR, via_points_m=None)
+    assert waves, "a swap needs at least one wave"
+    assert 1 in waves[0].movers and 0 not in waves[0].movers
+    _assert_safe(start, waves)
+    np.testing.assert_allclose(waves[-1].targets, goal)
+
+
+def test_crossing_paths_are_sequential_and_far_apart_paths_simultaneous():
+    start = np.array([[-1.0, 0.0, 1.0], [0.0, -1.0, 1.0]])
+    goal = np.array([[1.0, 0.0, 1.0], [0.0, 1.0, 1.0]])  # they cross at the origin
+    waves = schedule_moves(start, goal, [0, 1], CLEAR)
+    assert waves[0].movers == (0,)
+    _assert_safe(start, waves)
+    far_start = np.array([[-2.0, 0.0, 1.0], [2.0, 0.0, 1.0]])
+    far_goal = far_start + np.array([0.0, 0.6, 0.0])
+    waves = schedule_moves(far_start, far_goal, [0, 1], CLEAR)
+    assert len(waves) == 1 and set(waves[0].movers) == {0, 1}
+
+
+def test_a_one_cell_move_next_to_a_hovering_drone_is_allowed():
+    # Adjacent cells (0.6 m, closer than the clearance) are allowed at rest: the grid's rule.
+    start = np.array([[0.0, 0.0, 1.0], [0.0, 0.6, 1.0]])
+    goal = np.array([[0.6, 0.0, 1.0], [0.0, 0.6, 1.0]])
+    waves = schedule_moves(start, goal, [0, 1], CLEAR)
+    assert len(waves) == 1 and waves[0].movers == (0,)
+
+
+def test_a_path_through_a_hovering_drone_takes_a_detour():
+    start = np.array([[-1.5, 0.0, 1.0], [0.0, 0.0, 1.0]])
+    goal = np.array([[1.5, 0.0, 1.0], [0.0, 0.0, 1.0]])  # drone 1 hovers on the way
+    via = np.array([[x, y, z] for x in (-1.5, 0, 1.5) for y in (-1.2, 0, 1.2) for z in (1.0, 2.0)])
+    waves = schedule_moves(start, goal, [0, 1], CLEAR, via_points_m=via)
+    assert len(waves) == 2 and all(w.movers == (0,) for w in waves)
+    _assert_safe(start, waves)
+    np.testing.assert_allclose(waves[-1].targets, goal)
+
+
+def test_no_safe_path_is_refused_with_the_drones_named():
+    start = np.array([[-1.5, 0.0, 1.0], [0.0, 0.0, 1.0]])
+    goal = np.array([[1.5, 0.0, 1.0], [0.0, 0.0, 1.0]])
+    with pytest.raises(NoSafePathError, match="alpha .* to beta"):
+        # A tall enough clearance leaves no corner to go around.
+        schedule_moves(start, goal, [0, 1], 5.0, names=["alpha", "beta"])
+
+
+def _assert_safe(start, waves):
+    """Flying the waves as planned keeps moving pairs apart and passes hovering drones no
+    closer than they are at the ends of the move."""
+    cur = np.array(start)
+    for w in waves:
+        for i in w.movers:
+            for j in range(len(cur)):
+                if j == i:
+                    continue
+                if j in w.movers:
+                    d = segment_distance(cur[i], w.targets[i], cur[j], w.targets[j])
+                    assert d >= CLEAR - 1e-9
+                else:
+                    d = segment_distance(cur[i], w.targets[i], cur[j], cur[j])
+                    ends = min(
+                        np.linalg.norm(cur[i] - cur[j]), np.linalg.norm(w.targets[i] - cur[j])
+                    )
+                    assert d >= min(CLEAR, ends) - 1e-9
+        cur = w.targets
