@@ -7,7 +7,8 @@ force and torque calls and the same state reads (but no firmware, link or safety
 the reference; ``ratio_2_drones`` = world RTF / bare RTF for two drones.
 
 RTF = simulated seconds per wall second (``rtf_*``); ``cpu_rtf_*`` divides by the process's CPU
-time instead, which is steadier on a machine shared with other work.
+time instead, which is steadier on a machine shared with other work. Each case runs
+``REPEATS`` times and the best run is reported (the others were slowed by other work).
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ NAME = "physics"
 HELP = "real-time factor of the PyBullet lab world (1, 2, 4 drones) against a bare PyBullet loop"
 
 WAYPOINT_GAIN = 0.8  # command per metre of position error (a crude P loop, enough to fly)
+REPEATS = 3
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -110,19 +112,25 @@ def time_bare(s: Scenario, n: int, seconds: float) -> tuple[float, float]:
     return seconds / wall, seconds / max(cpu, 1e-9)
 
 
+def _best(runs: list[tuple[float, float]]) -> tuple[float, float]:
+    return max(r[0] for r in runs), max(r[1] for r in runs)
+
+
 def run(args: argparse.Namespace) -> dict[str, float]:
     s = load_scenario(getattr(args, "physics_scenario", "lab_2drone"))
-    seconds = 2.0 if args.quick else 20.0
+    seconds = 2.0 if args.quick else 10.0
+    repeats = 1 if args.quick else REPEATS
     out: dict[str, float] = {}
     for n, key in ((1, "rtf_1_drone"), (2, "rtf_2_drones"), (4, "rtf_4_drones")):
-        wall, cpu = time_world(s, n, seconds)
+        wall, cpu = _best([time_world(s, n, seconds) for _ in range(repeats)])
         out[key] = wall
         out[f"cpu_{key}"] = cpu
-    wall, cpu = time_bare(s, 2, seconds)
+    wall, cpu = _best([time_bare(s, 2, seconds) for _ in range(repeats)])
     out["rtf_bare_2_drones"] = wall
     out["cpu_rtf_bare_2_drones"] = cpu
     out["ratio_2_drones"] = out["rtf_2_drones"] / wall
     out["physics_hz"] = float(s.physics.rate_hz)
     out["firmware_hz"] = float(s.firmware.rate_hz)
-    out["simulated_s_per_case"] = seconds
+    out["simulated_s_per_run"] = seconds
+    out["runs_per_case"] = float(repeats)
     return out
