@@ -11,10 +11,14 @@ normalised command to first-order responses:
 The emulation is model-following: a reference model with exactly those time constants and
 gains turns each command into a reference trajectory (angle, rate, acceleration); a fast
 inner loop with feed-forward makes the rigid body follow it through the rotors; and the
-motor lag is inverted (the command to each motor leads its thrust), within the thrust limits.
-Because the inner loop is not infinitely fast, the reference model's own time constants are
-shortened by the inner loop's measured equivalent lag (:func:`calibrated_reference`), so
-that the first-order fit of the whole closed loop gives back the scenario's values.
+motor lag is inverted (the command to each motor leads its thrust), within the thrust limits,
+collective thrust first. The yaw-rate and vertical-speed loops follow their reference models
+within about 1 %. The tilt cannot: the lagged, thrust-limited rotors give a bounded angular
+jerk, which shows up as a dead time of 70 to 90 ms plus a first-order lag; the tilt reference's
+time constant is therefore taken from a calibration table measured with ``testbed identify``
+(:func:`calibrated_reference`), so that the first-order-plus-dead-time fit of the whole closed
+loop gives back the scenario's ``tilt_tau_s`` (within 3 % from 0.1 to 0.3 s, measured at
+240 Hz; 120 Hz firmware gives the same within 4 %).
 
 Command (n, 4), each in [-1, 1], ardrone_autonomy ``cmd_vel`` order and signs:
     [:, 0]  linear.y   +1 = tilt to fly left (body +y): roll = -euler_angle_max
