@@ -279,3 +279,41 @@ def test_replay_reading_matches_rosmsg_definition(sim_bag):
         assert got.frames() == want.frames()
     gt = rec.body("ardrone1").ground_truth
     assert gt.values.shape[1] == 10 and len(gt) > 100
+
+
+def test_replay_checks_recorded_decisions(tmp_path):
+    """Decisions recorded with the game's own values check out; a wrong reward is caught."""
+    from learner.game import CoverageGame
+    from testbed.recorder import open_recorder
+
+    game = CoverageGame(SCENARIO)
+    rng = np.random.default_rng(4)
+    state = game.random_state(rng)
+    folder = tmp_path / "run"
+    names = ("ardrone1", "ardrone2")
+    from mocap.frames import FrameBatch
+
+    with open_recorder(folder, SCENARIO) as rec:
+        for step in range(12):
+            t = 0.5 * step
+            batch = FrameBatch(
+                names,
+                np.array([0, 1]),
+                np.full(2, t),
+                np.full(2, t + 0.01),
+                np.array([[0.0, 0.0, 1.0], [0.5, 0.0, 1.0]]),
+                np.tile([0.0, 0.0, 0.0, 1.0], (2, 1)),
+            )
+            rec.record_frames(batch)
+            action = rng.integers(0, 6, size=2)
+            nxt = game.step_cells(state, action)
+            f, o = game.counts(nxt)
+            reward = game.global_reward(nxt) + (5.0 if step == 7 else 0.0)  # step 7 is wrong
+            rec.record_decision(
+                t, step, state, action, nxt, reward, int(f.sum()), int(o.sum()), uavs=names
+            )
+            state = nxt
+    out = tmp_path / "replay"
+    assert main(["replay", str(folder / "trial"), "--out", str(out), "--quiet"]) == 0
+    d = _summary(out)["decisions"]
+    assert d["count"] == 12 and d["mismatches"] == 1 and d["mismatched_steps"] == [7]
