@@ -25,6 +25,8 @@ API (all arrays have one row per drone, in the order of ``world.names``)::
     w.is_tick(loop: str) -> bool             # is the current tick a tick of that loop
     w.clock: MultiRateClock, w.tick: int, w.t_s: float, w.n: int, w.names: tuple[str, ...]
     w.client_id: int (own PyBullet client), w.body_ids: tuple[int, ...]
+    w.modes() -> tuple[Mode, ...]; w.crashed (n,) bool; w.link.sent, w.link.lost (packets)
+    w.airframe: Airframe (mass, hull_half_height_m = the body's z when landed, ...)
     w.close()
 
 Command columns (ardrone_autonomy ``cmd_vel``; ENU world, FLU body):
