@@ -467,6 +467,18 @@ def team_for(
         team.close()
 
 
+def team_summary(team: Any) -> dict[str, Any]:
+    """Figures for a run's summary: where the agents ran and, for processes, their rounds."""
+    if not isinstance(team, ProcessTeam):
+        return {"agents_mode": "inprocess"}
+    return {
+        "agents_mode": "processes",
+        "agent_rounds": team.stats.rounds,
+        "agent_fallbacks": team.stats.fallbacks,
+        "agent_fallback_reasons": dict(team.stats.reasons),
+    }
+
+
 __all__ = [
     "AGENT_MODES",
     "AgentDead",
@@ -475,4 +487,5 @@ __all__ = [
     "ProcessTeam",
     "RoundStats",
     "team_for",
+    "team_summary",
 ]

@@ -17,8 +17,8 @@ from typing import Any
 
 import numpy as np
 
-from learner.agents import Team
 from learner.game import CoverageGame
+from learner.process_team import AGENT_MODES, AgentDead, team_for, team_summary
 from learner.train import evaluate_greedy, load_policy, save_policy, train
 from scenarios import InputError, Scenario, ScenarioError, load_scenario, with_overrides
 from testbed.commands._common import add_out, add_quiet, add_seed
@@ -40,6 +40,12 @@ def register(parser: argparse.ArgumentParser) -> None:
     add_seed(parser)
     add_out(parser)
     add_quiet(parser)
+    parser.add_argument(
+        "--agents",
+        choices=AGENT_MODES,
+        default=None,
+        help="inprocess, or one OS process per agent over ZeroMQ (default: the scenario's)",
+    )
 
 
 def cover_check(game: CoverageGame, source: str) -> dict[str, Any]:
@@ -125,8 +131,10 @@ def learn_run(
             f"{game.n_points} field cells exist",
             file=sys.stderr,
         )
-    with open_run(out, "learn", scenario, argv=argv) as run:
-        team = Team(game, approx, scenario.seed, thetas=thetas)
+    with (
+        open_run(out, "learn", scenario, argv=argv) as run,
+        team_for(game, approx, scenario.seed, thetas=thetas, log_dir=run.path) as team,
+    ):
         run.summary.update(scenario=scenario.name, approx=approx, episodes=episodes, **cover)
         run.summary.update(seed=scenario.seed, first_episode=first, resumed_from=resume)
         policy = run.file("policy.npz")
@@ -167,6 +175,7 @@ def learn_run(
             steps_per_s=res.steps_per_s,
             ce_paths=res.ce_paths,
             theta_bytes_per_agent=int(team.agents[0].theta.nbytes),
+            **team_summary(team),
             **ev,
         )
         summary = dict(run.summary)
@@ -178,14 +187,21 @@ def run(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     if args.seed is not None:
         scenario = with_overrides(scenario, {"seed": args.seed}, "--seed")
+    if args.agents is not None:
+        scenario = with_overrides(scenario, {"agents.mode": args.agents}, "--agents")
     if args.episodes is not None and args.episodes < 1:
         raise InputError(f"--episodes: expected a positive integer, got {args.episodes}")
     approx = args.approx or scenario.learner.approx
     episodes = args.episodes or scenario.learner.episodes
-    s = learn_run(
-        scenario, approx, episodes, args.out, resume=args.resume, quiet=args.quiet,
-        source=str(args.scenario),
-    )  # fmt: skip
+    try:
+        s = learn_run(
+            scenario, approx, episodes, args.out, resume=args.resume, quiet=args.quiet,
+            source=str(args.scenario),
+        )  # fmt: skip
+    except AgentDead as exc:
+        # The run folder's summary already says failed, with this reason.
+        print(f"testbed learn: failed: {exc}", file=sys.stderr)
+        return 1
     print(
         f"learn {s['scenario']} {approx}: {episodes} episodes, last-50 mean "
         f"{s['last50_mean_steps']:.1f} steps, greedy success {s['greedy_success_rate']:.3f} "
