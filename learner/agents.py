@@ -88,7 +88,7 @@ class CeqAgent:
         backup: str = "max",
         shared_seed: int = 0,
         theta: np.ndarray | None = None,
-        admissible_only: bool = True,
+        admissible_only: bool = False,
     ) -> None:
         self.admissible_only = admissible_only
         self.i = i
@@ -258,7 +258,7 @@ class BaselineAgent:
         gamma: float,
         seed: int = 0,
         theta: np.ndarray | None = None,
-        admissible_only: bool = True,
+        admissible_only: bool = False,
     ) -> None:
         self.admissible_only = admissible_only
         self.own_ok: np.ndarray | None = None
@@ -353,7 +353,7 @@ class Team:
         backup: str | None = None,
         thetas: list[np.ndarray] | None = None,
         serialise: bool = False,
-        admissible_only: bool = True,
+        admissible_only: bool = False,
     ) -> None:
         s = game.scenario
         lr = s.learner

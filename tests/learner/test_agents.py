@@ -126,7 +126,7 @@ def test_general_sum_uses_the_lp_and_still_agrees(lab: CoverageGame) -> None:
 
 def test_three_uavs_agree_with_ties() -> None:
     g = CoverageGame(load_scenario("paper_sim_3uav"))
-    team = Team(g, "fsr", 1)
+    team = Team(g, "fsr", 1, admissible_only=True)
     rng = np.random.default_rng(4)
     state = random_start(g, rng)
     for _ in range(60):  # all-zero theta: every joint action ties, the convention decides

@@ -18,12 +18,13 @@ TIMING_KEYS = {"wall_s", "train_wall_s", "steps_per_s", "started_utc", "argv"}
 
 
 def test_greedy_success_on_lab_2drone() -> None:
-    """Within a test-sized budget (600 episodes, about 2 s) the greedy policy from 200
-    random starts reaches full coverage without overlap in at most 100 steps."""
+    """Within a test-sized budget (1000 episodes, 2 to 3 s) the greedy policy from 200
+    random starts reaches full coverage without overlap in at most 100 steps. (The greedy
+    rate plateaus at 0.94 to 0.995 depending on the seed: see the README.)"""
     s = load_scenario("lab_2drone")
     g = CoverageGame(s)
     team = Team(g, "fsr", s.seed)
-    res = train(g, team, 600, seed=s.seed)
+    res = train(g, team, 1000, seed=s.seed)
     assert sum(res.steps_per_episode[:50]) > 4 * sum(res.steps_per_episode[-50:])
     ev = evaluate_greedy(g, team, starts=200, max_steps=100, seed=s.seed)
     assert ev["greedy_success_rate"] >= 0.95, ev
