@@ -10,8 +10,8 @@ training loop, the greedy evaluation, checkpoints and the trial drive either the
 Each agent runs :mod:`learner.agent_process` and talks to its peers only over ZeroMQ; the
 driver sends each agent its own cell and receives its action and the joint action it agreed.
 A round is executed only when every agent agreed the same joint action; otherwise every UAV
-stays (:attr:`ProcessTeam.fell_back`, which :func:`learner.train.run_episode` and the trial
-apply), so two UAVs are never sent into one cell (the joint action itself already respects the game's rule).
+stays (:attr:`ProcessTeam.fell_back`: :func:`learner.train.run_episode` applies it, and
+:func:`fallback_rules` gives the trial its move rules), so two UAVs are never sent into one cell (the joint action itself already respects the game's rule).
 Without faults every round agrees and the results equal the in-process team's for the same
 seed. A dead agent (no heartbeat for ``dead_after_s``) raises :class:`AgentDead`.
 """
@@ -83,6 +83,32 @@ class AgentView:
     name: str
     theta: np.ndarray
     solver: _Counts | None
+    team: ProcessTeam | None = None
+
+    def drop_pending(self) -> None:
+        """Forget the agent's pending update (every agent's: one command for the team)."""
+        if self.team is not None:
+            self.team.drop_pending()
+
+
+class StayOnFallback:
+    """The game's moves, except that a round that fell back leaves every UAV where it is.
+
+    Give it to a loop that turns actions into cells (the trial's ``rules``)."""
+
+    def __init__(self, game: CoverageGame, team: ProcessTeam) -> None:
+        self.game = game
+        self.team = team
+
+    def step_cells(self, state: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        if self.team.fell_back:
+            return np.array(state, dtype=np.int64, copy=True)
+        return self.game.step_cells(state, actions)
+
+
+def fallback_rules(game: CoverageGame, team: Any) -> Any:
+    """The move rules for ``team``: :class:`StayOnFallback` for a process team, else ``game``."""
+    return StayOnFallback(game, team) if isinstance(team, ProcessTeam) else game
 
 
 class ProcessTeam:
@@ -377,6 +403,10 @@ class ProcessTeam:
         self._pending = False
         self._command("learning", on=bool(on))
 
+    def drop_pending(self) -> None:
+        """Every agent forgets its pending update (an episode ended without a bootstrap)."""
+        self.set_learning(self.learning)
+
     @property
     def thetas(self) -> list[np.ndarray]:
         c = self._command("theta")
@@ -393,9 +423,8 @@ class ProcessTeam:
             counts = {
                 k[6:]: int(v) for k, v in replies[name].payload.items() if k.startswith("count:")
             }
-            out.append(
-                AgentView(name, theta, _Counts(counts) if self.approx != "baseline" else None)
-            )
+            solver = _Counts(counts) if self.approx != "baseline" else None
+            out.append(AgentView(name, theta, solver, self))
         return out
 
     # -- shutdown -----------------------------------------------------------------------
@@ -486,6 +515,8 @@ __all__ = [
     "AgentView",
     "ProcessTeam",
     "RoundStats",
+    "StayOnFallback",
+    "fallback_rules",
     "team_for",
     "team_summary",
 ]
