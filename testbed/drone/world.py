@@ -78,6 +78,7 @@ BoolArray = NDArray[np.bool_]
 # a drone at 2 m/s moves 3 cm in between); contacts (floor impact, touching drones) every tick.
 SAFETY_GEOMETRY_TICKS = 4
 GUI_DRAW_HZ = 30
+_min = np.minimum.reduce
 # Independent random streams derived from the scenario seed.
 STREAM_LINK = 3001
 
@@ -152,6 +153,15 @@ class LabWorld:
         self._fw_div = clock.divisor("firmware")
         self._cmd_div = clock.divisor("command")
         self._index = {b: i for i, b in enumerate(body_ids)}
+        # PyBullet's contact list is only asked for when a contact is possible: a drone near
+        # the floor (its hull's half diagonal tilted up to 90 deg, plus a margin) or two drones
+        # within two hull diagonals (plus what 4 ticks at 5 m/s cover).
+        half_diag = float(
+            np.hypot(airframe.hull_half_size_m * np.sqrt(2.0), airframe.hull_half_height_m)
+        )
+        self._floor_clear_m = half_diag + 0.1
+        self._touch_dist_m = 2.0 * half_diag + 5.0 * SAFETY_GEOMETRY_TICKS * clock.dt_s()
+        self._contact_possible = True
         self._everyone = np.ones(self.n, dtype=bool)
         self._everyone.setflags(write=False)
         self._read_state()
@@ -377,8 +387,15 @@ class LabWorld:
             self.tick = tick + 1
             impact = self._vel
             self._read_state()
-            contacts = pb.getContactPoints(physicsClientId=client)
-            if contacts or self.tick % SAFETY_GEOMETRY_TICKS == 0:
+            geometry = self.tick % SAFETY_GEOMETRY_TICKS == 0
+            if geometry:
+                self._contact_possible = self._may_touch()
+            contacts = (
+                pb.getContactPoints(physicsClientId=client)
+                if self._contact_possible or _min(self._pos[:, 2]) < self._floor_clear_m
+                else ()
+            )
+            if contacts or geometry:
                 events.extend(self._check_safety(impact, contacts))
         if self._overlay is not None:
             self._gui_frame()
@@ -418,6 +435,15 @@ class LabWorld:
         self._rot = rotation_matrices(self._quat)
         self._euler = euler_zyx(self._rot)
         self._rates_body = (self._omega[:, None, :] @ self._rot)[:, 0, :]
+
+    def _may_touch(self) -> bool:
+        """Whether two drones are close enough to touch within the next geometry check."""
+        if self.n < 2:
+            return False
+        diff = self._pos[:, None, :] - self._pos[None, :, :]
+        dist2 = (diff * diff).sum(axis=2)
+        dist2[np.diag_indices(self.n)] = np.inf
+        return bool(_min(dist2, None) < self._touch_dist_m**2)
 
     def _contacts(self, contacts: tuple[Any, ...]) -> tuple[BoolArray, BoolArray]:
         """Drones touching the floor (n,) and each other (n, n) from PyBullet's contact list."""
