@@ -8,12 +8,14 @@ from __future__ import annotations
 
 import contextlib
 import io
+import os
+import sys
 from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import NDArray
 
-from scenarios import Scenario
+from scenarios import InputError, Scenario
 from testbed.drone.airframe import Airframe
 
 with contextlib.redirect_stdout(io.StringIO()):  # pybullet prints its build line on import
@@ -32,7 +34,16 @@ DRONE_COLOURS = (
 
 
 def connect(gui: bool) -> int:
-    """A new PyBullet client (DIRECT unless ``gui``); returns its id."""
+    """A new PyBullet client (DIRECT unless ``gui``); returns its id.
+
+    PyBullet's GUI ends the whole process when there is no X display, so that case is refused
+    here first, as a user mistake.
+    """
+    if gui and sys.platform.startswith("linux") and not os.environ.get("DISPLAY"):
+        raise InputError(
+            "--gui: no X display (DISPLAY is not set); expected a desktop session, "
+            "or run headless without --gui"
+        )
     client = pb.connect(pb.GUI if gui else pb.DIRECT)
     if client < 0:
         raise RuntimeError("PyBullet could not connect (is a GUI already open in this process?)")

@@ -189,3 +189,11 @@ def test_reset_pose_places_the_drones(lab) -> None:
         s = w.state()
         assert abs(s.velocity_m_s[0]).max() < 0.05
         assert s.position_m[0, 2] == pytest.approx(1.0, abs=0.03)
+
+
+def test_gui_without_a_display_is_a_user_error(lab, monkeypatch) -> None:
+    from scenarios import InputError
+
+    monkeypatch.delenv("DISPLAY", raising=False)
+    with pytest.raises(InputError, match="no X display"):
+        LabWorld.create(lab, 1, gui=True)
