@@ -339,7 +339,10 @@ class Team:
     stepped phase by phase. The game itself (moves, rewards) stays outside the agents.
 
     ``approx``: ``fsr``, ``rbf`` or ``baseline`` (default: the scenario's). ``thetas``: one
-    array per agent (team order) to start from (a checkpoint).
+    array per agent (team order) to start from (a checkpoint). ``share_lp``: agents share
+    the solutions of identical LP stage games (one LP per step instead of m; the results are
+    bit-identical). ``admissible_only``: only joint actions that execute as intended (every
+    UAV stays inside and no two meet) are candidates (off: the paper's rule).
     """
 
     def __init__(
@@ -354,6 +357,7 @@ class Team:
         thetas: list[np.ndarray] | None = None,
         serialise: bool = False,
         admissible_only: bool = False,
+        share_lp: bool = True,
     ) -> None:
         s = game.scenario
         lr = s.learner
@@ -390,6 +394,12 @@ class Team:
                 )  # fmt: skip
         self.order = game.rank_order
         self.step = 0
+        if share_lp:
+            # Agents in this one process solve identical LPs: the first answers for all.
+            memo: dict = {}
+            for a in self.agents:
+                if isinstance(a, CeqAgent):
+                    a.solver.memo = memo
 
     @property
     def thetas(self) -> list[np.ndarray]:

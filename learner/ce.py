@@ -392,8 +392,8 @@ class CeSolver:
 
     ``solver``: ``auto`` (closed form when the Q_i coincide, else highspy), ``closed`` (the
     closed form, refused when the Q_i differ), ``highspy``, ``cvxpy`` or ``osqp`` (always that
-    path, even when the closed form applies; for benchmarks and tests). ``timings`` collects
-    the microseconds each path spent (path -> list).
+    path, even when the closed form applies; for benchmarks and tests). ``counts`` counts
+    the solves per path (``memo``: answered from a shared ``memo`` dict, see ``__init__``).
     """
 
     def __init__(self, m: int, objective: str = "uCE", solver: str = "auto") -> None:
@@ -407,6 +407,10 @@ class CeSolver:
         self.solver = solver
         self._backends: dict[str, object] = {}
         self.counts: dict[str, int] = {}
+        # Optional: a dict shared by the solvers of agents in one process. Agents solving the
+        # same stage game (same Q vectors, same path) get the identical result from the first
+        # solve; in separate processes every agent solves its own.
+        self.memo: dict | None = None
 
     def _backend(self, name: str):
         b = self._backends.get(name)
@@ -443,7 +447,18 @@ class CeSolver:
         self.counts[path] = self.counts.get(path, 0) + 1
         if path == "closed":
             return closed_form(qs, self.objective)
-        return self._solve_lp(qs, path)
+        memo = self.memo
+        if memo is None:
+            return self._solve_lp(qs, path)
+        key = (path, self.objective, qs.tobytes())
+        hit = memo.get(key)
+        if hit is None:
+            if len(memo) > 64:
+                memo.clear()
+            hit = memo[key] = self._solve_lp(qs, path)
+        else:
+            self.counts["memo"] = self.counts.get("memo", 0) + 1
+        return hit
 
     def _solve_lp(self, qs: np.ndarray, path: str) -> CeResult:
         backend = self._backend(path)

@@ -141,6 +141,7 @@ class ProcessTeam:
         self.step = 0
         self.learning = True
         self.fell_back = False
+        self.last_joints: dict[str, int] = {}
         self.stats = RoundStats()
         self.cfg = s.agents
         self._check(s)
@@ -348,7 +349,9 @@ class ProcessTeam:
         )
         replies = self._replies(c, self._reply_timeout())
         actions = np.array([int(replies[n].payload["action"]) for n in self.names], np.int64)
-        joints = {int(replies[n].payload["joint"]) for n in self.names}
+        #: The joint action each agent agreed this round (-1: it could not), for the record.
+        self.last_joints = {n: int(replies[n].payload["joint"]) for n in self.names}
+        joints = set(self.last_joints.values())
         ok = all(bool(replies[n].payload["ok"]) for n in self.names)
         if self.approx == "baseline":
             agreed = ok  # independent learners: nothing to agree, each acts on its own

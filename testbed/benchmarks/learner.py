@@ -5,10 +5,11 @@ Figures (one run, same machine, same games):
 - ``steps_per_s_lab_2drone``: training steps per second on ``lab_2drone`` with FSR and the
   shared reward (all Q_i coincide, so the closed form is used: detected, not assumed).
 - ``steps_per_s_paper_sim_3uav``: the same on ``paper_sim_3uav`` (3 UAVs, 216 joint actions).
-- ``steps_per_s_paper_sim_3uav_lp`` / ``..._cvxpy``: 3 UAVs with the CE LP solved at every
-  step by every agent (``ce_solver`` forced to highspy / cvxpy), exploration off so that every
-  step decides; ``..._lp_memo``: the same with agents of one process sharing identical LP
-  solutions (each agent of a distributed team solves one LP per step on its own core).
+- ``steps_per_s_paper_sim_3uav_lp`` / ``..._cvxpy``: 3 UAVs with a CE LP at every step
+  (``ce_solver`` forced to highspy / cvxpy, general-sum Q), exploration off so that every
+  step decides; the agents of one process share the identical LP's solution (the default,
+  ``Team(share_lp=True)``); ``..._lp_each_agent``: every agent solves its own LP, as each
+  agent of a distributed team does on its own core.
 - ``ce_us_closed_form``, ``ce_us_highspy``, ``ce_us_cvxpy``, ``ce_us_osqp``: median
   microseconds per stage game for 3 UAVs (``_lab`` suffix: 2 UAVs); closed form on a shared
   Q, the LPs on random general-sum games; ``ratio_*`` between them.
@@ -43,36 +44,20 @@ def _train_rate(scenario: str, approx: str, episodes: int, seed: int = 1) -> tup
     return res.steps_per_s, team.agents[0].theta.nbytes
 
 
-def _lp_rate(scenario: str, solver: str, steps: int, memo: bool = False) -> float:
+def _lp_rate(scenario: str, solver: str, steps: int, share: bool = True) -> float:
     s = with_overrides(load_scenario(scenario), {"learner.ce_solver": solver})
     g = CoverageGame(s)
-    team = Team(g, "fsr", 1)
+    team = Team(g, "fsr", 1, share_lp=share)
     rng = np.random.default_rng(5)
-    # Break the symmetry of the Q_i so the stage games are general-sum (LP needed anyway:
-    # the solver is forced), with small random thetas.
+    # Small random thetas make the stage games general-sum, so each step needs an LP.
     for a in team.agents:
         a.theta[:] = rng.normal(scale=0.01, size=a.theta.shape)
         a.learning = False
-    if memo:
-        shared: dict[bytes, object] = {}
-        for a in team.agents:
-            solve = a.solver.solve_rows
-
-            def cached(rows, _solve=solve):
-                key = b"".join(r.tobytes() for r in rows)
-                hit = shared.get(key)
-                if hit is None:
-                    hit = shared[key] = _solve(rows)
-                return hit
-
-            a.solver.solve_rows = cached  # type: ignore[method-assign]
     done = 0
     t0 = time.perf_counter()
     while done < steps:
         n, _ = run_episode(g, team, random_start(g, rng), 0.0, min(50, steps - done))
         done += n
-        if memo:
-            shared.clear()
     return done / (time.perf_counter() - t0)
 
 
@@ -122,8 +107,8 @@ def run(args: argparse.Namespace) -> dict[str, float | int]:
     fig["steps_per_s_paper_sim_3uav"] = p_rate
     steps = 60 if quick else 400
     fig["steps_per_s_paper_sim_3uav_lp"] = _lp_rate("paper_sim_3uav", "highspy", steps)
-    fig["steps_per_s_paper_sim_3uav_lp_memo"] = _lp_rate(
-        "paper_sim_3uav", "highspy", steps, memo=True
+    fig["steps_per_s_paper_sim_3uav_lp_each_agent"] = _lp_rate(
+        "paper_sim_3uav", "highspy", steps, share=False
     )
     fig["steps_per_s_paper_sim_3uav_cvxpy"] = _lp_rate(
         "paper_sim_3uav", "cvxpy", 20 if quick else 60
