@@ -39,7 +39,10 @@ BoolArray = NDArray[np.bool_]
 
 # The mocap stream of a trial (testbed.drone uses 3001 for the link, tuning 5001).
 STREAM_TRIAL_MOCAP = 7001
-AIRBORNE_MODES = (int(Mode.HOVERING), int(Mode.FLYING))
+# Firmware modes as plain ints: compared on every control tick.
+LANDED, HOVERING, FLYING, EMERGENCY = (
+    int(m) for m in (Mode.LANDED, Mode.HOVERING, Mode.FLYING, Mode.EMERGENCY)
+)
 # Landing: descend from the highest level at firmware.landing_speed_m_s, plus this margin (s).
 LANDING_MARGIN_S = 2.0
 # Take-off: the firmware climbs at about 0.6 m/s (testbed.drone.firmware); allow this long.
@@ -134,6 +137,8 @@ class FlightLoop:
         self._gust_force = np.asarray(f.gust_force_n, dtype=float)
         self._wall0 = time.perf_counter()
         self._done_tick = -1
+        # Every pair of drones once, for the closest approach at each mocap tick.
+        self._pair_a, self._pair_b = np.triu_indices(self.n, 1)
         self._tol_p = scenario.trial.settle_position_tol_m
         self._tol_v = scenario.trial.settle_speed_tol_m_s
 
@@ -199,12 +204,12 @@ class FlightLoop:
         if tick % self._d_mocap == 0:
             st = w.state()
             self.emulator.capture(t, st.position_m, st.quaternion_xyzw)
-            pos = st.position_m
             if self.n > 1:
-                diff = pos[:, None, :] - pos[None, :, :]
-                dist = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))
-                dist[np.diag_indices(self.n)] = np.inf
-                self.min_separation_m = min(self.min_separation_m, float(dist.min()))
+                pos = st.position_m
+                gap = pos[self._pair_a] - pos[self._pair_b]
+                closest = math.sqrt(float((gap * gap).sum(axis=1).min()))
+                if closest < self.min_separation_m:
+                    self.min_separation_m = closest
         if self._record_gt and tick % self._d_gt == 0:
             st = st or w.state()
             self.recorder.record_ground_truth(t, st)
@@ -218,7 +223,8 @@ class FlightLoop:
         est = self.bank.estimate(t)
         self.estimate = est
         self.recorder.record_estimates(t, est)
-        airborne = np.isin(st.mode, AIRBORNE_MODES) & est.valid
+        mode = st.mode
+        airborne = ((mode == HOVERING) | (mode == FLYING)) & est.valid
         if not airborne.all():
             self.controller.reset(~airborne)
         pos = np.where(airborne[:, None], est.position_m, self.waypoints)
@@ -230,10 +236,12 @@ class FlightLoop:
         cmd[~airborne] = 0.0
         w.send_command(cmd)
         self.recorder.record_commands(t, self.names, cmd)
+        # No copies: the state's and estimate's arrays are fresh each tick, and the
+        # waypoints are replaced, never changed in place.
         self.log.t_s.append(t)
-        self.log.true_m.append(np.array(st.position_m))
-        self.log.estimate_m.append(np.array(est.position_m))
-        self.log.waypoint_m.append(self.waypoints.copy())
+        self.log.true_m.append(st.position_m)
+        self.log.estimate_m.append(est.position_m)
+        self.log.waypoint_m.append(self.waypoints)
         if est.valid.all():
             err = est.position_m - st.position_m
             self.estimate_sq_errors.append(np.einsum("ij,ij->i", err, err))
@@ -296,7 +304,8 @@ class FlightLoop:
         end = self.world.tick + round(TAKEOFF_TIMEOUT_S * self.s.physics.rate_hz)
         while self.world.tick < end:
             self._event(self.world.tick)
-            if np.isin(self.world.state().mode, AIRBORNE_MODES).all():
+            mode = self.world.state().mode
+            if ((mode == HOVERING) | (mode == FLYING)).all():
                 return
             self._step_to_next_event()
         modes = [Mode(int(m)).name for m in self.world.state().mode]
@@ -312,10 +321,10 @@ class FlightLoop:
             top = self.s.grid.nz * self.s.grid.level_height_m
             max_s = top / self.s.firmware.landing_speed_m_s + LANDING_MARGIN_S
         end = self.world.tick + round(max_s * self.s.physics.rate_hz)
-        down = (int(Mode.LANDED), int(Mode.EMERGENCY))
         while self.world.tick < end:
             self._event(self.world.tick)
-            if np.isin(self.world.state().mode, down).all():
+            mode = self.world.state().mode
+            if ((mode == LANDED) | (mode == EMERGENCY)).all():
                 return True
             try:
                 self._step_to_next_event()

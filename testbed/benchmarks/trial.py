@@ -1,0 +1,140 @@
+"""``testbed bench trial``: real-time factor of the full two-drone lab trial, and where the time goes.
+
+Measured side by side in one run, on the same trial (``lab_2drone``, the same pretrained
+policy, seed and episodes, so the same flight):
+
+- ``rtf_trial_full``: physics 240 Hz, firmware, link, control 48 Hz, mocap 120 Hz, filters,
+  learner and the bag (simulated seconds per wall second of the flight, training excluded);
+- ``rtf_trial_no_recording``: the same trial with ``recording.enabled = false``;
+- ``rtf_bare_physics``: the AR.Drone issue's bare PyBullet loop (two bodies, same force and
+  state calls; :func:`testbed.benchmarks.physics.time_bare`), and ``ratio_to_bare_physics``
+  = ``rtf_trial_full / rtf_bare_physics``;
+- ``share_*``: one more (instrumented) run of the full trial timing each part: the lab world
+  (PyBullet, firmware, link, safety), mocap emulator, filter bank, PD controller, recorder,
+  learner decisions, and the rest (the trial loop itself). Shares of the flight's wall time.
+
+``cpu_*`` divide by the process's CPU time instead of wall time, steadier on a shared machine.
+Target (issue 7): ``rtf_trial_full`` >= 40 on 2 cores.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import functools
+import tempfile
+import time
+from collections import defaultdict
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+from controllers import PositionController
+from learner.agents import Team
+from mocap import FilterBank, MocapEmulator
+from scenarios import Scenario, load_scenario, with_overrides
+from testbed.benchmarks.physics import time_bare
+from testbed.drone import LabWorld
+from testbed.recorder import Recorder, open_recorder
+from testbed.trial import TrialOptions, TrialResult, prepare_team, run_trial
+from testbed.trial_flight import FlightLoop
+
+NAME = "trial"
+HELP = "real-time factor of the full two-drone HIL trial, without recording, and vs bare physics"
+TARGET_RTF = 40.0
+
+# (class, method, part) timed in the instrumented run.
+PARTS: tuple[tuple[type, str, str], ...] = (
+    (LabWorld, "step", "world"),
+    (LabWorld, "state", "world"),
+    (MocapEmulator, "capture", "mocap_emulator"),
+    (MocapEmulator, "arrived", "mocap_emulator"),
+    (FilterBank, "update", "filters"),
+    (FilterBank, "estimate", "filters"),
+    (PositionController, "command", "controller"),
+    (Recorder, "record_frames", "recorder"),
+    (Recorder, "record_commands", "recorder"),
+    (Recorder, "record_estimates", "recorder"),
+    (Recorder, "record_ground_truth", "recorder"),
+    (Recorder, "record_decision", "recorder"),
+    (Team, "act", "learner"),
+    (Team, "observe", "learner"),
+)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--trial-scenario",
+        default="lab_2drone",
+        help="scenario for bench trial (default lab_2drone)",
+    )
+
+
+@contextlib.contextmanager
+def timed_parts(acc: dict[str, float]) -> Iterator[None]:
+    """Accumulate wall time per part in ``acc`` while inside (methods wrapped, then restored)."""
+    saved: list[tuple[type, str, Callable[..., Any]]] = []
+    for cls, name, part in PARTS:
+        original = cls.__dict__[name]
+        saved.append((cls, name, original))
+
+        def wrapper(*a: Any, _f: Callable[..., Any] = original, _p: str = part, **k: Any) -> Any:
+            t0 = time.perf_counter()
+            try:
+                return _f(*a, **k)
+            finally:
+                acc[_p] += time.perf_counter() - t0
+
+        setattr(cls, name, functools.wraps(original)(wrapper))
+    try:
+        yield
+    finally:
+        for cls, name, original in saved:
+            setattr(cls, name, original)
+
+
+def fly(s: Scenario, policy: Path, folder: Path, episodes: int) -> tuple[float, float, float]:
+    """One trial flown with ``policy``: (simulated s, flight wall s, flight CPU s)."""
+    team, game, _ = prepare_team(s, policy, folder)
+    result = TrialResult()
+    with open_recorder(folder, s) as rec, FlightLoop.create(s, rec) as loop:
+        cpu0 = time.process_time()
+        run_trial(loop, game, team, TrialOptions(episodes, learn=True, first_episode=1000), result)
+        cpu = time.process_time() - cpu0
+        return loop.t_s, result.flight_wall_s, cpu
+
+
+def run(args: argparse.Namespace) -> dict[str, float]:
+    s = load_scenario(getattr(args, "trial_scenario", "lab_2drone"))
+    episodes = 1 if args.quick else s.trial.episodes
+    out: dict[str, float] = {}
+    with tempfile.TemporaryDirectory(prefix="bench-trial-") as tmp:
+        root = Path(tmp)
+        (root / "policy").mkdir()
+        prepare_team(s, None, root / "policy")
+        policy = root / "policy" / "policy.npz"
+        cases = (("full", s), ("no_recording", with_overrides(s, {"recording.enabled": False})))
+        for label, scenario in cases:
+            folder = root / label
+            folder.mkdir()
+            sim, wall, cpu = fly(scenario, policy, folder, episodes)
+            out[f"rtf_trial_{label}"] = sim / wall
+            out[f"cpu_rtf_trial_{label}"] = sim / max(cpu, 1e-9)
+            out[f"sim_s_trial_{label}"] = sim
+        bare_s = 2.0 if args.quick else 20.0
+        bare, bare_cpu = time_bare(s, len(s.uavs), bare_s)
+        out["rtf_bare_physics"] = bare
+        out["cpu_rtf_bare_physics"] = bare_cpu
+        out["ratio_to_bare_physics"] = out["rtf_trial_full"] / bare
+        out["cpu_ratio_to_bare_physics"] = out["cpu_rtf_trial_full"] / bare_cpu
+        acc: dict[str, float] = defaultdict(float)
+        folder = root / "instrumented"
+        folder.mkdir()
+        with timed_parts(acc):
+            _, wall, _ = fly(s, policy, folder, episodes)
+        for part in dict.fromkeys(p for _, _, p in PARTS):
+            out[f"share_{part}"] = acc[part] / wall
+        out["share_trial_loop_rest"] = max(0.0, 1.0 - sum(acc.values()) / wall)
+    out["target_rtf"] = TARGET_RTF
+    out["episodes"] = float(episodes)
+    return out
