@@ -41,6 +41,7 @@ from rosbags.rosbag2 import Writer as Ros2Writer
 from rosbags.typesys import Stores, get_typestore
 from rosbags.typesys.store import Typestore
 
+from mocap.salvage import salvage_counts
 from scenarios import InputError
 
 log = logging.getLogger(__name__)
@@ -321,6 +322,15 @@ class BagReader:
             )
         self._resolved = resolved
         self.is_ros1 = resolved.suffix == ".bag"
+        storage = [*resolved.glob("*.mcap"), *resolved.glob("*.db3")] if resolved.is_dir() else []
+        if storage and not (resolved / "metadata.yaml").exists():
+            read = salvage_counts(resolved)
+            raise CorruptBagError(
+                f"{self.path}: a ROS 2 bag never closed (no metadata.yaml; its complete chunks "
+                f"hold {sum(read.values())} messages on {len(read)} topics); expected a bag "
+                "closed by its recorder (ros2 bag reindex can rebuild it)",
+                read,
+            )
         try:
             self._reader = AnyReader([resolved], default_typestore=_default_typestore())
             self._reader.open()
@@ -329,7 +339,7 @@ class BagReader:
                 f"{self.path}: not a bag ({exc}); expected a ROS 2 bag folder with metadata.yaml"
             ) from None
         except Exception as exc:
-            raise _open_error(self.path, exc) from None
+            raise _open_error(self.path, resolved, exc) from None
         self._add_standard_types()
         self.topics = self._list_topics()
 
@@ -428,7 +438,7 @@ class BagReader:
             yield BagMessage(conn.topic, conn.msgtype, int(stamp), message)
 
 
-def _open_error(path: Path, exc: Exception) -> BagError:
+def _open_error(path: Path, resolved: Path, exc: Exception) -> BagError:
     text = str(exc) or type(exc).__name__
     lowered = text.lower()
     if (
@@ -437,8 +447,16 @@ def _open_error(path: Path, exc: Exception) -> BagError:
         return NotABagError(f"{path}: not a bag ({text}); expected a ROS 1 or ROS 2 bag")
     if "no type definitions" in lowered:
         return UndefinedTypeError(f"{path}: {text}; expected message definitions in the bag")
+    read = salvage_counts(resolved)
+    found = (
+        f"; its complete chunks hold {sum(read.values())} messages on {len(read)} topics "
+        f"({', '.join(f'{t}: {n}' for t, n in read.items())})"
+        if read
+        else ""
+    )
     return CorruptBagError(
-        f"{path}: truncated or damaged bag ({text}); expected a bag closed by its recorder"
+        f"{path}: truncated or damaged bag ({text}){found}; expected a bag closed by its recorder",
+        read,
     )
 
 

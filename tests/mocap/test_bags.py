@@ -155,7 +155,7 @@ def test_ros1_bag_carries_ros1_definitions(tmp_path):
 
 
 # -- bad input ---------------------------------------------------------------------------------
-def _small_bag(tmp_path, fmt, n=3000):
+def _small_bag(tmp_path, fmt, n=30000):
     path = bag_path(tmp_path, fmt, stem=f"small_{fmt}")
     with bag_writer(path, fmt, msgs.typestore()) as bag:
         for k in range(n):
@@ -186,8 +186,12 @@ def test_truncated_bag(tmp_path, fmt):
     size = data.stat().st_size
     with data.open("r+b") as fh:
         fh.truncate(size // 2)
-    with pytest.raises(CorruptBagError, match="truncated or damaged"), open_bag(path):
+    with pytest.raises(CorruptBagError, match="truncated or damaged") as err, open_bag(path):
         pass
+    # What could be read: the complete chunks before the cut (1 MiB each), and no more.
+    n = err.value.read.get(msgs.cmd_topic("d"), 0)
+    assert 5000 < n <= 15000
+    assert f"complete chunks hold {n} messages on 1 topics" in str(err.value)
 
 
 def test_damage_inside_reports_what_was_read(tmp_path):
@@ -371,3 +375,30 @@ def test_estimate_odometry_mapping():
     assert np.allclose(o.velocity_world_m_s, v, atol=1e-12)
     assert np.isclose(o.angular_velocity_body_rad_s[2], 0.4)
     assert np.isclose(2 * np.arctan2(o.quaternion_xyzw[2], o.quaternion_xyzw[3]), yaw)
+
+
+@pytest.mark.parametrize("fmt", ["mcap", "ros1"])
+def test_killed_recording_reports_what_it_holds(tmp_path, fmt):
+    """SIGKILL cannot be caught: the bag is not closed, but its complete chunks are counted."""
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            INTERRUPTED_SCRIPT.replace("2000", "8000"),
+            str(tmp_path),
+            fmt,
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert proc.stdout is not None
+        assert proc.stdout.readline().strip() == "recording"
+        proc.kill()
+        proc.wait(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    with pytest.raises(CorruptBagError) as err, open_bag(bag_path(tmp_path, fmt)):
+        pass
+    assert err.value.read.get(msgs.cmd_topic("ardrone1"), 0) > 5000
