@@ -25,6 +25,7 @@ direction the error would push it, and ``|ki I|`` is clamped to ``integral_limit
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -99,18 +100,27 @@ class PositionController:
     """Discrete PD(+I) position control of ``n`` AR.Drones, vectorised over drones.
 
     Call :meth:`command` once per control tick (``rate_hz``); between resets it keeps the
-    derivative filter state and the integrals, one row per drone.
+    derivative filter state and the integrals, one row per drone. ``gains`` is one
+    :class:`PDGains` for every drone, or a sequence of ``n_drones`` (a gain sweep flies
+    several candidates in one world); they must share ``filter_tau_s`` and ``anti_windup``.
     """
 
-    def __init__(self, gains: PDGains, n_drones: int, rate_hz: float) -> None:
+    def __init__(self, gains: PDGains | Sequence[PDGains], n_drones: int, rate_hz: float) -> None:
         if n_drones < 1 or rate_hz <= 0:
             raise ValueError(f"expected n_drones >= 1 and rate_hz > 0, got {n_drones}, {rate_hz}")
-        self.gains = gains
+        rows = (gains,) * n_drones if isinstance(gains, PDGains) else tuple(gains)
+        if len(rows) != n_drones:
+            raise ValueError(f"expected {n_drones} PDGains, got {len(rows)}")
+        if len({(g.filter_tau_s, g.anti_windup) for g in rows}) != 1:
+            raise ValueError("expected one filter_tau_s and anti_windup for every drone")
+        self.gains = rows[0]
+        self.gains_per_drone = rows
         self.n = n_drones
         self.dt = 1.0 / rate_hz
-        self._kp = np.array([gains.kp_xy, gains.kp_xy, gains.kp_z, gains.kp_yaw])
-        self._kd = np.array([gains.kd_xy, gains.kd_xy, gains.kd_z, gains.kd_yaw])
-        self._ki = np.array([gains.ki_xy, gains.ki_xy, gains.ki_z, 0.0])
+        self._kp = np.array([[g.kp_xy, g.kp_xy, g.kp_z, g.kp_yaw] for g in rows])
+        self._kd = np.array([[g.kd_xy, g.kd_xy, g.kd_z, g.kd_yaw] for g in rows])
+        self._ki = np.array([[g.ki_xy, g.ki_xy, g.ki_z, 0.0] for g in rows])
+        self._ilimit = np.array([[g.integral_limit] for g in rows])
         self.reset()
 
     @classmethod
@@ -216,9 +226,7 @@ class PositionController:
         block[:, 1] = lateral
         step = np.where(block, 0.0, err * dt)
         self._integral += step
-        limit = np.where(
-            self._ki > 0, self.gains.integral_limit / np.maximum(self._ki, 1e-300), 0.0
-        )
+        limit = np.where(self._ki > 0, self._ilimit / np.maximum(self._ki, 1e-300), 0.0)
         self._integral = np.clip(self._integral, -limit, limit)
 
     def _rows(self, a: Array, cols: int | None, name: str) -> Array:

@@ -21,7 +21,7 @@ import logging
 import math
 import multiprocessing
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, replace
 from typing import Any
@@ -40,6 +40,10 @@ log = logging.getLogger(__name__)
 
 HOLD_S = 1.0
 START_M = (-0.5, 0.0, 0.8)
+# Side-by-side flights: lanes 0.6 m apart in y (twice world.min_separation_m's default),
+# at most 4 so that they stay inside the capture volume's +-1.25 m.
+LANE_M = 0.6
+MAX_PER_WORLD = 4
 FLOWN_AXES: tuple[Axis, ...] = ("xy", "z")
 # Independent random stream for the tuning flights' mocap (testbed.drone uses 3001).
 STREAM_TUNE_MOCAP = 5001
@@ -106,27 +110,48 @@ def _step_vector(flight: Flight) -> Array:
 
 def fly_step(s: Scenario, flight: Flight) -> FlownStep:
     """Fly one step response in the full loop (PyBullet, firmware, link, mocap, filter)."""
-    cpu0 = time.process_time()
-    name = s.uavs_by_rank()[0].name
-    start = np.array([START_M])
-    target = start + _step_vector(flight)
-    gains = flight_gains(s, flight)
-    ctl = PositionController(gains, 1, s.controller.rate_hz)
-    use_mocap = s.mocap.enabled
-    emu = bank = None
-    if use_mocap:
-        emu = MocapEmulator(
-            s.mocap, [name], s.world.capture_volume, mocap_rng(s.seed, STREAM_TUNE_MOCAP)
+    return fly_steps(s, [flight])[0]
+
+
+def world_starts(k: int) -> Array:
+    """Start points (k, 3) of ``k`` drones flown side by side, ``LANE_M`` apart along y."""
+    start = np.tile(np.asarray(START_M), (k, 1))
+    start[:, 1] += (np.arange(k) - (k - 1) / 2) * LANE_M
+    return start
+
+
+def fly_steps(s: Scenario, flights: Sequence[Flight]) -> list[FlownStep]:
+    """Fly several candidates of one axis at once, one drone each in one world, side by side.
+
+    The drones do not interact (no aerodynamic coupling in the model) and step along x or z,
+    so their lanes ``LANE_M`` apart in y stay apart; each has its own gains, mocap stream and
+    filter. One flight is the scenario's first UAV alone at ``START_M``.
+    """
+    k = len(flights)
+    if k < 1 or k > MAX_PER_WORLD or len({(f.axis, f.step, f.duration_s) for f in flights}) != 1:
+        raise ValueError(
+            f"expected 1 to {MAX_PER_WORLD} flights of one axis, step and duration, got {k}"
         )
-        bank = FilterBank.from_scenario(s, bodies=[name])
-    axis_index = 0 if flight.axis == "xy" else 2
+    cpu0 = time.process_time()
+    first = flights[0]
+    names = [s.uavs_by_rank()[0].name] if k == 1 else [f"tune{i + 1}" for i in range(k)]
+    start = world_starts(k)
+    target = start + _step_vector(first)
+    ctl = PositionController([flight_gains(s, f) for f in flights], k, s.controller.rate_hz)
+    emu = bank = None
+    if s.mocap.enabled:
+        emu = MocapEmulator(
+            s.mocap, names, s.world.capture_volume, mocap_rng(s.seed, STREAM_TUNE_MOCAP)
+        )
+        bank = FilterBank.from_scenario(s, bodies=names)
+    axis_index = 0 if first.axis == "xy" else 2
     times: list[float] = []
-    ys: list[float] = []
+    ys: list[Array] = []
     cmds: list[Array] = []
-    crashed = ""
-    with LabWorld.create(s, [name], initial_positions=start, airborne=True) as w:
-        end = HOLD_S + flight.duration_s
-        while w.t_s < end - 1e-9 and not crashed:
+    crashed = [""] * k
+    with LabWorld.create(s, names, initial_positions=start, airborne=True) as w:
+        end = HOLD_S + first.duration_s
+        while w.t_s < end - 1e-9 and not all(crashed):
             t = w.t_s
             if emu is not None and w.is_tick("mocap"):
                 st = w.state()
@@ -137,15 +162,20 @@ def fly_step(s: Scenario, flight: Flight) -> FlownStep:
                 w.send_command(cmd)
                 if t >= HOLD_S - 1e-9:
                     times.append(t - HOLD_S)
-                    ys.append(float(w.state().position_m[0, axis_index] - start[0, axis_index]))
-                    cmds.append(cmd[0].copy())
-            events = w.step()
-            if events:
-                crashed = events[0].reason
-    t_arr, y_arr = np.asarray(times), np.asarray(ys)
-    metrics = _metrics(t_arr, y_arr, flight.step) if not crashed else {}
-    cpu = time.process_time() - cpu0
-    return FlownStep(flight, t_arr, y_arr, np.asarray(cmds).reshape(-1, 4), metrics, crashed, cpu)
+                    ys.append(w.state().position_m[:, axis_index] - start[:, axis_index])
+                    cmds.append(cmd.copy())
+            for event in w.step():
+                crashed[event.drone] = event.reason
+    cpu = (time.process_time() - cpu0) / k
+    t_arr = np.asarray(times)
+    y_all = np.asarray(ys).reshape(-1, k)
+    c_all = np.asarray(cmds).reshape(-1, k, 4)
+    out = []
+    for i, f in enumerate(flights):
+        y = y_all[:, i]
+        metrics = _metrics(t_arr, y, f.step) if not crashed[i] else {}
+        out.append(FlownStep(f, t_arr, y, c_all[:, i], metrics, crashed[i], cpu))
+    return out
 
 
 def _control(
@@ -163,12 +193,14 @@ def _control(
         )
     bank.update(emu.arrived(t))
     est = bank.estimate(t)
-    if not est.valid.all():
-        # No accepted frame yet: zero commands keep the firmware hovering.
-        return np.zeros((1, 4))
-    return ctl.command(
-        t, est.position_m, est.velocity_m_s, est.yaw_rad, est.yaw_rate_rad_s, waypoint
-    )
+    # Until a drone's filter has a frame, zero commands keep its firmware hovering.
+    pos = np.where(est.valid[:, None], est.position_m, waypoint)
+    vel = np.where(est.valid[:, None], est.velocity_m_s, 0.0)
+    yaw = np.where(est.valid, est.yaw_rad, 0.0)
+    rate = np.where(est.valid, est.yaw_rate_rad_s, 0.0)
+    cmd = ctl.command(t, pos, vel, yaw, rate, waypoint)
+    cmd[~est.valid] = 0.0
+    return cmd
 
 
 def _metrics(t: Array, y: Array, step: float) -> dict[str, float]:
@@ -242,12 +274,29 @@ def predict_flights(design: Design, flights: list[Flight]) -> list[dict[str, Any
     return rows
 
 
-def _fly_job(job: tuple[Scenario, Flight]) -> FlownStep:
-    return fly_step(*job)
+def _fly_job(job: tuple[Scenario, list[Flight]]) -> list[FlownStep]:
+    return fly_steps(*job)
 
 
 def _warm(_: int) -> int:
     return 0
+
+
+def _chunks(flights: list[Flight], per_world: int) -> list[list[Flight]]:
+    """Consecutive flights of the same axis, step and duration, ``per_world`` at most each."""
+    out: list[list[Flight]] = []
+    for f in flights:
+        last = out[-1] if out else None
+        same = last is not None and (last[0].axis, last[0].step, last[0].duration_s) == (
+            f.axis,
+            f.step,
+            f.duration_s,
+        )
+        if last is not None and same and len(last) < per_world:
+            last.append(f)
+        else:
+            out.append([f])
+    return out
 
 
 def fly_many(
@@ -256,27 +305,28 @@ def fly_many(
     workers: int,
     on_done: Callable[[int], None] | None = None,
     pool: ProcessPoolExecutor | None = None,
+    per_world: int = 1,
 ) -> list[FlownStep]:
     """Fly every flight, in ``workers`` processes (1: in this process), in the given order.
 
-    ``pool``: an already started pool (:func:`make_pool`) to use instead of a new one.
+    ``per_world`` > 1 flies up to that many candidates side by side in one world
+    (:func:`fly_steps`). ``pool``: an already started pool (:func:`make_pool`) to use.
     """
-    jobs = [(s, f) for f in flights]
+    jobs = [(s, chunk) for chunk in _chunks(flights, max(1, min(per_world, MAX_PER_WORLD)))]
+    out: list[FlownStep] = []
     if workers <= 1 and pool is None:
-        out = []
         for job in jobs:
-            out.append(_fly_job(job))
+            out.extend(_fly_job(job))
             if on_done is not None:
-                on_done(1)
+                on_done(len(job[1]))
         return out
     own = pool is None
     executor = make_pool(workers) if pool is None else pool
     try:
-        out = []
-        for r in executor.map(_fly_job, jobs, chunksize=1):
-            out.append(r)
+        for done in executor.map(_fly_job, jobs, chunksize=1):
+            out.extend(done)
             if on_done is not None:
-                on_done(1)
+                on_done(len(done))
         return out
     finally:
         if own:

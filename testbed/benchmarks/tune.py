@@ -3,11 +3,12 @@
 Two ways a candidate (kp, kd) is evaluated:
 
 * simulated: one step-response flight in the full loop (PyBullet, firmware, link, mocap,
-  filter), as ``testbed tune`` sweeps; the same candidates are flown with 1 worker process
-  and with 2 (pools started before the clock runs; the two alternate, best of 2 rounds each),
-  ``speedup_2_workers`` = time 1 / time 2,
-  ``candidates_per_s`` = flights per wall second with 2 workers; ``cpu_s_per_candidate`` is
-  one flight's CPU time, steadier than wall time on a shared machine;
+  filter), as ``testbed tune`` sweeps: 4 candidates side by side per world, the same 16
+  candidates flown with 1 worker process and with 2 (pools started before the clock runs;
+  the set-ups alternate, best of 2 rounds each). ``speedup_2_workers`` = time 1 / time 2,
+  ``candidates_per_s`` = flights per wall second with 2 workers; against one candidate per
+  world (1 worker, once) ``speedup_4_per_world``; ``cpu_s_per_candidate`` is a flight's CPU
+  time, steadier than wall time on a shared machine;
 * predicted: the batched numpy evaluation (step metrics and phase margins of the sampled,
   delayed loop) of a grid of candidates, ``numpy_candidates_per_s``, against one
   python-control ``step_info`` per candidate (``step_info_candidates_per_s``).
@@ -34,15 +35,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tune-scenario", default="lab_2drone", help="scenario for bench tune")
 
 
-def _time_flights(scenario: Scenario, flights: list[Flight], workers: int) -> tuple[float, float]:
+def _time_flights(
+    scenario: Scenario, flights: list[Flight], workers: int, per_world: int
+) -> tuple[float, float]:
     """(wall seconds, CPU seconds summed over the flights) of flying ``flights``."""
     if workers == 1:
         t0 = time.perf_counter()
-        flown = fly_many(scenario, flights, 1)
+        flown = fly_many(scenario, flights, 1, per_world=per_world)
         return time.perf_counter() - t0, sum(f.cpu_s for f in flown)
     with make_pool(workers) as pool:
         t0 = time.perf_counter()
-        flown = fly_many(scenario, flights, workers, pool=pool)
+        flown = fly_many(scenario, flights, workers, pool=pool, per_world=per_world)
         return time.perf_counter() - t0, sum(f.cpu_s for f in flown)
 
 
@@ -50,16 +53,20 @@ def run(args: argparse.Namespace) -> dict[str, float]:
     quick = bool(getattr(args, "quick", False))
     scenario = load_scenario(getattr(args, "tune_scenario", "lab_2drone"))
     design = design_scenario(scenario, axes=("xy", "z", "yaw"))
-    factors = np.array([0.8, 1.25]) if quick else np.array([0.8, 1.0, 1.25])
+    factors = np.array([0.8, 1.25]) if quick else np.geomspace(0.8, 1.25, 4)
     flights = sweep_flights(design, factors, axes=("xy",))
-    # Alternate the two set-ups and keep each one's best round: the machine is shared, and a
-    # burst of someone else's work should not decide the ratio.
+    # Alternate the set-ups and keep each one's best round: the machine is shared, and a
+    # burst of someone else's work should not decide the ratios.
     rounds = 1 if quick else 2
-    t1 = t2 = cpu = float("inf")
-    for _ in range(rounds):
-        wall, cpu1 = _time_flights(scenario, flights, 1)
-        t1, cpu = min(t1, wall), min(cpu, cpu1)
-        t2 = min(t2, _time_flights(scenario, flights, 2)[0])
+    best = {key: (float("inf"), float("inf")) for key in ("w1_p1", "w1_p4", "w2_p4")}
+    for r in range(rounds):
+        for key, workers, per_world in (("w1_p4", 1, 4), ("w2_p4", 2, 4), ("w1_p1", 1, 1)):
+            if key == "w1_p1" and r > 0:
+                continue  # the slow reference once
+            wall, cpu = _time_flights(scenario, flights, workers, per_world)
+            best[key] = (min(best[key][0], wall), min(best[key][1], cpu))
+    n = len(flights)
+    (t_single, cpu_single), (t1, cpu1), (t2, _) = best["w1_p1"], best["w1_p4"], best["w2_p4"]
 
     d = design.axes["xy"]
     m = 500 if quick else 4000
@@ -86,13 +93,16 @@ def run(args: argparse.Namespace) -> dict[str, float]:
         )
     t_info = time.perf_counter() - t0
     return {
-        "candidates_flown": len(flights),
+        "candidates_flown": n,
         "rounds": rounds,
         "flight_sim_s": float(flights[0].duration_s + 1.0),
-        "candidates_per_s": len(flights) / t2,
-        "candidates_per_s_1_worker": len(flights) / t1,
+        "candidates_per_s": n / t2,
+        "candidates_per_s_1_worker": n / t1,
+        "candidates_per_s_1_worker_1_per_world": n / t_single,
         "speedup_2_workers": t1 / t2,
-        "cpu_s_per_candidate": cpu / len(flights),
+        "speedup_4_per_world": t_single / t1,
+        "cpu_s_per_candidate": cpu1 / n,
+        "cpu_s_per_candidate_1_per_world": cpu_single / n,
         "numpy_candidates_per_s": m / t_numpy,
         "step_info_candidates_per_s": k / t_info,
         "numpy_speedup_vs_step_info": (m / t_numpy) / (k / t_info),

@@ -17,9 +17,11 @@ from testbed.progress import bar
 from testbed.runs import open_run
 from testbed.tuning import (
     FLOWN_AXES,
+    MAX_PER_WORLD,
     acceptance,
     design_flights,
     fly_many,
+    make_pool,
     predict_flights,
     sweep_flights,
 )
@@ -57,6 +59,12 @@ def register(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--workers", type=int, default=os.cpu_count() or 1, help="worker processes for flights"
+    )
+    parser.add_argument(
+        "--per-world",
+        type=int,
+        default=MAX_PER_WORLD,
+        help=f"sweep candidates flown side by side in one world (1 to {MAX_PER_WORLD})",
     )
     parser.add_argument(
         "--apply", type=Path, default=None, help="write the scenario with the designed gains here"
@@ -101,6 +109,8 @@ def run(args: argparse.Namespace) -> int:
     base = load_scenario(args.scenario)
     if args.grid < 0 or args.span < 1.0 or args.workers < 1:
         raise InputError("--grid, --span, --workers: expected grid >= 0, span >= 1, workers >= 1")
+    if not 1 <= args.per_world <= MAX_PER_WORLD:
+        raise InputError(f"--per-world: {args.per_world}; expected 1 to {MAX_PER_WORLD}")
     scenario = with_overrides(base, spec_overrides(args.spec), "--spec")
     with open_run(args.out, NAME, scenario) as run:
         design = design_scenario(scenario, source=str(args.scenario))
@@ -115,8 +125,16 @@ def run(args: argparse.Namespace) -> int:
         )
         sweep = sweep_flights(design, factors) if args.grid else []
         progress = bar(len(flights) + len(sweep), desc="tune flights", quiet=args.quiet)
-        with progress:
-            flown = fly_many(scenario, flights + sweep, args.workers, progress.update)
+        pool = make_pool(args.workers) if args.workers > 1 else None
+        try:
+            with progress:
+                flown = fly_many(scenario, flights, args.workers, progress.update, pool)
+                flown += fly_many(
+                    scenario, sweep, args.workers, progress.update, pool, args.per_world
+                )
+        finally:
+            if pool is not None:
+                pool.shutdown()
         by_axis = {f.flight.axis: f for f in flown[: len(flights)]}
         run.summary["simulated"] = {axis: by_axis[axis].summary() for axis in FLOWN_AXES}
         run.summary["acceptance"] = acceptance(design, by_axis)

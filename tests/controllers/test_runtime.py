@@ -124,6 +124,32 @@ def test_vectorised_rows_equal_separate_controllers():
             np.testing.assert_allclose(cmd[i], one[0], atol=1e-12)
 
 
+def test_per_drone_gains_equal_separate_controllers():
+    rng = np.random.default_rng(1)
+    rows = [
+        gains(kp_xy=0.5 + i, kd_z=0.2 * i, ki_z=0.1 * i, integral_limit=0.05 * (i + 1))
+        for i in range(3)
+    ]
+    together = PositionController(rows, 3, RATE)
+    alone = [PositionController(g, 1, RATE) for g in rows]
+    for k in range(30):
+        pos, vel, wp = rng.normal(size=(3, 3)), rng.normal(size=(3, 3)), rng.normal(size=(3, 3))
+        yaw, rate = rng.uniform(-3, 3, 3), rng.normal(size=3)
+        cmd = together.command(k / RATE, pos, vel, yaw, rate, wp)
+        for i, c in enumerate(alone):
+            one = c.command(
+                k / RATE,
+                pos[i : i + 1],
+                vel[i : i + 1],
+                yaw[i : i + 1],
+                rate[i : i + 1],
+                wp[i : i + 1],
+            )
+            np.testing.assert_allclose(cmd[i], one[0], atol=1e-12)
+    with pytest.raises(ValueError, match="filter_tau_s"):
+        PositionController([gains(), gains(filter_tau_s=0.1)], 2, RATE)
+
+
 def test_integral_does_not_wind_up_while_saturated_and_is_clamped(lab):
     g = gains(ki_xy=0.2, integral_limit=0.1)
     ctl = PositionController(g, 1, RATE)

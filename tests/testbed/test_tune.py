@@ -77,3 +77,21 @@ def test_a_malformed_spec_key_is_refused(tmp_path, capsys):
     code = main(["tune", "lab_2drone", "--spec", "speed=3", "--out", str(tmp_path), "--quiet"])
     assert code == 2
     assert "--spec: 'speed'" in capsys.readouterr().err
+
+
+def test_candidates_side_by_side_fly_as_they_do_alone():
+    from controllers import design_scenario
+    from testbed.tuning import Flight, design_flights, fly_step, fly_steps
+
+    s = load_scenario("lab_2drone")
+    design = design_scenario(s, axes=("xy", "z", "yaw"))
+    f = design_flights(s, design, axes=("xy",))[0]
+    stiff = Flight("xy", f.kp * 1.4, f.kd * 0.7, f.step, f.duration_s, "stiff")
+    alone = fly_step(s, f).summary()
+    pair = fly_steps(s, [f, stiff])
+    together = pair[0].summary()
+    assert together["crashed"] == "" and pair[1].summary()["crashed"] == ""
+    assert together["overshoot_pct"] == pytest.approx(alone["overshoot_pct"], abs=1.0)
+    assert together["settling_s"] == pytest.approx(alone["settling_s"], rel=0.1)
+    # The neighbour really flew its own gains.
+    assert pair[1].summary()["overshoot_pct"] > together["overshoot_pct"] + 5
