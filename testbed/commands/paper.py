@@ -18,9 +18,10 @@ from typing import Any
 
 import numpy as np
 
+from learner.game import CoverageGame
 from scenarios import InputError, load_scenario, with_overrides
 from testbed.commands._common import add_out, add_quiet
-from testbed.commands.learn import learn_run, plot_steps
+from testbed.commands.learn import cover_check, learn_run, plot_steps
 from testbed.progress import bar
 from testbed.runs import default_out, open_run
 
@@ -78,6 +79,7 @@ def run(args: argparse.Namespace) -> int:
     if args.episodes is not None and args.episodes < 1:
         raise InputError(f"--episodes: expected a positive integer, got {args.episodes}")
     base = load_scenario(args.scenario)
+    cover_check(CoverageGame(base), str(args.scenario))  # refuse an uncoverable field now
     episodes = args.episodes or base.learner.episodes
     out = Path(args.out) if args.out is not None else default_out("paper", base.name)
     jobs = [
