@@ -14,6 +14,7 @@ Figures (one run, same machine, same games):
   microseconds per stage game for 3 UAVs (``_lab`` suffix: 2 UAVs); closed form on a shared
   Q, the LPs on random general-sum games; ``ratio_*`` between them.
 - ``theta_bytes_per_agent_*``: memory of one agent's theta.
+- ``cpu_steps_per_s_*``: the training rates per CPU second of this process.
 """
 
 from __future__ import annotations
@@ -34,14 +35,19 @@ NAME = "learner"
 HELP = "learner steps/s (closed form vs highspy vs cvxpy) and CE solve times"
 
 
-def _train_rate(scenario: str, approx: str, episodes: int, seed: int = 1) -> tuple[float, int]:
-    """Training steps per second over ``episodes`` episodes of at most 300 steps."""
+def _train_rate(
+    scenario: str, approx: str, episodes: int, seed: int = 1
+) -> tuple[float, float, int]:
+    """Training steps per wall second and per CPU second (steadier on a shared machine) over
+    ``episodes`` episodes of at most 300 steps."""
     s = load_scenario(scenario)
     g = CoverageGame(s)
     team = Team(g, approx, seed)
     train(g, team, 2, seed=seed, max_steps=300)  # warm-up
+    c0 = time.process_time()
     res = train(g, team, episodes, seed=seed + 1, first_episode=2, max_steps=300)
-    return res.steps_per_s, team.agents[0].theta.nbytes
+    cpu = time.process_time() - c0
+    return res.steps_per_s, res.total_steps / max(cpu, 1e-9), team.agents[0].theta.nbytes
 
 
 def _lp_rate(scenario: str, solver: str, steps: int, share: bool = True) -> float:
@@ -101,10 +107,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> dict[str, float | int]:
     quick = bool(getattr(args, "quick", False))
     fig: dict[str, float | int] = {}
-    lab_rate, lab_bytes = _train_rate("lab_2drone", "fsr", 60 if quick else 300)
+    lab_rate, lab_cpu, lab_bytes = _train_rate("lab_2drone", "fsr", 60 if quick else 300)
     fig["steps_per_s_lab_2drone"] = lab_rate
-    p_rate, p_bytes = _train_rate("paper_sim_3uav", "fsr", 10 if quick else 60)
+    fig["cpu_steps_per_s_lab_2drone"] = lab_cpu
+    p_rate, p_cpu, p_bytes = _train_rate("paper_sim_3uav", "fsr", 10 if quick else 60)
     fig["steps_per_s_paper_sim_3uav"] = p_rate
+    fig["cpu_steps_per_s_paper_sim_3uav"] = p_cpu
     steps = 60 if quick else 400
     fig["steps_per_s_paper_sim_3uav_lp"] = _lp_rate("paper_sim_3uav", "highspy", steps)
     fig["steps_per_s_paper_sim_3uav_lp_each_agent"] = _lp_rate(
