@@ -88,9 +88,8 @@ def _interp_linear(x: float, xs: tuple[float, ...], ys: tuple[float, ...]) -> fl
 # Mode codes as plain ints for the hot path (IntEnum attribute access is slow).
 LANDED, TAKING_OFF, HOVERING, FLYING, LANDING, EMERGENCY = (int(m) for m in Mode)
 _QUARTER = np.full((4, 1), 0.25)
-# The ufuncs' reductions directly: ndarray.max() adds a Python wrapper per call.
-_max = np.maximum.reduce
-_min = np.minimum.reduce
+# Extremes of a few numbers: builtin max/min over .tolist() cost a fraction of a numpy
+# reduction on arrays this small (measured 0.2-0.5 us against 1-1.4 us).
 # Reference-model channels, in the command's column order.
 ROLL, PITCH, VZ, YAW_RATE = 0, 1, 2, 3
 
@@ -320,7 +319,8 @@ class FirmwareEmulator:
             np.copyto(target, self._cmd_target, where=self._flying[:, None])
         if self._any_flying:
             sec = self.section
-            if _max(z) >= sec.altitude_max_m or _min(z) <= sec.altitude_min_m:
+            zs = z.tolist()
+            if max(zs) >= sec.altitude_max_m or min(zs) <= sec.altitude_min_m:
                 target = target.copy()
                 vz = target[:, VZ]
                 np.minimum(vz, np.where(z >= sec.altitude_max_m, 0.0, np.inf), out=vz)
@@ -345,7 +345,8 @@ class FirmwareEmulator:
         # (the (1 + lead) factor is in the allocation), within the motor's limits.
         cmd = acc @ self._alloc_lead
         cmd -= self._lead * motor_thrust_n
-        if _max(cmd, None) > self.airframe.max_thrust_n or _min(cmd, None) < 0.0:
+        flat = cmd.ravel().tolist()
+        if max(flat) > self.airframe.max_thrust_n or min(flat) < 0.0:
             cmd = self._desaturate(cmd)
         yaw = acc[:, 3] * self._izz
         np.minimum(yaw, self._yaw_max, out=yaw)

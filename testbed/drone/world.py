@@ -392,7 +392,7 @@ class LabWorld:
                 self._contact_possible = self._may_touch()
             contacts = (
                 pb.getContactPoints(physicsClientId=client)
-                if self._contact_possible or _min(self._pos[:, 2]) < self._floor_clear_m
+                if self._contact_possible or min(self._pos[:, 2].tolist()) < self._floor_clear_m
                 else ()
             )
             if contacts or geometry:
