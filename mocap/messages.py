@@ -123,7 +123,7 @@ def ground_truth_topic(body: str) -> str:
     return f"/{body}/ground_truth"
 
 
-def header(stamp_ns: int, frame_id: str = WORLD_FRAME) -> object:
+def header(stamp_ns: int, frame_id: str = WORLD_FRAME) -> Any:
     """A ``std_msgs/Header`` at ``stamp_ns`` (integer nanoseconds)."""
     sec, nsec = divmod(int(stamp_ns), NS_PER_S)
     return _Header(stamp=_Time(sec=sec, nanosec=nsec), frame_id=frame_id)

@@ -149,10 +149,10 @@ def match_topics(bag: BagReader, tmap: TopicMap) -> tuple[list[BodyTopics], dict
             f"{listing or 'no topics'}"
         )
     for b in bodies:
-        for kind, topic in b.topics.items():
-            _check_type(bag, topic, EXPECTED_TYPES[kind])
-    for kind, topic in single.items():
-        _check_type(bag, topic, EXPECTED_TYPES[kind])
+        for kind, mapped in b.topics.items():
+            _check_type(bag, mapped, EXPECTED_TYPES[kind])
+    for kind, mapped in single.items():
+        _check_type(bag, mapped, EXPECTED_TYPES[kind])
     return bodies, single
 
 

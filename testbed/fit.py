@@ -18,6 +18,8 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -184,15 +186,18 @@ def mean_fragment(fragments: list[dict[str, float]]) -> dict[str, float]:
     return {k: float(np.mean([f[k] for f in fragments if k in f])) for k in keys}
 
 
-def fit_summary(axis_fits: Mapping[str, AxisFit]) -> dict[str, dict[str, float | str]]:
+def fit_summary(axis_fits: Mapping[str, AxisFit]) -> dict[str, dict[str, Any]]:
     """Per axis: the fit beside tum_ardrone's reference (``compare_to_reference``), its delay."""
-    out = compare_to_reference({a: f.fit for a, f in axis_fits.items()})
+    out: dict[str, dict[str, Any]] = {
+        k: dict(v)
+        for k, v in compare_to_reference({a: f.fit for a, f in axis_fits.items()}).items()
+    }
     for axis, f in axis_fits.items():
         out[axis]["delay_s"] = f.delay_s
     return out
 
 
-def plot_fit(path: object, body: str, s: FitSeries, fits: Mapping[str, AxisFit]) -> None:
+def plot_fit(path: Path, body: str, s: FitSeries, fits: Mapping[str, AxisFit]) -> None:
     """Measured responses against the fitted models, one panel per axis (PNG)."""
     import matplotlib
 

@@ -92,15 +92,15 @@ def run(args: argparse.Namespace) -> int:
         plot_tracks(run.file("tracks.png"), rec, tracks)
         resim = resimulate(scenario, rec, quiet=args.quiet)
         if resim:
-            s["resim_rmse_m"] = {b: r.rmse_m for b, r in resim.items()}
-            for b, r in resim.items():
-                bodies[b]["resim_rmse_m"] = r.rmse_m
-                bodies[b]["resim_reference"] = r.reference
+            s["resim_rmse_m"] = {name: r.rmse_m for name, r in resim.items()}
+            for name, r in resim.items():
+                bodies[name]["resim_rmse_m"] = r.rmse_m
+                bodies[name]["resim_reference"] = r.reference
             plot_resim(run.file("resim.png"), resim)
         decisions = check_decisions(scenario, rec.decisions)
         if decisions:
             s["decisions"] = decisions
-        for b, info in bodies.items():
+        for name, info in bodies.items():
             rmse = info.get("resim_rmse_m")
             shown = (
                 ""
@@ -108,7 +108,7 @@ def run(args: argparse.Namespace) -> int:
                 else "  resim RMSE x/y/z " + "/".join(f"{v:.3f}" for v in rmse) + " m"
             )
             print(
-                f"{b}: {info['frames']} frames, {info['lost_frames']} lost, {info['duration_s']:.1f} s{shown}"
+                f"{name}: {info['frames']} frames, {info['lost_frames']} lost, {info['duration_s']:.1f} s{shown}"
             )
         if decisions:
             print(f"decisions: {decisions['count']}, mismatches {decisions['mismatches']}")
