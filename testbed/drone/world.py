@@ -381,9 +381,10 @@ class LabWorld:
             torque = (self._rot @ wrench[:, 1:, None])[:, :, 0]
             forces, torques, positions = force.tolist(), torque.tolist(), self._pos.tolist()
             for i, body in enumerate(self.body_ids):
-                apply_force(body, -1, forces[i], positions[i], world_frame, physicsClientId=client)
-                apply_torque(body, -1, torques[i], world_frame, physicsClientId=client)
-            pb.stepSimulation(physicsClientId=client)
+                # Positional client ids: PyBullet's keyword parsing costs ~0.7 us a call.
+                apply_force(body, -1, forces[i], positions[i], world_frame, client)
+                apply_torque(body, -1, torques[i], world_frame, client)
+            pb.stepSimulation(client)
             self.tick = tick + 1
             impact = self._vel
             self._read_state()
@@ -421,8 +422,8 @@ class LabWorld:
         get_vel = pb.getBaseVelocity
         flat: list[float] = []
         for b in self.body_ids:
-            (p, q) = get_pose(b, physicsClientId=client)
-            (v, w) = get_vel(b, physicsClientId=client)
+            (p, q) = get_pose(b, client)
+            (v, w) = get_vel(b, client)
             flat += p
             flat += q
             flat += v
