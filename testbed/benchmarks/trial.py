@@ -8,7 +8,8 @@ policy, seed and episodes, so the same flight):
 - ``rtf_trial_no_recording``: the same trial with ``recording.enabled = false``;
 - ``rtf_bare_physics``: the AR.Drone issue's bare PyBullet loop (two bodies, same force and
   state calls; :func:`testbed.benchmarks.physics.time_bare`), and ``ratio_to_bare_physics``
-  = ``rtf_trial_full / rtf_bare_physics``;
+  = ``rtf_trial_full / rtf_bare_physics``; ``rtf_world_only``: the lab world alone (firmware,
+  link, safety, a crude P loop; :func:`testbed.benchmarks.physics.time_world`);
 - ``share_*``: one more (instrumented) run of the full trial timing each part: the lab world
   (PyBullet, firmware, link, safety), mocap emulator, filter bank, PD controller, recorder,
   learner decisions, and the rest (the trial loop itself). Shares of the flight's wall time.
@@ -33,7 +34,7 @@ from controllers import PositionController
 from learner.agents import Team
 from mocap import FilterBank, MocapEmulator
 from scenarios import Scenario, load_scenario, with_overrides
-from testbed.benchmarks.physics import time_bare
+from testbed.benchmarks.physics import time_bare, time_world
 from testbed.drone import LabWorld
 from testbed.recorder import Recorder, open_recorder
 from testbed.trial import TrialOptions, TrialResult, prepare_team, run_trial
@@ -126,6 +127,9 @@ def run(args: argparse.Namespace) -> dict[str, float]:
         out["rtf_bare_physics"] = bare
         out["cpu_rtf_bare_physics"] = bare_cpu
         out["ratio_to_bare_physics"] = out["rtf_trial_full"] / bare
+        world, world_cpu = time_world(s, len(s.uavs), bare_s)
+        out["rtf_world_only"] = world
+        out["cpu_rtf_world_only"] = world_cpu
         out["cpu_ratio_to_bare_physics"] = out["cpu_rtf_trial_full"] / bare_cpu
         acc: dict[str, float] = defaultdict(float)
         folder = root / "instrumented"

@@ -10,7 +10,7 @@ Writes into DIR: ``summary.json``, the bag (``trial.mcap`` folder, or ``trial.ba
 sqlite3), ``footprints.png``, ``trajectories.png``, ``tracking_error.png``,
 ``scenario.toml``, ``policy.npz`` (trained here) and, after online learning,
 ``policy_after_trial.npz``. Exit status 0 when the trial completed (goal reached or not:
-see ``goal_reached``), 1 after a crash, 2 for a bad flag or scenario, 130 when interrupted.
+see ``goal_reached``), 1 after a crash (or when no safe path exists), 2 for a bad flag or scenario, 130 when interrupted.
 """
 
 from __future__ import annotations
@@ -38,6 +38,7 @@ from testbed.trial import (
     trial_figures,
 )
 from testbed.trial_flight import DroneCrashError, FlightLoop
+from testbed.trial_paths import NoSafePathError
 from testbed.trial_plots import plot_all
 
 NAME = "trial"
@@ -145,6 +146,10 @@ def run(args: argparse.Namespace) -> int:
                 run_trial(loop, game, team, options, result, on_step=checkpoint)
             except DroneCrashError as crash:
                 run_folder.fail(f"crash: {crash}")
+                result.landed = loop.land(ignore_crashes=True)
+                status = EXIT_CRASH
+            except NoSafePathError as blocked:
+                run_folder.fail(f"no safe path: {blocked}")
                 result.landed = loop.land(ignore_crashes=True)
                 status = EXIT_CRASH
             except (KeyboardInterrupt, Interrupted):
