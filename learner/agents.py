@@ -128,8 +128,9 @@ class CeqAgent:
 
     # -- phase 1 ---------------------------------------------------------------------------
     def share_state(self, step: int, cell: np.ndarray | tuple[int, int, int]) -> None:
-        self.cell = (int(cell[0]), int(cell[1]), int(cell[2]))
-        self.t.broadcast(Message("state", self.name, step, {"cell": np.array(self.cell)}))
+        arr = np.array(cell, dtype=np.int64)
+        self.cell = tuple(arr.tolist())
+        self.t.broadcast(Message("state", self.name, step, {"cell": arr}))
 
     # -- phase 2 ---------------------------------------------------------------------------
     def _joint_state(self, step: int) -> np.ndarray:

@@ -32,7 +32,6 @@ import contextlib
 import os
 import sys
 import time
-from dataclasses import dataclass
 from typing import ClassVar
 
 import numpy as np
@@ -45,21 +44,51 @@ SOLVERS = ("auto", "closed", "highspy", "cvxpy", "osqp")
 TIE_TOL = 1e-9
 
 
-@dataclass
 class CeResult:
     """A solved stage game.
 
     ``sigma`` (n,) the distribution; ``values`` (m,) V_i under sigma; ``path`` the path that
     solved it; ``pure`` the optimal pure joint actions (sorted int64) among which the social
     convention picks, or None when sigma is truly mixed (then sample it); ``objective`` the
-    optimum of the objective.
+    optimum of the objective. The closed form builds ``sigma`` (uniform on ``pure``) and
+    ``values`` only when asked.
     """
 
-    sigma: np.ndarray
-    values: np.ndarray
-    path: str
-    pure: np.ndarray | None
-    objective: float
+    __slots__ = ("_n", "_sigma", "_values", "_vfill", "objective", "path", "pure")
+
+    def __init__(
+        self,
+        sigma: np.ndarray | None,
+        values: np.ndarray | None,
+        path: str,
+        pure: np.ndarray | None,
+        objective: float,
+        *,
+        n: int = 0,
+        value_fill: tuple[int, float] | None = None,
+    ) -> None:
+        self._sigma = sigma
+        self._values = values
+        self.path = path
+        self.pure = pure
+        self.objective = objective
+        self._n = n
+        self._vfill = value_fill
+
+    @property
+    def sigma(self) -> np.ndarray:
+        if self._sigma is None:
+            s = np.zeros(self._n)
+            s[self.pure] = 1.0 / len(self.pure)
+            self._sigma = s
+        return self._sigma
+
+    @property
+    def values(self) -> np.ndarray:
+        if self._values is None:
+            m, v = self._vfill
+            self._values = np.full(m, v)
+        return self._values
 
 
 def coincide(qs: np.ndarray, rel: float = 1e-12) -> bool:
@@ -512,10 +541,8 @@ def closed_form_one(q: np.ndarray, m: int, objective: str = "uCE") -> CeResult:
     """The closed form from the one Q vector all m agents share."""
     best = float(q.max())
     pure = np.flatnonzero(q >= best - TIE_TOL * (1.0 + abs(best)))
-    sigma = np.zeros(len(q))
-    sigma[pure] = 1.0 / len(pure)
     optimum = best * m if objective == "uCE" else best
-    return CeResult(sigma, np.full(m, best), "closed", pure, optimum)
+    return CeResult(None, None, "closed", pure, optimum, n=len(q), value_fill=(m, best))
 
 
 def time_solver(solver: CeSolver, games: list[np.ndarray]) -> float:
