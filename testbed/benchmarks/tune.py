@@ -5,7 +5,7 @@ Two ways a candidate (kp, kd) is evaluated:
 * simulated: one step-response flight in the full loop (PyBullet, firmware, link, mocap,
   filter), as ``testbed tune`` sweeps: 4 candidates side by side per world, the same 16
   candidates flown with 1 worker process and with 2 (pools started before the clock runs;
-  the set-ups alternate, best of 2 rounds each). ``speedup_2_workers`` = time 1 / time 2,
+  the set-ups alternate, best of 3 rounds each). ``speedup_2_workers`` = time 1 / time 2,
   ``candidates_per_s`` = flights per wall second with 2 workers; against one candidate per
   world (1 worker, once) ``speedup_4_per_world``; ``cpu_s_per_candidate`` is a flight's CPU
   time, steadier than wall time on a shared machine;
@@ -57,7 +57,7 @@ def run(args: argparse.Namespace) -> dict[str, float]:
     flights = sweep_flights(design, factors, axes=("xy",))
     # Alternate the set-ups and keep each one's best round: the machine is shared, and a
     # burst of someone else's work should not decide the ratios.
-    rounds = 1 if quick else 2
+    rounds = 1 if quick else 3
     best = {key: (float("inf"), float("inf")) for key in ("w1_p1", "w1_p4", "w2_p4")}
     for r in range(rounds):
         for key, workers, per_world in (("w1_p4", 1, 4), ("w2_p4", 2, 4), ("w1_p1", 1, 1)):
