@@ -125,3 +125,15 @@ def test_team_policy_api(tmp_path: Path) -> None:
     assert any(
         not np.array_equal(b, a.theta) for b, a in zip(before, learner.team.agents, strict=True)
     )
+
+
+@pytest.mark.parametrize(("backup", "objective"), [("ce", "uCE"), ("max", "eCE"), ("ce", "rCE")])
+def test_backup_and_objective_options(backup: str, objective: str) -> None:
+    s = with_overrides(
+        load_scenario("lab_2drone"), {"learner.backup": backup, "learner.ce": objective}
+    )
+    g = CoverageGame(s)
+    team = Team(g, "fsr", 4)
+    res = train(g, team, 20, seed=4, max_steps=200)
+    assert len(res.steps_per_episode) == 20 and res.ce_paths.get("closed", 0) > 0
+    assert team.agents[0].backup == backup and team.agents[0].solver.objective == objective
