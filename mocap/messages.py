@@ -22,6 +22,7 @@ is in the drone's order ``(linear.y, linear.x, linear.z, angular.z)``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -152,9 +153,9 @@ def twist_from_command(cmd: FloatArray) -> object:
     )
 
 
-def twist_bytes(encoding: str, cmd: FloatArray) -> bytes:
+def twist_bytes(encoding: str, cmd: FloatArray | list[float]) -> bytes:
     """The wire bytes (``cdr`` or ``ros1``) of :func:`twist_from_command`."""
-    left, forward, climb, turn = (float(v) for v in cmd)
+    left, forward, climb, turn = cmd
     return wire.twist(encoding, (forward, left, climb), (0.0, 0.0, turn))
 
 
@@ -321,9 +322,37 @@ def odometry_msg(
 # The filter's state [x, y, z, yaw, vx, vy, vz, yaw_rate] maps onto Odometry's 6-vectors
 # (x, y, z, roll, pitch, yaw) and (vx, vy, vz, wx, wy, wz) at these indices; roll and pitch
 # are not estimated (their covariance rows stay zero).
-_POSE_IDX = np.array([0, 1, 2, 5])
-# Flat (row-major 6 x 6) positions of the 4 x 4 block [x, y, z, yaw] (or [vx, vy, vz, wz]).
-_FLAT = (_POSE_IDX[:, None] * 6 + _POSE_IDX[None, :]).ravel()
+_POSE_IDX_L = (0, 1, 2, 5)
+
+
+def estimate_row(
+    p: list[float],
+    yaw: float,
+    v_world: list[float],
+    yaw_rate: float,
+    cov: list[list[float]],
+) -> list[float]:
+    """The 85 Odometry values of one filter estimate (plain floats, the recorder's hot path).
+
+    ``cov`` (8 x 8 nested lists) over ``[x, y, z, yaw, vx, vy, vz, yaw_rate]`` with the
+    velocity in the world: its position block goes to the pose covariance at (x, y, z, yaw),
+    its velocity block, rotated into the body frame of a level attitude at ``yaw``, to the
+    twist covariance at (vx, vy, vz, wz).
+    """
+    half = 0.5 * yaw
+    row = odometry_row(p, [0.0, 0.0, math.sin(half), math.cos(half)], v_world, [0.0, 0.0, yaw_rate])
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    # R = world to body on (vx, vy); vz and the yaw rate are unchanged.
+    r = ((cy, sy, 0.0, 0.0), (-sy, cy, 0.0, 0.0), (0.0, 0.0, 1.0, 0.0), (0.0, 0.0, 0.0, 1.0))
+    vel = [c[4:8] for c in cov[4:8]]
+    rc = [[sum(r[i][k] * vel[k][j] for k in range(4)) for j in range(4)] for i in range(4)]
+    for i in range(4):
+        for j in range(4):
+            row[7 + _POSE_IDX_L[i] * 6 + _POSE_IDX_L[j]] = cov[i][j]
+            row[49 + _POSE_IDX_L[i] * 6 + _POSE_IDX_L[j]] = sum(
+                rc[i][k] * r[j][k] for k in range(4)
+            )
+    return row
 
 
 def estimate_values(
@@ -333,32 +362,21 @@ def estimate_values(
     yaw_rate_rad_s: FloatArray,
     covariance: FloatArray,
 ) -> FloatArray:
-    """(n, 85) Odometry values of n filter estimates; ``covariance`` (n, 8, 8) over
-    ``[x, y, z, yaw, vx, vy, vz, yaw_rate]`` (world velocity), its velocity block rotated
-    into the body frame (level attitude at the estimated yaw).
-    """
+    """(n, 85) Odometry values of n filter estimates (:func:`estimate_row` per estimate)."""
     yaw = np.asarray(yaw_rad, dtype=np.float64).reshape(-1)
     n = len(yaw)
-    cy, sy = np.cos(yaw), np.sin(yaw)
-    q = np.zeros((n, 4))
-    q[:, 2] = np.sin(0.5 * yaw)
-    q[:, 3] = np.cos(0.5 * yaw)
-    c = np.asarray(covariance, dtype=np.float64).reshape(n, 8, 8)
-    pose_cov = np.zeros((n, 36))
-    pose_cov[:, _FLAT] = c[:, 0:4, 0:4].reshape(n, 16)
-    # World to body for a level attitude at yaw: rotate (vx, vy) by -yaw; vz, yaw rate unchanged.
-    r4 = np.zeros((n, 4, 4))
-    r4[:, 0, 0] = cy
-    r4[:, 0, 1] = sy
-    r4[:, 1, 0] = -sy
-    r4[:, 1, 1] = cy
-    r4[:, 2, 2] = 1.0
-    r4[:, 3, 3] = 1.0
-    twist_cov = np.zeros((n, 36))
-    twist_cov[:, _FLAT] = (r4 @ c[:, 4:8, 4:8] @ np.transpose(r4, (0, 2, 1))).reshape(n, 16)
-    w = np.zeros((n, 3))
-    w[:, 2] = np.asarray(yaw_rate_rad_s, dtype=np.float64).reshape(n)
-    return odometry_values(position_m, q, velocity_world_m_s, w, pose_cov, twist_cov)
+    rows = [
+        estimate_row(p, y, v, w, c)
+        for p, y, v, w, c in zip(
+            np.asarray(position_m, dtype=np.float64).reshape(n, 3).tolist(),
+            yaw.tolist(),
+            np.asarray(velocity_world_m_s, dtype=np.float64).reshape(n, 3).tolist(),
+            np.asarray(yaw_rate_rad_s, dtype=np.float64).reshape(n).tolist(),
+            np.asarray(covariance, dtype=np.float64).reshape(n, 8, 8).tolist(),
+            strict=True,
+        )
+    ]
+    return np.array(rows, dtype=np.float64).reshape(n, ODOM_VALUES)
 
 
 def estimate_odometry(

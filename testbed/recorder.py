@@ -126,7 +126,7 @@ class Recorder:
         if w is None:
             return
         stamp = _to_ns(t_s)
-        c = np.asarray(cmd, dtype=np.float64).reshape(len(names), 4)
+        c = np.asarray(cmd, dtype=np.float64).reshape(len(names), 4).tolist()
         enc = w.encoding
         for name, row in zip(names, c, strict=True):
             w.write_raw(self._topic("cmd", name), msgs.TWIST, stamp, msgs.twist_bytes(enc, row))
@@ -137,19 +137,14 @@ class Recorder:
         if w is None:
             return
         stamp = _to_ns(t_s)
-        valid = np.flatnonzero(estimate.valid)
-        if not len(valid):
-            return
-        vals = msgs.estimate_values(
-            estimate.position_m[valid],
-            estimate.yaw_rad[valid],
-            estimate.velocity_m_s[valid],
-            estimate.yaw_rate_rad_s[valid],
-            estimate.covariance[valid],
-        )
         enc = w.encoding
-        for row, i in zip(vals, valid.tolist(), strict=True):
+        pos, vel = estimate.position_m.tolist(), estimate.velocity_m_s.tolist()
+        yaw, rate = estimate.yaw_rad.tolist(), estimate.yaw_rate_rad_s.tolist()
+        for i in np.flatnonzero(estimate.valid).tolist():
             body = estimate.bodies[i]
+            row = msgs.estimate_row(
+                pos[i], yaw[i], vel[i], rate[i], estimate.covariance[i].tolist()
+            )
             data = msgs.odometry_bytes(enc, body, stamp, row)
             w.write_raw(self._topic("est", body), msgs.ODOMETRY, stamp, data)
 

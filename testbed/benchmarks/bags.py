@@ -9,6 +9,8 @@ Side by side in one run, per format (mcap, sqlite3, ros1):
 - ``replay_read_msgs_per_s``: the replay's whole reading pass (``read_recorded``: decoding
   into frames and arrays) on the mcap bag.
 
+The wrapper that times the recorder's calls reads two clocks per call; that cost, calibrated
+on a no-op call, is taken out of both the recorder's and the loop's time.
 Times are the main thread's CPU time (``time.thread_time``; PyBullet DIRECT runs in it), which
 a machine shared with other work disturbs less than wall time (``*_wall`` figures beside).
 
@@ -36,7 +38,7 @@ from mocap.filters import FilterBank
 from mocap.recorded import read_recorded
 from scenarios import load_scenario
 from testbed.drone import LabWorld
-from testbed.recorder import Recorder, open_recorder
+from testbed.recorder import open_recorder
 
 NAME = "bags"
 HELP = "bag write/read messages per second per format; recording's share of a trial loop"
@@ -51,10 +53,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 class _Timed:
     """Wraps a :class:`Recorder`, summing the time spent in its calls (wall and thread CPU)."""
 
-    def __init__(self, rec: Recorder) -> None:
+    def __init__(self, rec: Any) -> None:
         self.rec = rec
         self.seconds = 0.0
         self.cpu_seconds = 0.0
+        self.calls = 0
 
     def __getattr__(self, name: str) -> Any:
         fn = getattr(self.rec, name)
@@ -66,8 +69,27 @@ class _Timed:
             finally:
                 self.seconds += time.perf_counter() - t0
                 self.cpu_seconds += time.thread_time() - c0
+                self.calls += 1
 
         return timed
+
+
+class _Nothing:
+    def nothing(self) -> None:
+        return None
+
+
+def _timing_overhead(n: int = 20000) -> tuple[float, float]:
+    """(wall, CPU) seconds that :class:`_Timed` itself adds to one call (its clock reads)."""
+    bare = _Nothing()
+    t0, c0 = time.perf_counter(), time.thread_time()
+    for _ in range(n):
+        bare.nothing()
+    base_w, base_c = time.perf_counter() - t0, time.thread_time() - c0
+    timed = _Timed(bare)
+    for _ in range(n):
+        timed.nothing()
+    return max(timed.seconds - base_w, 0.0) / n, max(timed.cpu_seconds - base_c, 0.0) / n
 
 
 def _trial_loop(folder: Path, seconds: float, record: bool, fmt: str = "mcap") -> dict[str, float]:
@@ -116,11 +138,14 @@ def _trial_loop(folder: Path, seconds: float, record: bool, fmt: str = "mcap") -
             ticks += 1
         wall, cpu = time.perf_counter() - t0, time.thread_time() - c0
         messages = sum(raw_rec.counts.values())
+    # The wrapper's own clock reads are not the recorder's: take them out (calibrated).
+    over_w, over_c = _timing_overhead()
     return {
-        "wall_s": wall,
-        "cpu_s": cpu,
-        "recorder_s": rec.seconds,
-        "recorder_cpu_s": rec.cpu_seconds,
+        "wall_s": wall - over_w * rec.calls,
+        "cpu_s": cpu - over_c * rec.calls,
+        "recorder_s": max(rec.seconds - over_w * rec.calls, 0.0),
+        "recorder_cpu_s": max(rec.cpu_seconds - over_c * rec.calls, 0.0),
+        "timing_overhead_us_per_call": 1e6 * over_c,
         "ticks": ticks,
         "messages": messages,
     }
@@ -164,6 +189,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 out["recording_share_of_trial_wall"] = r["recorder_s"] / r["wall_s"]
                 out["trial_loop_us_per_tick"] = 1e6 * r["cpu_s"] / r["ticks"]
                 out["recorder_us_per_tick"] = 1e6 * r["recorder_cpu_s"] / r["ticks"]
+                out["timing_overhead_us_per_call"] = r["timing_overhead_us_per_call"]
                 out["messages_per_sim_s"] = r["messages"] / seconds
                 with open_bag(bag) as b:
                     t0 = time.thread_time()
