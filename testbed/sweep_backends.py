@@ -129,6 +129,17 @@ def _forkserver() -> multiprocessing.context.ForkServerContext:
     return ctx
 
 
+def _noop() -> None:
+    pass
+
+
+def warm_up() -> None:
+    """Start the fork server now (it imports the testbed once), outside any timing."""
+    proc = _forkserver().Process(target=_noop)
+    proc.start()
+    proc.join()
+
+
 def _run_cli(argv: tuple[str, ...], run_dir: str, log_path: str) -> None:
     """In the run's own process: ``testbed <argv>`` exactly as the console script runs it."""
     fd = os.open(log_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
