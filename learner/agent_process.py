@@ -78,6 +78,7 @@ class Setup:
     reward: float
     addresses: dict[str, str]
     theta: np.ndarray | None
+    draws_done: int = 0
 
 
 def setup_payload(
@@ -91,8 +92,12 @@ def setup_payload(
     solver: str | None = None,
     backup: str | None = None,
     theta: np.ndarray | None = None,
+    draws_done: int = 0,
 ) -> dict[str, Any]:
-    """The set-up message's payload (plain values only, as the wire needs)."""
+    """The set-up message's payload (plain values only, as the wire needs).
+
+    ``draws_done``: steps of the shared stream an in-process team already used (a team moved
+    into processes after training continues its stream where it was)."""
     payload: dict[str, Any] = {
         "scenario_toml": scenario_toml,
         "approx": approx,
@@ -103,6 +108,7 @@ def setup_payload(
         "overlap_on": game.overlap_on,
         "coverage_bound": int(game.fb),
         "reward": float(game.reward),
+        "draws_done": int(draws_done),
     }
     for name, address in addresses.items():
         payload[f"address:{name}"] = address
@@ -125,6 +131,7 @@ def decode_setup(payload: dict[str, Any]) -> Setup:
         reward=float(payload["reward"]),
         addresses={k[8:]: str(v) for k, v in payload.items() if k.startswith("address:")},
         theta=payload.get("theta"),
+        draws_done=int(payload.get("draws_done", 0)),
     )
 
 
@@ -156,6 +163,8 @@ def build_agent(setup: Setup, name: str, transport: ZmqTransport) -> CeqAgent | 
     agent = team.agents[i]
     agent.t = transport
     if isinstance(agent, CeqAgent):
+        for _ in range(setup.draws_done):
+            agent.stream.next()
         agent.stream = CountingStream(agent.stream)  # type: ignore[assignment]
     return agent
 

@@ -115,7 +115,7 @@ class CeqAgent:
         self.pending: tuple[np.ndarray, int, float] | None = None
         self.mask: np.ndarray | None = None
         self.cell: tuple[int, int, int] = (0, 0, 0)
-        self.state: np.ndarray | None = None
+        self.state: list[tuple[int, int, int]] = []
         self.enc: np.ndarray | None = None
         self.q: np.ndarray | None = None
         self.qs: list[np.ndarray] = []
@@ -133,12 +133,13 @@ class CeqAgent:
         self.t.broadcast(Message("state", self.name, step, {"cell": arr}))
 
     # -- phase 2 ---------------------------------------------------------------------------
-    def _joint_state(self, step: int) -> np.ndarray:
-        rows = [
-            self.cell if j == self.i else self.t.receive("state", n, step).payload["cell"].tolist()
+    def _joint_state(self, step: int) -> list[tuple[int, int, int]]:
+        return [
+            self.cell
+            if j == self.i
+            else tuple(self.t.receive("state", n, step).payload["cell"].tolist())
             for j, n in enumerate(self.names)
         ]
-        return np.array(rows, dtype=np.int64)
 
     def share_q(self, step: int) -> None:
         self.state = self._joint_state(step)
@@ -426,7 +427,7 @@ class Team:
     def observe(self, rewards: np.ndarray | float, done: bool) -> None:
         """Phase 4: each agent's reward (a scalar is the shared GR) and whether it ended."""
         k = self.step
-        if np.ndim(rewards) == 0:
+        if isinstance(rewards, int | float | np.floating | np.integer):
             r = float(rewards)
             for a in self.agents:
                 a.observe(k, r, done)

@@ -35,10 +35,21 @@ class Fsr:
             ],
             dtype=np.int64,
         )
+        self._offl = self._off.tolist()
 
-    def encode(self, state: np.ndarray) -> np.ndarray:
-        """The active feature indices (3 m,) of a joint state (m, 3)."""
-        return (self._off + np.asarray(state, dtype=np.int64)).ravel()
+    def encode(self, state: np.ndarray | list) -> np.ndarray:
+        """The active feature indices (3 m,) of a joint state (m, 3) (array or cell tuples)."""
+        if isinstance(state, np.ndarray):
+            return (self._off + state.astype(np.int64, copy=False)).ravel()
+        offs = self._offl
+        return np.array(
+            [
+                o + int(c)
+                for off, cell in zip(offs, state, strict=True)
+                for o, c in zip(off, cell, strict=True)
+            ],
+            dtype=np.int64,
+        )
 
     @staticmethod
     def q_all(theta: np.ndarray, enc: np.ndarray) -> np.ndarray:

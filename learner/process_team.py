@@ -131,6 +131,7 @@ class ProcessTeam:
         backup: str | None = None,
         thetas: list[np.ndarray] | None = None,
         log_dir: Path | str | None = None,
+        draws_done: int = 0,
     ) -> None:
         s = game.scenario
         self.game = game
@@ -162,11 +163,34 @@ class ProcessTeam:
             faults=LinkFaults(exempt=frozenset(self.names)),
             rng=loss_rng(self.seed, -1),
         )
+        self._draws_done = int(draws_done)
         try:
             self._start(fixed, objective, solver, backup, thetas)
         except BaseException:
             self.close()
             raise
+
+    @classmethod
+    def from_team(cls, team: Team, *, log_dir: Path | str | None = None) -> ProcessTeam:
+        """An in-process CE-Q team moved into processes: same thetas, same shared stream
+        position, so it decides exactly as ``team`` would from here on (the trial trains
+        in-process, fast, then flies with agent processes). Pending updates are not carried:
+        call it between episodes."""
+        lr = team.game.scenario.learner
+        agent = team.agents[0]
+        pt = cls(
+            team.game,
+            team.approx,
+            team.seed,
+            thetas=[np.array(t) for t in team.thetas],
+            log_dir=log_dir,
+            # Every decision round (and every step-limit bootstrap) draws one step per agent.
+            draws_done=team.step,
+            objective=getattr(getattr(agent, "solver", None), "objective", None) or lr.ce,
+            backup=getattr(agent, "backup", None),
+        )
+        pt.step = team.step
+        return pt
 
     # -- start-up -----------------------------------------------------------------------
     def _check(self, s: Any) -> None:
@@ -229,6 +253,7 @@ class ProcessTeam:
                 solver=solver,
                 backup=backup,
                 theta=None if thetas is None else thetas[i],
+                draws_done=self._draws_done,
             )
             self.t.send(name, Message("hello", DRIVER, 0, payload))
 
