@@ -32,7 +32,7 @@ from rosbags.typesys import get_types_from_msg
 from rosbags.typesys.store import Typestore
 
 from mocap import rosmsg, wire
-from mocap.frames import FrameBatch, to_ns
+from mocap.frames import FrameBatch
 
 FloatArray = NDArray[np.float64]
 
@@ -95,8 +95,10 @@ def pose_records_bytes(encoding: str, batch: FrameBatch) -> list[tuple[str, int,
     gives them but already serialised (``cdr`` or ``ros1``): capture time in the header,
     frame ``world``, arrival time as the log time.
     """
-    capture = to_ns(batch.capture_time_s).tolist()
-    arrival = to_ns(batch.arrival_time_s).tolist()
+    # round() on the same doubles is np.rint (half to even): mocap.frames.to_ns, without
+    # numpy's per-call cost on a handful of frames.
+    capture = [round(t * NS_PER_S) for t in batch.capture_time_s.tolist()]
+    arrival = [round(t * NS_PER_S) for t in batch.arrival_time_s.tolist()]
     topics = [rosmsg.pose_topic(b) for b in batch.bodies]
     fid = rosmsg.FRAME_ID
     return [
@@ -342,16 +344,33 @@ def estimate_row(
     half = 0.5 * yaw
     row = odometry_row(p, [0.0, 0.0, math.sin(half), math.cos(half)], v_world, [0.0, 0.0, yaw_rate])
     cy, sy = math.cos(yaw), math.sin(yaw)
-    # R = world to body on (vx, vy); vz and the yaw rate are unchanged.
-    r = ((cy, sy, 0.0, 0.0), (-sy, cy, 0.0, 0.0), (0.0, 0.0, 1.0, 0.0), (0.0, 0.0, 0.0, 1.0))
-    vel = [c[4:8] for c in cov[4:8]]
-    rc = [[sum(r[i][k] * vel[k][j] for k in range(4)) for j in range(4)] for i in range(4)]
-    for i in range(4):
-        for j in range(4):
-            row[7 + _POSE_IDX_L[i] * 6 + _POSE_IDX_L[j]] = cov[i][j]
-            row[49 + _POSE_IDX_L[i] * 6 + _POSE_IDX_L[j]] = sum(
-                rc[i][k] * r[j][k] for k in range(4)
-            )
+    for i, ri in enumerate(_POSE_IDX_L):  # position block [x, y, z, yaw], unrotated
+        ci = cov[i]
+        for j, rj in enumerate(_POSE_IDX_L):
+            row[7 + 6 * ri + rj] = ci[j]
+    # Velocity block [vx, vy, vz, wz] rotated to the body: M = R C R^T with R the rotation
+    # by -yaw on (vx, vy) and identity on (vz, wz), written out (this runs per estimate).
+    c = [cv[4:8] for cv in cov[4:8]]
+    r0, r1 = (cy, sy), (-sy, cy)
+    ra = [
+        [r0[0] * c[0][j] + r0[1] * c[1][j] for j in range(4)],
+        [r1[0] * c[0][j] + r1[1] * c[1][j] for j in range(4)],
+        c[2],
+        c[3],
+    ]  # R C
+    m = [
+        [
+            ra[i][0] * r0[0] + ra[i][1] * r0[1],
+            ra[i][0] * r1[0] + ra[i][1] * r1[1],
+            ra[i][2],
+            ra[i][3],
+        ]
+        for i in range(4)
+    ]  # (R C) R^T
+    for i, ri in enumerate(_POSE_IDX_L):
+        mi = m[i]
+        for j, rj in enumerate(_POSE_IDX_L):
+            row[49 + 6 * ri + rj] = mi[j]
     return row
 
 
