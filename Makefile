@@ -5,6 +5,8 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 SCENARIO ?= lab_2drone
 OUT ?= runs/trial
+# Ray is needed by the sweep tests (issue 8); it comes from the registry like everything else.
+EXTRAS ?= test,ray
 
 .PHONY: venv test lint format trial bench clean
 
@@ -14,7 +16,7 @@ venv: $(STAMP)
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[test]'
+	$(BIN)/python -m pip install --quiet -e '.[$(EXTRAS)]'
 	touch $(STAMP)
 
 lint: venv
