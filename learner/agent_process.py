@@ -219,6 +219,10 @@ class AgentServer:
             return {f"count:{k}": int(v) for k, v in counts.items()}
         raise MessageError(f"{self.t.name}: unknown command {op!r}")
 
+    def _discard_before(self, k: int) -> None:
+        # Only the peers' late messages: the driver's commands are numbered on their own.
+        self.t.discard_before(k, senders=[n for n in self.t.peers if n != DRIVER])
+
     def _draws(self) -> int:
         stream = getattr(self.agent, "stream", None)
         return stream.count if isinstance(stream, CountingStream) else 0
@@ -233,7 +237,7 @@ class AgentServer:
         """One decision round; never raises for a missing or late peer message."""
         a = self.agent
         self.rounds += 1
-        self.t.discard_before(k)
+        self._discard_before(k)
         before = self._draws()
         self.t.round_deadline = time.monotonic() + self.round_timeout_s
         try:
@@ -268,7 +272,7 @@ class AgentServer:
 
     def finish(self, k: int, cell: np.ndarray) -> None:
         a = self.agent
-        self.t.discard_before(k)
+        self._discard_before(k)
         before = self._draws()
         self.t.round_deadline = time.monotonic() + self.round_timeout_s
         try:

@@ -259,10 +259,12 @@ class ZmqTransport:
             until = min(deadline, now + poll_s, got if isinstance(got, float) else deadline)
             self._pull.poll(max(0, int(np.ceil((until - now) * 1000))))
 
-    def discard_before(self, step: int) -> int:
-        """Forget messages of steps before ``step`` (late ones after a fallback); their count."""
+    def discard_before(self, step: int, senders: Iterable[str] | None = None) -> int:
+        """Forget messages of steps before ``step`` (late ones after a fallback) from
+        ``senders`` (default: every peer); their count."""
         self._drain()
-        stale = [k for k in self._inbox if k[2] < step]
+        keep = None if senders is None else set(senders)
+        stale = [k for k in self._inbox if k[2] < step and (keep is None or k[1] in keep)]
         n = sum(len(self._inbox[k]) for k in stale)
         for k in stale:
             del self._inbox[k]

@@ -161,6 +161,20 @@ def test_baseline_agents_as_processes_match() -> None:
     run_both(small("lab_2drone", **{"learner.max_steps": 30}), "baseline", 4)
 
 
+def test_a_trained_team_moved_into_processes_decides_as_it_would_have() -> None:
+    s = small("lab_2drone")
+    game = CoverageGame(s)
+    ref, moved = Team(game), Team(game)
+    train(game, ref, 3, seed=s.seed)
+    train(game, moved, 3, seed=s.seed)
+    more = train(game, ref, 3, seed=s.seed, first_episode=3)
+    with ProcessTeam.from_team(moved) as pt:
+        got = train(game, pt, 3, seed=s.seed, first_episode=3)
+        thetas = pt.thetas
+    assert got.steps_per_episode == more.steps_per_episode
+    assert all(np.array_equal(a, b) for a, b in zip(thetas, ref.thetas, strict=True))
+
+
 def test_an_agent_started_by_hand_joins_through_the_scenario_addresses(tmp_path: Path) -> None:
     with socket.socket() as probe:  # a free loopback port for the driver
         probe.bind(("127.0.0.1", 0))
