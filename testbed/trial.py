@@ -227,7 +227,13 @@ def fly_moves(
     """Fly ``start_m`` -> ``goal_m`` (m, 3) in safe waves; True when every wave settled."""
     s = game.scenario
     waves = schedule_moves(
-        start_m, goal_m, game.rank_order, clearance_m(s), game.names, game.geo.cell_to_m(game.cells)
+        start_m,
+        goal_m,
+        game.rank_order,
+        clearance_m(s),
+        game.names,
+        game.geo.cell_to_m(game.cells),
+        floor_m=s.drone.hull_size_m,
     )
     if not waves:
         return loop.fly(goal_m, timeout_s).settled

@@ -9,9 +9,11 @@ end points are (so a move next to a hovering drone, which the grid allows, is no
 When two paths come too close they are flown one after the other in rank order, as the
 paper's lab convention says: "UAVs take turns to carry out an action" (Sec. III).
 
-A drone that cannot fly straight past a hovering drone at all gets a detour: the shortest
-two-leg path through an L corner (vertical or horizontal leg first) or one of the given via
-points (the trial passes every cell centre) that keeps clear of the hovering drones. Positions are ENU metres, arrays (n, 3).
+Never, in any case, may a path come closer to a hovering drone than ``floor_m`` (the hull
+size: closer, the hulls touch). When no drone can move (a swap of neighbours, a path through
+a drone that waits for its own turn), the highest-ranked waiting drone first steps aside to
+the nearest point (an L corner of its path, or one of the given via points: the trial passes
+every cell centre) that keeps ``clearance_m`` from every other drone, its goal and its path. Positions are ENU metres, arrays (n, 3).
 """
 
 from __future__ import annotations
@@ -68,10 +70,13 @@ def segment_distance(p0: FloatArray, p1: FloatArray, q0: FloatArray, q1: FloatAr
     return float(np.linalg.norm(p0 + s * d1 - (q0 + t * d2)))
 
 
-def _clear_of_still(a0: FloatArray, a1: FloatArray, still: FloatArray, clearance_m: float) -> bool:
-    """The path a0-a1 passes no closer to the hovering point than ``clearance_m`` or its ends do."""
+def _clear_of_still(
+    a0: FloatArray, a1: FloatArray, still: FloatArray, clearance_m: float, floor_m: float
+) -> bool:
+    """The path a0-a1 passes a hovering drone no closer than ``clearance_m`` or its own ends do,
+    and never closer than ``floor_m``."""
     need = min(clearance_m, float(np.linalg.norm(a0 - still)), float(np.linalg.norm(a1 - still)))
-    return segment_distance(a0, a1, still, still) >= need - EPS_M
+    return segment_distance(a0, a1, still, still) >= max(need, floor_m) - EPS_M
 
 
 def schedule_moves(
@@ -81,6 +86,7 @@ def schedule_moves(
     clearance_m: float,
     names: Sequence[str] | None = None,
     via_points_m: FloatArray | None = None,
+    floor_m: float = 0.0,
 ) -> list[Wave]:
     """Waves that take every drone from ``start_m`` to ``goal_m`` (n, 3) without close passes.
 
@@ -90,22 +96,23 @@ def schedule_moves(
         clearance_m: the closest two moving paths may come (``world.min_separation_m`` plus
             the hull size).
         names: drone names for the error message.
-        via_points_m: (k, 3) points a detour may go through (e.g. every cell centre);
-            besides them, the two L corners of the straight path are tried.
+        via_points_m: (k, 3) points a drone may step aside to (e.g. every cell centre);
+            besides them, the two L corners of its straight path are tried.
+        floor_m: no path ever comes closer than this to a hovering drone (the hull size).
 
     Raises:
-        NoSafePathError: when even alone, and with a detour, a drone would pass too close to one
-            that holds still.
+        NoSafePathError: when no drone can move and the waiting one has nowhere to step aside.
     """
     cur = np.array(start_m, dtype=float)
     goal = np.asarray(goal_m, dtype=float)
     n = cur.shape[0]
     label = list(names) if names is not None else [str(i) for i in range(n)]
-    # Per drone, the remaining legs (a detour adds one).
+    # Per drone, the remaining legs (stepping aside adds one in front).
     legs: dict[int, list[FloatArray]] = {
         i: [goal[i]] for i in rank_order if np.linalg.norm(goal[i] - cur[i]) > STILL_M
     }
     waves: list[Wave] = []
+    asides = 0
     while legs:
         movers: list[int] = []
         for i in rank_order:
@@ -115,7 +122,7 @@ def schedule_moves(
             ok = all(
                 segment_distance(a0, a1, cur[j], legs[j][0]) >= clearance_m - EPS_M for j in movers
             ) and all(
-                _clear_of_still(a0, a1, cur[j], clearance_m)
+                _clear_of_still(a0, a1, cur[j], clearance_m, floor_m)
                 for j in range(n)
                 if j != i and j not in movers
             )
@@ -123,7 +130,10 @@ def schedule_moves(
                 movers.append(i)
         if not movers:
             i = next(k for k in rank_order if k in legs)
-            legs[i].insert(0, _detour(cur, i, legs[i][0], clearance_m, label, via_points_m))
+            asides += 1
+            if asides > 2 * n:  # stepping aside does not untangle them
+                raise _blocked(cur, i, legs[i][0], clearance_m, label)
+            legs[i].insert(0, _step_aside(cur, legs, i, clearance_m, floor_m, via_points_m, label))
             continue
         targets = cur.copy()
         for i in movers:
@@ -135,37 +145,44 @@ def schedule_moves(
     return waves
 
 
-def _detour(
+def _step_aside(
     cur: FloatArray,
+    legs: dict[int, list[FloatArray]],
     i: int,
-    goal: FloatArray,
     clearance_m: float,
-    label: list[str],
+    floor_m: float,
     via_points_m: FloatArray | None,
+    label: list[str],
 ) -> FloatArray:
-    """An intermediate point for drone ``i`` around the hovering drones: the shortest two-leg
-    path through an L corner (vertical or horizontal leg first) or one of ``via_points_m``
-    (k, 3) that keeps ``clearance_m`` from every other drone."""
-    start = cur[i]
-    others = [j for j in range(cur.shape[0]) if j != i]
+    """Where drone ``i`` waits out of the way: the point on the shortest two-leg path to its
+    goal that it can reach past the hovering drones and that keeps ``clearance_m`` from every
+    other drone, its next target and the straight path between them."""
+    start, goal = cur[i], legs[i][0]
     corners = [
         np.array([start[0], start[1], goal[2]]),  # vertical leg first
         np.array([goal[0], goal[1], start[2]]),  # horizontal leg first
     ]
     candidates = np.array(corners if via_points_m is None else [*corners, *via_points_m])
     length = np.linalg.norm(candidates - start, axis=1) + np.linalg.norm(goal - candidates, axis=1)
+    others = [j for j in range(cur.shape[0]) if j != i]
+    paths = [(cur[j], legs[j][0] if j in legs else cur[j]) for j in others]
     for k in np.argsort(length, kind="stable"):
         via = candidates[k]
+        if np.linalg.norm(via - start) <= STILL_M:
+            continue
         if all(
-            np.linalg.norm(via - cur[j]) >= clearance_m - EPS_M
-            and _clear_of_still(start, via, cur[j], clearance_m)
-            and _clear_of_still(via, goal, cur[j], clearance_m)
-            for j in others
-        ):
+            segment_distance(via, via, p0, p1) >= clearance_m - EPS_M for p0, p1 in paths
+        ) and all(_clear_of_still(start, via, cur[j], clearance_m, floor_m) for j in others):
             return via
-    blockers = ", ".join(label[j] for j in others)
-    raise NoSafePathError(
-        f"{label[i]} cannot fly from {np.round(start, 2).tolist()} to "
+    raise _blocked(cur, i, goal, clearance_m, label)
+
+
+def _blocked(
+    cur: FloatArray, i: int, goal: FloatArray, clearance_m: float, label: list[str]
+) -> NoSafePathError:
+    blockers = ", ".join(label[j] for j in range(cur.shape[0]) if j != i)
+    return NoSafePathError(
+        f"{label[i]} cannot fly from {np.round(cur[i], 2).tolist()} to "
         f"{np.round(goal, 2).tolist()} m without passing closer than {clearance_m:.3f} m "
-        f"to {blockers}, even with a detour"
+        f"to {blockers}, nor step aside"
     )

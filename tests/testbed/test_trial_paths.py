@@ -7,10 +7,15 @@ import pytest
 
 from testbed.trial_paths import NoSafePathError, schedule_moves, segment_distance
 
+HULL = 0.515
 CLEAR = 0.815  # world.min_separation_m 0.3 + hull 0.515 (lab_2drone)
+# Cell centres of a 0.6 m grid on two levels: where a drone may step aside.
+LATTICE = np.array(
+    [[x, y, z] for x in np.arange(-3, 4) * 0.6 for y in np.arange(-3, 4) * 0.6 for z in (1.0, 1.62)]
+)
 
 
-def _sampled_distance(p0, p1, q0, q1, k=801):
+def _sampled_distance(p0, p1, q0, q1, k=401):
     s = np.linspace(0, 1, k)[:, None]
     a = p0 + s * (p1 - p0)
     b = q0 + s * (q1 - q0)
@@ -33,14 +38,15 @@ def test_segment_distance_matches_brute_force():
     assert segment_distance(z, e, e * 2, e * 2) == pytest.approx(1.0)
 
 
-def test_a_swap_is_flown_in_two_waves_in_rank_order():
+def test_a_swap_of_neighbours_steps_aside_in_rank_order():
     a = np.array([0.0, 0.0, 1.0])
     b = np.array([0.6, 0.0, 1.0])
     start = np.stack([a, b])
     goal = np.stack([b, a])
     # Rank order: drone 1 first. A straight swap cannot be made safe by order alone
-    # (each would fly through the other), so the scheduler detours one of them.
-    waves = schedule_moves(start, goal, [1, 0], CLEAR, via_points_m=None)
+    # (each would end where the other hovers), so drone 1 first steps aside.
+    waves = schedule_moves(start, goal, [1, 0], CLEAR, via_points_m=LATTICE, floor_m=HULL)
+    assert len(waves) >= 3  # aside, across, back
     assert waves, "a swap needs at least one wave"
     assert 1 in waves[0].movers and 0 not in waves[0].movers
     _assert_safe(start, waves)
@@ -50,12 +56,12 @@ def test_a_swap_is_flown_in_two_waves_in_rank_order():
 def test_crossing_paths_are_sequential_and_far_apart_paths_simultaneous():
     start = np.array([[-1.0, 0.0, 1.0], [0.0, -1.0, 1.0]])
     goal = np.array([[1.0, 0.0, 1.0], [0.0, 1.0, 1.0]])  # they cross at the origin
-    waves = schedule_moves(start, goal, [0, 1], CLEAR)
+    waves = schedule_moves(start, goal, [0, 1], CLEAR, floor_m=HULL)
     assert waves[0].movers == (0,)
     _assert_safe(start, waves)
     far_start = np.array([[-2.0, 0.0, 1.0], [2.0, 0.0, 1.0]])
     far_goal = far_start + np.array([0.0, 0.6, 0.0])
-    waves = schedule_moves(far_start, far_goal, [0, 1], CLEAR)
+    waves = schedule_moves(far_start, far_goal, [0, 1], CLEAR, floor_m=HULL)
     assert len(waves) == 1 and set(waves[0].movers) == {0, 1}
 
 
@@ -63,15 +69,22 @@ def test_a_one_cell_move_next_to_a_hovering_drone_is_allowed():
     # Adjacent cells (0.6 m, closer than the clearance) are allowed at rest: the grid's rule.
     start = np.array([[0.0, 0.0, 1.0], [0.0, 0.6, 1.0]])
     goal = np.array([[0.6, 0.0, 1.0], [0.0, 0.6, 1.0]])
-    waves = schedule_moves(start, goal, [0, 1], CLEAR)
+    waves = schedule_moves(start, goal, [0, 1], CLEAR, floor_m=HULL)
     assert len(waves) == 1 and waves[0].movers == (0,)
+
+
+def test_a_move_onto_a_hovering_drone_is_never_allowed():
+    start = np.array([[0.0, 0.0, 1.0], [0.6, 0.0, 1.0]])
+    goal = np.array([[0.6, 0.0, 1.0], [0.6, 0.0, 1.0]])  # drone 1 stays where drone 0 goes
+    with pytest.raises(NoSafePathError, match="nor step aside"):
+        schedule_moves(start, goal, [0, 1], CLEAR, floor_m=HULL)
 
 
 def test_a_path_through_a_hovering_drone_takes_a_detour():
     start = np.array([[-1.5, 0.0, 1.0], [0.0, 0.0, 1.0]])
     goal = np.array([[1.5, 0.0, 1.0], [0.0, 0.0, 1.0]])  # drone 1 hovers on the way
     via = np.array([[x, y, z] for x in (-1.5, 0, 1.5) for y in (-1.2, 0, 1.2) for z in (1.0, 2.0)])
-    waves = schedule_moves(start, goal, [0, 1], CLEAR, via_points_m=via)
+    waves = schedule_moves(start, goal, [0, 1], CLEAR, via_points_m=via, floor_m=HULL)
     assert len(waves) == 2 and all(w.movers == (0,) for w in waves)
     _assert_safe(start, waves)
     np.testing.assert_allclose(waves[-1].targets, goal)
@@ -102,5 +115,5 @@ def _assert_safe(start, waves):
                     ends = min(
                         np.linalg.norm(cur[i] - cur[j]), np.linalg.norm(w.targets[i] - cur[j])
                     )
-                    assert d >= min(CLEAR, ends) - 1e-9
+                    assert d >= max(min(CLEAR, ends), HULL) - 1e-9
         cur = w.targets
