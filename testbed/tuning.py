@@ -20,6 +20,7 @@ from __future__ import annotations
 import logging
 import math
 import multiprocessing
+import os
 import time
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -34,7 +35,7 @@ from controllers.design import evaluate, spec_step
 from controllers.plant import Array, Axis
 from mocap import FilterBank, MocapEmulator, mocap_rng
 from scenarios import Scenario
-from testbed.drone import LabWorld
+from testbed.drone import LabWorld, scene
 
 log = logging.getLogger(__name__)
 
@@ -278,8 +279,12 @@ def _fly_job(job: tuple[Scenario, list[Flight]]) -> list[FlownStep]:
     return fly_steps(*job)
 
 
-def _warm(_: int) -> int:
-    return 0
+def _warm(hold_s: float) -> int:
+    """Make a worker ready: its imports done (unpickling this function did them) and one
+    PyBullet client opened and closed; holding a moment makes every worker take one."""
+    scene.pb.disconnect(physicsClientId=scene.connect(False))
+    time.sleep(hold_s)
+    return os.getpid()
 
 
 def _chunks(flights: list[Flight], per_world: int) -> list[list[Flight]]:
@@ -336,7 +341,13 @@ def fly_many(
 def make_pool(workers: int) -> ProcessPoolExecutor:
     """A process pool with its workers started (spawned: no PyBullet state is inherited)."""
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
-    list(pool.map(_warm, range(workers)))
+    # Workers start on demand; without this the second one would import numpy, scipy,
+    # python-control and PyBullet inside the first timed sweep.
+    pids: set[int] = set()
+    for _ in range(5):
+        pids |= set(pool.map(_warm, [0.2] * workers))
+        if len(pids) >= workers:
+            break
     return pool
 
 
