@@ -243,9 +243,21 @@ def fly_moves(
     return ok
 
 
+def where_drones_are(loop: FlightLoop) -> FloatArray:
+    """(m, 3) m: each drone's waypoint when its estimate is within twice the settle
+    tolerance of it (a settled drone: planning from the exact cell centre keeps the paths'
+    clearances from flipping with centimetres of error), else its estimate."""
+    est = loop.estimate
+    far = np.linalg.norm(est.position_m - loop.waypoints, axis=1) > (
+        2.0 * loop.s.trial.settle_position_tol_m
+    )
+    use_estimate = est.valid & far
+    return np.where(use_estimate[:, None], est.position_m, loop.waypoints)
+
+
 def fly_to_cells(loop: FlightLoop, game: CoverageGame, cells: IntArray, timeout_s: float) -> bool:
-    """Every drone from where the filters see it to the centre of its cell (m, 3), safely."""
-    return fly_moves(loop, game, loop.estimate.position_m, game.geo.cell_to_m(cells), timeout_s)
+    """Every drone from where it is to the centre of its cell (m, 3), safely."""
+    return fly_moves(loop, game, where_drones_are(loop), game.geo.cell_to_m(cells), timeout_s)
 
 
 def discrete_step(
@@ -266,7 +278,7 @@ def discrete_step(
     goal = game.geo.cell_to_m(targets)
     moving = (targets != cells).any(axis=1)
     # A drone that stays holds its cell centre; a moving one flies from where it is.
-    start = np.where(moving[:, None], est, goal)
+    start = np.where(moving[:, None], where_drones_are(loop), goal)
     settled = fly_moves(loop, game, start, goal, game.scenario.trial.step_timeout_s)
     reached = np.array(loop.estimate.position_m)
     f, o, _ = counts_from_estimates(game, reached)

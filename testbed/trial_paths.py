@@ -10,10 +10,12 @@ When two paths come too close they are flown one after the other in rank order, 
 paper's lab convention says: "UAVs take turns to carry out an action" (Sec. III).
 
 Never, in any case, may a path come closer to a hovering drone than ``floor_m`` (the hull
-size: closer, the hulls touch). When no drone can move (a swap of neighbours, a path through
-a drone that waits for its own turn), the highest-ranked waiting drone first steps aside to
-the nearest point (an L corner of its path, or one of the given via points: the trial passes
-every cell centre) that keeps ``clearance_m`` from every other drone, its goal and its path. Positions are ENU metres, arrays (n, 3).
+size: closer, the hulls touch). When no drone can move, the highest-ranked waiting drone
+takes a detour: the shortest two-leg path through an L corner of its path or one of the
+given via points (the trial passes every cell centre) that passes every other drone where it
+is. If there is none (a swap of neighbours: each would end where the other hovers), it steps
+aside to the nearest such point that keeps ``clearance_m`` from every other drone, its next
+target and the path between them, and the others go first. Positions are ENU metres, arrays (n, 3).
 """
 
 from __future__ import annotations
@@ -28,6 +30,8 @@ FloatArray = NDArray[np.float64]
 # Below this a move is no move (metres).
 STILL_M = 1e-6
 EPS_M = 1e-9
+# Detours and steps aside allowed per drone of one joint move before giving up.
+MAX_ASIDES_PER_DRONE = 4
 
 
 class NoSafePathError(RuntimeError):
@@ -131,9 +135,13 @@ def schedule_moves(
         if not movers:
             i = next(k for k in rank_order if k in legs)
             asides += 1
-            if asides > 2 * n:  # stepping aside does not untangle them
+            if asides > MAX_ASIDES_PER_DRONE * n:  # stepping aside does not untangle them
                 raise _blocked(cur, i, legs[i][0], clearance_m, label)
-            legs[i].insert(0, _step_aside(cur, legs, i, clearance_m, floor_m, via_points_m, label))
+            candidates = _candidates(cur[i], legs[i][0], via_points_m)
+            via = _detour(cur, i, legs[i][0], candidates, clearance_m, floor_m)
+            if via is None:
+                via = _step_aside(cur, legs, i, candidates, clearance_m, floor_m, label)
+            legs[i].insert(0, via)
             continue
         targets = cur.copy()
         for i in movers:
@@ -145,36 +153,63 @@ def schedule_moves(
     return waves
 
 
-def _step_aside(
-    cur: FloatArray,
-    legs: dict[int, list[FloatArray]],
-    i: int,
-    clearance_m: float,
-    floor_m: float,
-    via_points_m: FloatArray | None,
-    label: list[str],
-) -> FloatArray:
-    """Where drone ``i`` waits out of the way: the point on the shortest two-leg path to its
-    goal that it can reach past the hovering drones and that keeps ``clearance_m`` from every
-    other drone, its next target and the straight path between them."""
-    start, goal = cur[i], legs[i][0]
+def _candidates(start: FloatArray, goal: FloatArray, via_points_m: FloatArray | None) -> FloatArray:
+    """Corner and via points (k, 3), nearest first by the length of start -> point -> goal."""
     corners = [
         np.array([start[0], start[1], goal[2]]),  # vertical leg first
         np.array([goal[0], goal[1], start[2]]),  # horizontal leg first
     ]
-    candidates = np.array(corners if via_points_m is None else [*corners, *via_points_m])
-    length = np.linalg.norm(candidates - start, axis=1) + np.linalg.norm(goal - candidates, axis=1)
+    points = np.array(corners if via_points_m is None else [*corners, *via_points_m])
+    length = np.linalg.norm(points - start, axis=1) + np.linalg.norm(goal - points, axis=1)
+    keep = np.linalg.norm(points - start, axis=1) > STILL_M
+    order = np.argsort(length, kind="stable")
+    return points[order[keep[order]]]
+
+
+def _detour(
+    cur: FloatArray,
+    i: int,
+    goal: FloatArray,
+    candidates: FloatArray,
+    clearance_m: float,
+    floor_m: float,
+) -> FloatArray | None:
+    """The corner of the shortest two-leg path of drone ``i`` that passes every other drone,
+    where it is now, as a move past a hovering drone may; None if there is none."""
+    start = cur[i]
+    others = [cur[j] for j in range(cur.shape[0]) if j != i]
+    for via in candidates:
+        if all(
+            np.linalg.norm(via - p) >= clearance_m - EPS_M
+            and _clear_of_still(start, via, p, clearance_m, floor_m)
+            and _clear_of_still(via, goal, p, clearance_m, floor_m)
+            for p in others
+        ):
+            return np.asarray(via)
+    return None
+
+
+def _step_aside(
+    cur: FloatArray,
+    legs: dict[int, list[FloatArray]],
+    i: int,
+    candidates: FloatArray,
+    clearance_m: float,
+    floor_m: float,
+    label: list[str],
+) -> FloatArray:
+    """Where drone ``i`` waits out of the way: the nearest candidate it can reach past the
+    hovering drones that keeps ``clearance_m`` from every other drone, its next target and
+    the straight path between them."""
+    start = cur[i]
     others = [j for j in range(cur.shape[0]) if j != i]
     paths = [(cur[j], legs[j][0] if j in legs else cur[j]) for j in others]
-    for k in np.argsort(length, kind="stable"):
-        via = candidates[k]
-        if np.linalg.norm(via - start) <= STILL_M:
-            continue
+    for via in candidates:
         if all(
             segment_distance(via, via, p0, p1) >= clearance_m - EPS_M for p0, p1 in paths
         ) and all(_clear_of_still(start, via, cur[j], clearance_m, floor_m) for j in others):
-            return via
-    raise _blocked(cur, i, goal, clearance_m, label)
+            return np.asarray(via)
+    raise _blocked(cur, i, legs[i][0], clearance_m, label)
 
 
 def _blocked(
