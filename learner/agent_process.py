@@ -301,7 +301,10 @@ def run_agent(name: str, driver: str, bind: str, advertise: str | None = None) -
         transport.configure(
             Liveness(agents.heartbeat_s, agents.dead_after_s),
             LinkFaults(
-                agents.message_delay_s, agents.message_loss_prob, exempt=frozenset({DRIVER})
+                agents.message_delay_s,
+                agents.message_loss_prob,
+                exempt=frozenset({DRIVER}),
+                resend_after_s=agents.resend_after_s,
             ),
             loss_rng(setup.seed, index),
         )

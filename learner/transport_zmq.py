@@ -35,6 +35,7 @@ log = logging.getLogger(__name__)
 
 DATA = b"M"
 BEAT = b"H"
+NACK = b"R"
 #: Default receive timeout (s) when a caller passes None.
 DEFAULT_TIMEOUT_S = 30.0
 
@@ -56,11 +57,15 @@ class LinkFaults:
         delay_s: extra latency of every message received from an agent (s).
         loss_prob: probability that a message sent to an agent is lost.
         exempt: endpoints whose links carry no faults (the driver).
+        resend_after_s: a receiver still waiting for a message after this long asks its
+            sender again (and again, as long as it waits); 0 = never. The request and the
+            repeat can be lost too.
     """
 
     delay_s: float = 0.0
     loss_prob: float = 0.0
     exempt: frozenset[str] = frozenset()
+    resend_after_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -111,6 +116,12 @@ class ZmqTransport:
         self._last_seen: dict[str, float] = {}
         self.sent = 0
         self.lost = 0
+        self.resent = 0
+        self._seq: dict[str, int] = {}
+        # What was sent on faulty links, for repeats: (to, kind, step) -> [(seq, frames)].
+        self._cache: dict[tuple[str, str, int], list[tuple[bytes, list[bytes]]]] = {}
+        # Sequence numbers received per sender, with their step (to drop repeats).
+        self._seen: dict[str, dict[bytes, int]] = {}
         self._beats = _Heartbeats(self._ctx, name, liveness.heartbeat_s)
         self._closed = False
         #: Monotonic time (s) after which a receive without its own timeout gives up: the end of
@@ -152,6 +163,16 @@ class ZmqTransport:
         if sock is None:
             raise MessageError(f"{self._name}: no peer {to!r} (peers: {self.peers})")
         self.sent += 1
+        seq = self._seq.get(to, 0)
+        self._seq[to] = seq + 1
+        tag = seq.to_bytes(8, "little")
+        frames = to_frames(msg)
+        if to not in self.faults.exempt and self.faults.resend_after_s > 0:
+            self._cache.setdefault((to, msg.kind, msg.step), []).append((tag, frames))
+        self._push_frames(to, [DATA, tag, *frames])
+
+    def _push_frames(self, to: str, frames: list[bytes]) -> None:
+        """Send on the link to ``to``, through its injected loss."""
         if (
             to not in self.faults.exempt
             and self.faults.loss_prob > 0
@@ -160,10 +181,20 @@ class ZmqTransport:
             self.lost += 1
             return
         try:
-            sock.send_multipart([DATA, *to_frames(msg)], flags=zmq.NOBLOCK, copy=False)
+            self._push[to].send_multipart(frames, flags=zmq.NOBLOCK, copy=False)
         except zmq.Again:
             # The peer's queue is full (it stopped reading): the message is lost, as on a wire.
             log.warning("%s: send to %s dropped (queue full)", self._name, to)
+
+    def _ask_again(self, kind: str, sender: str, step: int) -> None:
+        self._push_frames(sender, [NACK, self._name.encode(), kind.encode(), str(step).encode()])
+
+    def _repeat(self, frames: list[bytes]) -> None:
+        """A peer asks again for (kind, step): repeat what was sent to it under that key."""
+        to, kind, step = frames[1].decode(), frames[2].decode(), int(frames[3])
+        for tag, sent in self._cache.get((to, kind, step), ()):
+            self.resent += 1
+            self._push_frames(to, [DATA, tag, *sent])
 
     def broadcast(self, msg: Message) -> None:
         for peer in self._push:
@@ -185,11 +216,20 @@ class ZmqTransport:
             if frames[0] == BEAT:
                 self._last_seen[frames[1].decode()] = now
                 continue
+            if frames[0] == NACK:
+                self._last_seen[frames[1].decode()] = now
+                self._repeat(frames)
+                continue
             if frames[0] != DATA:
                 log.warning("%s: frame of unknown type %r ignored", self._name, frames[0][:8])
                 continue
-            msg = from_frames(frames[1:])
+            msg = from_frames(frames[2:])
             self._last_seen[msg.sender] = now
+            if msg.sender not in self.faults.exempt:
+                seen = self._seen.setdefault(msg.sender, {})
+                if frames[1] in seen:
+                    continue  # a repeat of what already arrived
+                seen[frames[1]] = msg.step
             delay = 0.0 if msg.sender in self.faults.exempt else self.faults.delay_s
             key = (msg.kind, msg.sender, msg.step)
             self._inbox.setdefault(key, deque()).append((now + delay, msg))
@@ -240,12 +280,19 @@ class ZmqTransport:
         deadline = now + wait_s
         key = (kind, sender, step)
         poll_s = min(self.liveness.heartbeat_s, self.liveness.dead_after_s / 4)
+        retry_s = self.faults.resend_after_s if sender not in self.faults.exempt else 0.0
+        if retry_s > 0:
+            poll_s = min(poll_s, retry_s)
+        ask_at = now + retry_s
         while True:
             self._drain()
             now = time.monotonic()
             got = self._take(key, now)
             if isinstance(got, Message):
                 return got
+            if retry_s > 0 and got is None and now >= ask_at and sender in self._push:
+                self._ask_again(kind, sender, step)
+                ask_at = now + retry_s
             if (
                 sender in self._last_seen
                 and now - self._last_seen[sender] > self.liveness.dead_after_s
@@ -261,13 +308,19 @@ class ZmqTransport:
 
     def discard_before(self, step: int, senders: Iterable[str] | None = None) -> int:
         """Forget messages of steps before ``step`` (late ones after a fallback) from
-        ``senders`` (default: every peer); their count."""
+        ``senders`` (default: every peer), and what was kept for repeats; their count."""
         self._drain()
         keep = None if senders is None else set(senders)
         stale = [k for k in self._inbox if k[2] < step and (keep is None or k[1] in keep)]
         n = sum(len(self._inbox[k]) for k in stale)
         for k in stale:
             del self._inbox[k]
+        for k in [k for k in self._cache if k[2] < step and (keep is None or k[0] in keep)]:
+            del self._cache[k]
+        for sender, seen in self._seen.items():
+            if keep is None or sender in keep:
+                for tag in [t for t, st in seen.items() if st < step]:
+                    del seen[tag]
         return n
 
     def close(self) -> None:

@@ -62,7 +62,8 @@ class Agents(Section):
     (``python -m learner.agent_process NAME --driver ADDRESS``). Heartbeats every
     ``heartbeat_s``; an agent silent for ``dead_after_s`` is dead and ends the run as failed.
     An agent waits at most ``round_timeout_s`` for its peers' messages of one decision round,
-    then the round falls back to every UAV staying. Faults: ``message_delay_s`` and
+    then the round falls back to every UAV staying; meanwhile it asks a silent peer again every
+    ``resend_after_s`` (0 = never), so a lost message costs a repeat, not the round. Faults: ``message_delay_s`` and
     ``message_loss_prob`` on every agent-to-agent message; ``kill_agent`` is killed (SIGKILL)
     before decision round ``kill_at_step``.
     """
@@ -76,6 +77,7 @@ class Agents(Section):
     heartbeat_s: float = Field(0.2, gt=0)
     dead_after_s: float = Field(2.0, gt=0)
     round_timeout_s: float = Field(1.0, gt=0)
+    resend_after_s: float = Field(0.05, ge=0)
     startup_timeout_s: float = Field(30.0, gt=0)
     message_delay_s: float = Field(0.0, ge=0)
     message_loss_prob: float = Field(0.0, ge=0, le=1)

@@ -198,13 +198,21 @@ def test_an_agent_started_by_hand_joins_through_the_scenario_addresses(tmp_path:
             hand.kill()
 
 
-def test_loss_and_delay_never_send_two_drones_into_one_cell() -> None:
+@pytest.mark.parametrize(
+    ("loss", "resend_s", "rounds"),
+    [(0.04, 0.0, 50), (0.1, 0.02, 30)],
+    ids=["loss-no-repeats", "loss-with-repeats"],
+)
+def test_loss_and_delay_never_send_two_drones_into_one_cell(
+    loss: float, resend_s: float, rounds: int
+) -> None:
     s = small(
         "paper_sim_3uav",
         **{
-            "agents.message_loss_prob": 0.04,
+            "agents.message_loss_prob": loss,
             "agents.message_delay_s": 0.003,
-            "agents.round_timeout_s": 0.12,
+            "agents.resend_after_s": resend_s,
+            "agents.round_timeout_s": 0.12 if resend_s == 0 else 1.0,
         },
     )
     game = CoverageGame(s)
@@ -214,7 +222,7 @@ def test_loss_and_delay_never_send_two_drones_into_one_cell() -> None:
     with team_for(game, mode="processes") as pt:
         assert isinstance(pt, ProcessTeam)
         rules = fallback_rules(game, pt)
-        for _ in range(50):
+        for _ in range(rounds):
             actions = pt.act(state, 0.3)
             nxt = rules.step_cells(state, actions)
             joints = set(pt.last_joints.values())
@@ -228,8 +236,13 @@ def test_loss_and_delay_never_send_two_drones_into_one_cell() -> None:
             assert len({tuple(c) for c in nxt}) == game.m  # never two UAVs in one cell
             pt.observe(0.0, False)
             state = nxt
-        assert pt.stats.rounds == 50 and pt.stats.fallbacks == fell_back
-    assert agreed > 0 and fell_back > 0
+        assert pt.stats.rounds == rounds and pt.stats.fallbacks == fell_back
+    if resend_s == 0:
+        # About 18 messages a round: many rounds lose one, and then everybody stays.
+        assert agreed > 0 and fell_back > 0
+    else:
+        # Asking again recovers lost messages within the round's time.
+        assert agreed >= 0.8 * rounds
 
 
 def test_a_killed_agent_process_is_detected_by_heartbeat() -> None:
