@@ -63,9 +63,9 @@ class Agents(Section):
     ``heartbeat_s``; an agent silent for ``dead_after_s`` is dead and ends the run as failed.
     An agent waits at most ``round_timeout_s`` for its peers' messages of one decision round,
     then the round falls back to every UAV staying; meanwhile it asks a silent peer again every
-    ``resend_after_s`` (0 = never), so a lost message costs a repeat, not the round. Faults: ``message_delay_s`` and
-    ``message_loss_prob`` on every agent-to-agent message; ``kill_agent`` is killed (SIGKILL)
-    before decision round ``kill_at_step``.
+    ``resend_after_s`` (0 = never), so a lost message costs a repeat, not the round. Faults:
+    ``message_delay_s`` and ``message_loss_prob`` on every agent-to-agent message;
+    ``kill_agent`` is killed (SIGKILL) before decision round ``kill_at_step``.
     """
 
     mode: Literal["inprocess", "processes"] = "inprocess"
