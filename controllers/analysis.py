@@ -52,11 +52,18 @@ class Prediction:
 
 
 def margins(p: DiscretePlant, g: Gains) -> dict[str, float]:
-    """``control.stability_margins`` of the loop, named."""
+    """``control.stability_margins`` of the loop, named.
+
+    Computed on the loop's frequency response on a dense log grid up to Nyquist: for sampled
+    loops python-control's default falls back to its own coarser grid, which can miss a
+    gain crossover (a margin of inf for a loop that has one).
+    """
+    omega = np.logspace(-3, math.log10(math.pi / p.dt * 0.9999), 4000)
     with warnings.catch_warnings():
-        # For sampled loops python-control falls back to its frequency-response method and says so.
-        warnings.filterwarnings("ignore", message="stability_margins: Falling back")
-        gm, pm, sm, wpc, wgc, _wms = control.stability_margins(loop_transfer(p, g))
+        warnings.filterwarnings("ignore", message="stability_margins")
+        gm, pm, sm, wpc, wgc, _wms = control.stability_margins(
+            control.frd(loop_transfer(p, g), omega)
+        )
     gm = float(gm)
     return {
         "gain_margin": gm,

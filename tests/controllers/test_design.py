@@ -102,6 +102,19 @@ def test_the_lab_design_predicts_the_spec_and_tum_gains_give_ten_percent(lab):
     assert step_metrics(b, 1.0).overshoot_pct[0] == pytest.approx(10.0, abs=1.5)
 
 
+def test_predicted_margins_find_the_crossover_python_controls_default_misses(lab):
+    # A slow yaw loop: python-control's default grid for sampled loops misses its crossover.
+    from controllers.analysis import margins
+
+    p = discrete_plants(lab)["yaw"]
+    g = Gains(0.5347, 0.0, 0.0, 0.05)
+    exact = control.stability_margins(loop_transfer(p, g), method="poly")
+    got = margins(p, g)
+    assert got["phase_margin_deg"] == pytest.approx(exact[1], abs=0.05)
+    assert got["gain_crossover_rad_s"] == pytest.approx(exact[4], rel=1e-3)
+    assert got["gain_margin"] == pytest.approx(exact[0], rel=1e-4)
+
+
 def test_an_infeasible_settling_time_is_refused_naming_it_and_the_closest(lab):
     s = with_overrides(lab, {"controller.spec_xy.settling_s": 1.0})
     with pytest.raises(InfeasibleSpecError) as exc:
