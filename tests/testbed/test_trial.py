@@ -130,9 +130,11 @@ def test_a_crash_ends_the_trial_as_failed_with_everything_recorded(policy, tmp_p
     path = tmp_path / "windy.toml"
     path.write_text(to_toml(s))
     code, summary = _trial(
-        tmp_path / "crash", str(path), "--policy", str(policy), "--episodes", "1"
-    )
+        tmp_path / "crash", str(path), "--policy", str(policy), "--episodes", "1",
+        "--bag-format", "ros1",
+    )  # fmt: skip
     assert code == 1
+    assert summary["bag"] == "trial.bag"
     assert summary["status"] == "failed"
     assert "crash" in summary["reason"] and "capture volume" in summary["reason"]
     assert summary["goal_reached"] is False
