@@ -38,7 +38,7 @@ from numpy.typing import NDArray
 from learner.agents import Team
 from learner.game import CoverageGame, coverage_counts
 from learner.train import epsilon_at, load_policy, random_start, save_policy, train
-from scenarios import InputError, Scenario
+from scenarios import InputError, Scenario, ScenarioError
 from testbed.trial_flight import FlightLoop
 from testbed.trial_paths import schedule_moves
 
@@ -133,6 +133,67 @@ class TrialResult:
     @property
     def goal_reached(self) -> bool:
         return bool(self.episodes) and all(e.goal_reached for e in self.episodes)
+
+
+# ------------------------------------------------------------------------------ scenario
+def check_flyable(s: Scenario, source: str) -> None:
+    """Refuse (one line, :class:`scenarios.ScenarioError`) a scenario the drones cannot fly:
+    the grid's waypoints inside the capture volume (the geofence) with half a hull of margin,
+    the top level below the firmware's ceiling, cells wider than a hull (neighbours would
+    touch), the pads inside the volume."""
+    g, hull = s.grid, s.drone.hull_size_m
+    lo = np.asarray(s.world.capture_volume.min_m)
+    hi = np.asarray(s.world.capture_volume.max_m)
+    half = 0.5 * hull
+    x0, y0 = g.origin_m
+    xs = (x0 + 0.5 * g.cell_size_m, x0 + (g.nx - 0.5) * g.cell_size_m)
+    ys = (y0 + 0.5 * g.cell_size_m, y0 + (g.ny - 0.5) * g.cell_size_m)
+    top = g.nz * g.level_height_m
+    if (
+        min(xs) - half < lo[0]
+        or max(xs) + half > hi[0]
+        or min(ys) - half < lo[1]
+        or max(ys) + half > hi[1]
+    ):
+        raise ScenarioError(
+            source,
+            "world.capture_volume",
+            f"cell centres span x {xs[0]:.2f}..{xs[1]:.2f} m, y {ys[0]:.2f}..{ys[1]:.2f} m; "
+            f"expected them at least half a hull ({half:.3f} m) inside the capture volume "
+            f"{lo.tolist()} to {hi.tolist()}",
+        )
+    if top + s.drone.hull_height_m > hi[2]:
+        raise ScenarioError(
+            source,
+            "world.capture_volume",
+            f"the top level flies at {top:.2f} m; expected the capture volume's top "
+            f"({hi[2]} m) above it by a hull height ({s.drone.hull_height_m} m)",
+        )
+    if top >= s.firmware.altitude_max_m:
+        raise ScenarioError(
+            source,
+            "firmware.altitude_max_m",
+            f"{s.firmware.altitude_max_m} m is not above the top level ({g.nz} levels of "
+            f"{g.level_height_m} m = {top:.2f} m); expected a higher ceiling or lower levels",
+        )
+    if g.cell_size_m <= hull:
+        raise ScenarioError(
+            source,
+            "grid.cell_size_m",
+            f"{g.cell_size_m} m; expected more than the hull size {hull} m (drones in "
+            "neighbouring cells would touch)",
+        )
+    for k, u in enumerate(s.uavs):
+        if u.pad_m is not None and not (
+            lo[0] + half <= u.pad_m[0] <= hi[0] - half
+            and lo[1] + half <= u.pad_m[1] <= hi[1] - half
+        ):
+            raise ScenarioError(
+                source,
+                f"uavs[{k}].pad_m",
+                f"{list(u.pad_m)}; expected a pad inside the capture volume {lo.tolist()} to "
+                f"{hi.tolist()}",
+            )
 
 
 # ---------------------------------------------------------------------------------- team

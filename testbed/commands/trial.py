@@ -33,6 +33,7 @@ from testbed.trial import (
     StepRecord,
     TrialOptions,
     TrialResult,
+    check_flyable,
     prepare_team,
     run_trial,
     trial_figures,
@@ -94,6 +95,7 @@ def resolve(args: argparse.Namespace) -> Scenario:
         overrides["trial.episodes"] = args.episodes
     if overrides:
         s = with_overrides(s, overrides, f"{args.scenario} with flags")
+    check_flyable(s, str(args.scenario))
     if args.policy is not None and not args.policy.is_file():
         raise InputError(f"--policy: {args.policy}: no such policy file")
     return s

@@ -18,9 +18,9 @@ import tomli_w
 from learner.game import CoverageGame
 from mocap.bags import open_bag
 from mocap.messages import DECISION_TOPIC, decision_from_msg
-from scenarios import load_scenario, to_toml, with_overrides
+from scenarios import ScenarioError, load_scenario, to_toml, with_overrides
 from testbed.cli import main
-from testbed.trial import prepare_team
+from testbed.trial import check_flyable, prepare_team
 
 HULL_M = 0.515
 # Keys that hold wall-clock times (or the argv with its --out): the rest must repeat exactly.
@@ -151,6 +151,7 @@ def test_a_crash_ends_the_trial_as_failed_with_everything_recorded(policy, tmp_p
         (["no_such_scenario"], "not a file and not a shipped scenario"),
         (["lab_2drone", "--policy", "/nonexistent/policy.npz"], "no such policy file"),
         (["lab_2drone", "--seed", "-3"], "--seed"),
+        (["paper_sim_3uav"], "paper_sim_3uav: firmware.altitude_max_m"),
     ],
 )
 def test_bad_scenarios_and_flags_are_refused_in_one_line(args, needle, tmp_path, capsys) -> None:
@@ -184,3 +185,20 @@ def test_a_policy_for_other_uavs_or_a_bad_scenario_file_is_refused(tmp_path, cap
     code = main(["trial", str(bad), "--quiet", "--out", str(tmp_path / "badfile")])
     err = capsys.readouterr().err
     assert code == 2 and str(bad) in err and "trial.settle_seconds" in err
+
+
+@pytest.mark.parametrize(
+    ("overrides", "key"),
+    [
+        ({"world.capture_volume.max_m": [1.5, 2.6, 3.0]}, "world.capture_volume"),
+        ({"world.capture_volume.max_m": [2.6, 2.6, 2.5]}, "world.capture_volume"),
+        ({"grid.cell_size_m": 0.5, "grid.origin_m": [-1.75, -1.75]}, "grid.cell_size_m"),
+        ({"uavs": [{"name": "a", "rank": 1, "pad_m": [0.0, -3.5]}, {"name": "b", "rank": 2}]},
+         "uavs[0].pad_m"),
+    ],
+)  # fmt: skip
+def test_scenarios_the_drones_cannot_fly_are_refused(overrides, key) -> None:
+    s = with_overrides(load_scenario("lab_2drone"), overrides)
+    with pytest.raises(ScenarioError) as exc:
+        check_flyable(s, "lab")
+    assert exc.value.key == key
