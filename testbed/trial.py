@@ -391,10 +391,10 @@ def run_trial(
             for k in range(1, s.trial.max_steps + 1):
                 step = discrete_step(loop, game, rules, team, k, epsilon, e)
                 rec.steps.append(step)
+                rec.goal_reached = step.coverage >= game.fb and step.overlap == 0
                 if on_step is not None:
                     on_step(rec, step)
-                if step.coverage >= game.fb and step.overlap == 0:
-                    rec.goal_reached = True
+                if rec.goal_reached:
                     break
             else:
                 team.finish(game.geo.snap(loop.estimate.position_m))
