@@ -96,11 +96,12 @@ def timed_parts(acc: dict[str, float]) -> Iterator[None]:
 
 def fly(s: Scenario, policy: Path, folder: Path, episodes: int) -> tuple[float, float, float]:
     """One trial flown with ``policy``: (simulated s, flight wall s, flight CPU s)."""
-    team, game, _ = prepare_team(s, policy, folder)
+    team, game, info = prepare_team(s, policy, folder)
+    options = TrialOptions(episodes, learn=True, first_episode=int(info["episodes_done"]))
     result = TrialResult()
     with open_recorder(folder, s) as rec, FlightLoop.create(s, rec) as loop:
         cpu0 = time.process_time()
-        run_trial(loop, game, team, TrialOptions(episodes, learn=True, first_episode=1000), result)
+        run_trial(loop, game, team, options, result)
         cpu = time.process_time() - cpu0
         return loop.t_s, result.flight_wall_s, cpu
 
