@@ -261,6 +261,12 @@ def load_spec(path: str | Path, available_commands: tuple[str, ...] = SWEEP_COMM
     figures = _str_list(data, "figures", src, [])
     if not figures:
         raise SweepSpecError(src, "figures", "expected at least one summary.json key to collect")
+    taken = ("run", "point", "seed", "status", *keys)
+    for fig in figures:
+        if fig in taken or figures.count(fig) > 1:
+            raise SweepSpecError(
+                src, "figures", f"{fig!r} is already a column of the table (or listed twice)"
+            )
     plots = _str_list(data, "plots", src, figures)
     for fig in plots:
         if fig not in figures:

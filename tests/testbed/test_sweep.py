@@ -207,6 +207,10 @@ BAD_SPECS = {
         'command = "learn"\nscenario = "lab_2drone"\nfigures = ["x"]\nplots = ["y"]\n',
         "plots: 'y' is not in figures",
     ),
+    "figure is a column": (
+        'command = "learn"\nscenario = "lab_2drone"\nfigures = ["status"]\n',
+        "figures: 'status' is already a column",
+    ),
     "not TOML": ('command = "learn\n', "not valid TOML"),
 }
 
