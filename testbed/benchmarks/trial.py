@@ -15,6 +15,7 @@ policy, seed and episodes, so the same flight):
   learner decisions, and the rest (the trial loop itself). Shares of the flight's wall time.
 
 ``cpu_*`` divide by the process's CPU time instead of wall time, steadier on a shared machine.
+A warm-up trial runs first; the two cases then take turns, best of two (one with ``--quick``).
 Target (issue 7): ``rtf_trial_full`` >= 40 on 2 cores.
 """
 
@@ -43,6 +44,7 @@ from testbed.trial_flight import FlightLoop
 NAME = "trial"
 HELP = "real-time factor of the full two-drone HIL trial, without recording, and vs bare physics"
 TARGET_RTF = 40.0
+REPEATS = 2
 
 # (class, method, part) timed in the instrumented run.
 PARTS: tuple[tuple[type, str, str], ...] = (
@@ -116,10 +118,19 @@ def run(args: argparse.Namespace) -> dict[str, float]:
         prepare_team(s, None, root / "policy")
         policy = root / "policy" / "policy.npz"
         cases = (("full", s), ("no_recording", with_overrides(s, {"recording.enabled": False})))
-        for label, scenario in cases:
-            folder = root / label
-            folder.mkdir()
-            sim, wall, cpu = fly(scenario, policy, folder, episodes)
+        # A first trial warms caches (imports, typestores, PyBullet); then the cases take turns
+        # and each keeps its best, since the machine is shared.
+        (root / "warm").mkdir()
+        fly(s, policy, root / "warm", 1)
+        best: dict[str, tuple[float, float, float]] = {}
+        for rep in range(1 if args.quick else REPEATS):
+            for label, scenario in cases:
+                folder = root / f"{label}{rep}"
+                folder.mkdir()
+                sim, wall, cpu = fly(scenario, policy, folder, episodes)
+                if label not in best or wall < best[label][1]:
+                    best[label] = (sim, wall, cpu)
+        for label, (sim, wall, cpu) in best.items():
             out[f"rtf_trial_{label}"] = sim / wall
             out[f"cpu_rtf_trial_{label}"] = sim / max(cpu, 1e-9)
             out[f"sim_s_trial_{label}"] = sim
