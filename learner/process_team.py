@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
+import zmq
 
 from learner.agent_process import DRIVER, FIRST_COMMAND, NO_JOINT, setup_payload
 from learner.agents import Team
@@ -156,13 +157,20 @@ class ProcessTeam:
         self.log_dir = Path(log_dir) if log_dir is not None else Path(self._tmp.name)
         self.log_dir.mkdir(parents=True, exist_ok=True)
         fixed = self.cfg.address_map()
-        self.t = ZmqTransport(
-            DRIVER,
-            fixed.get(DRIVER) or self._address(DRIVER, -1),
-            liveness=Liveness(self.cfg.heartbeat_s, self.cfg.dead_after_s),
-            faults=LinkFaults(exempt=frozenset(self.names)),
-            rng=loss_rng(self.seed, -1),
-        )
+        bind = fixed.get(DRIVER) or self._address(DRIVER, -1)
+        try:
+            self.t = ZmqTransport(
+                DRIVER,
+                bind,
+                liveness=Liveness(self.cfg.heartbeat_s, self.cfg.dead_after_s),
+                faults=LinkFaults(exempt=frozenset(self.names)),
+                rng=loss_rng(self.seed, -1),
+            )
+        except zmq.ZMQError as exc:
+            self._tmp.cleanup()
+            raise ScenarioError(
+                s.name, "agents", f"the driver cannot bind {bind} ({exc}); expected a free address"
+            ) from None
         self._draws_done = int(draws_done)
         try:
             self._start(fixed, objective, solver, backup, thetas)
