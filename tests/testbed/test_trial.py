@@ -202,3 +202,11 @@ def test_scenarios_the_drones_cannot_fly_are_refused(overrides, key) -> None:
     with pytest.raises(ScenarioError) as exc:
         check_flyable(s, "lab")
     assert exc.value.key == key
+
+
+def test_gui_without_a_display_is_refused_in_one_line(policy, tmp_path, capsys, monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    code = main(["trial", "lab_2drone", "--policy", str(policy), "--gui", "--quiet",
+                 "--out", str(tmp_path / "gui")])  # fmt: skip
+    err = capsys.readouterr().err
+    assert code == 2 and "--gui: no X display" in err
