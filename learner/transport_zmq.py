@@ -3,9 +3,10 @@
 Each endpoint binds one PULL socket (``tcp://host:port`` or ``ipc://path``) and connects one
 PUSH socket to every peer's PULL socket: ZeroMQ keeps the messages of one sender to one
 receiver in order, which is what the protocol asks. A message travels as a multipart message
-``[b"M", *to_frames(msg)]`` (a JSON header and raw array frames; nothing is pickled).
+``[b"M" + seq + header, *arrays]`` from :func:`learner.messaging.to_frames` (a JSON header
+and raw array frames; nothing is pickled), seq a per-link sequence number (drops repeats).
 
-Heartbeats (``[b"H", name]``) are sent every ``heartbeat_s`` by a background thread on its own
+Heartbeats (``b"H" + name``) are sent every ``heartbeat_s`` by a background thread on its own
 PUSH sockets (a ZeroMQ socket must stay in one thread). Anything received from a peer counts
 as a sign of life; a receive that waits on a peer silent for ``dead_after_s`` raises
 :class:`PeerDead`, so a killed agent process is detected whichever message it owed.
@@ -169,7 +170,7 @@ class ZmqTransport:
         frames = to_frames(msg)
         if to not in self.faults.exempt and self.faults.resend_after_s > 0:
             self._cache.setdefault((to, msg.kind, msg.step), []).append((tag, frames))
-        self._push_frames(to, [DATA, tag, *frames])
+        self._push_frames(to, [DATA + tag + frames[0], *frames[1:]])
 
     def _push_frames(self, to: str, frames: list[bytes]) -> None:
         """Send on the link to ``to``, through its injected loss."""
@@ -181,20 +182,21 @@ class ZmqTransport:
             self.lost += 1
             return
         try:
-            self._push[to].send_multipart(frames, flags=zmq.NOBLOCK, copy=False)
+            self._push[to].send_multipart(frames, flags=zmq.NOBLOCK)
         except zmq.Again:
             # The peer's queue is full (it stopped reading): the message is lost, as on a wire.
             log.warning("%s: send to %s dropped (queue full)", self._name, to)
 
     def _ask_again(self, kind: str, sender: str, step: int) -> None:
-        self._push_frames(sender, [NACK, self._name.encode(), kind.encode(), str(step).encode()])
+        self._push_frames(sender, [NACK + f"{self._name}\0{kind}\0{step}".encode()])
 
     def _repeat(self, frames: list[bytes]) -> None:
         """A peer asks again for (kind, step): repeat what was sent to it under that key."""
-        to, kind, step = frames[1].decode(), frames[2].decode(), int(frames[3])
+        to, kind, step_text = frames[0][1:].decode().split("\0")
+        step = int(step_text)
         for tag, sent in self._cache.get((to, kind, step), ()):
             self.resent += 1
-            self._push_frames(to, [DATA, tag, *sent])
+            self._push_frames(to, [DATA + tag + sent[0], *sent[1:]])
 
     def broadcast(self, msg: Message) -> None:
         for peer in self._push:
@@ -213,23 +215,26 @@ class ZmqTransport:
             except zmq.Again:
                 return
             now = time.monotonic()
-            if frames[0] == BEAT:
-                self._last_seen[frames[1].decode()] = now
+            head = frames[0]
+            kind = head[:1]
+            if kind == BEAT:
+                self._last_seen[head[1:].decode()] = now
                 continue
-            if frames[0] == NACK:
-                self._last_seen[frames[1].decode()] = now
+            if kind == NACK:
+                self._last_seen[head[1:].decode().split("\0", 1)[0]] = now
                 self._repeat(frames)
                 continue
-            if frames[0] != DATA:
-                log.warning("%s: frame of unknown type %r ignored", self._name, frames[0][:8])
+            if kind != DATA:
+                log.warning("%s: frame of unknown type %r ignored", self._name, head[:8])
                 continue
-            msg = from_frames(frames[2:])
+            tag = head[1:9]
+            msg = from_frames([head[9:], *frames[1:]])
             self._last_seen[msg.sender] = now
             if msg.sender not in self.faults.exempt:
                 seen = self._seen.setdefault(msg.sender, {})
-                if frames[1] in seen:
+                if tag in seen:
                     continue  # a repeat of what already arrived
-                seen[frames[1]] = msg.step
+                seen[tag] = msg.step
             delay = 0.0 if msg.sender in self.faults.exempt else self.faults.delay_s
             key = (msg.kind, msg.sender, msg.step)
             self._inbox.setdefault(key, deque()).append((now + delay, msg))
@@ -370,7 +375,7 @@ class _Heartbeats:
                         sock.connect(address)
                         socks[peer] = sock
                     with contextlib.suppress(zmq.Again):
-                        socks[peer].send_multipart([BEAT, self._name], flags=zmq.NOBLOCK)
+                        socks[peer].send(BEAT + self._name, flags=zmq.NOBLOCK)
                 self._stop.wait(self.period_s)
         except zmq.ContextTerminated:
             pass
