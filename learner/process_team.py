@@ -151,6 +151,9 @@ class ProcessTeam:
         self._pending = False
         self._killed: str | None = None
         self.dead: str | None = None  # the reason, once an agent was found dead
+        self._final: list[AgentView] | None = None  # what a closed team remembers
+        self._closed = False
+        self._started = False
         self._procs: dict[str, subprocess.Popen[bytes]] = {}
         self._logs: list[IO[bytes]] = []
         self._tmp = tempfile.TemporaryDirectory(prefix="agents-")
@@ -174,6 +177,7 @@ class ProcessTeam:
         self._draws_done = int(draws_done)
         try:
             self._start(fixed, objective, solver, backup, thetas)
+            self._started = True
         except BaseException:
             self.close()
             raise
@@ -355,11 +359,14 @@ class ProcessTeam:
 
     def _maybe_kill(self) -> None:
         name = self.cfg.kill_agent
-        if name is None or self._killed is not None or self.step < self.cfg.kill_at_step:
+        if name is None or self._killed is not None or self.stats.rounds < self.cfg.kill_at_step:
             return
         proc = self._procs[name]
         log.warning(
-            "fault injection: killing agent %s (pid %d) at round %d", name, proc.pid, self.step
+            "fault injection: killing agent %s (pid %d) at round %d",
+            name,
+            proc.pid,
+            self.stats.rounds,
         )
         os.kill(proc.pid, signal.SIGKILL)
         self._killed = name
@@ -445,12 +452,21 @@ class ProcessTeam:
 
     @property
     def thetas(self) -> list[np.ndarray]:
+        if self._closed:
+            return [a.theta for a in self._closed_agents()]
         c = self._command("theta")
         replies = self._replies(c, self._reply_timeout())
         return [np.array(replies[n].payload["theta"]) for n in self.names]
 
+    def _closed_agents(self) -> list[AgentView]:
+        if self._final is None:
+            raise AgentDead(self.dead or "the process team is closed and kept no parameters")
+        return list(self._final)
+
     @property
     def agents(self) -> list[AgentView]:
+        if self._closed:
+            return self._closed_agents()
         thetas = self.thetas
         c = self._command("counts")
         replies = self._replies(c, self._reply_timeout())
@@ -465,9 +481,17 @@ class ProcessTeam:
 
     # -- shutdown -----------------------------------------------------------------------
     def close(self) -> None:
-        """Say bye, wait for the agents to exit (terminate them if they do not), release all."""
+        """Keep the final parameters (``thetas`` and ``agents`` still answer), say bye, wait
+        for the agents to exit (terminate them if they do not), release all."""
+        if self._closed:
+            return
+        alive = getattr(self, "t", None) is not None and bool(self.t.peers)
+        if alive and self._started and self.dead is None:
+            with contextlib.suppress(MessageError):
+                self._final = [AgentView(a.name, a.theta, a.solver, None) for a in self.agents]
+        self._closed = True
         with contextlib.suppress(MessageError, InputError):
-            if getattr(self, "t", None) is not None and self.t.peers:
+            if alive:
                 self._command("bye")
         deadline = time.monotonic() + EXIT_GRACE_S
         for proc in self._procs.values():
@@ -532,6 +556,24 @@ def team_for(
         team.close()
 
 
+def in_agents_mode(team: Team, log_dir: Path | str | None = None) -> Team | ProcessTeam:
+    """``team`` in its scenario's ``[agents] mode``: itself in-process, or moved into agent
+    processes (:meth:`ProcessTeam.from_team`: the same decisions from here on)."""
+    if team.game.scenario.agents.mode == "processes":
+        return ProcessTeam.from_team(team, log_dir=log_dir)
+    return team
+
+
+@contextlib.contextmanager
+def closing_team(team: Any) -> Iterator[Any]:
+    """Closes a :class:`ProcessTeam` on exit (it keeps its final parameters); else nothing."""
+    try:
+        yield team
+    finally:
+        if isinstance(team, ProcessTeam):
+            team.close()
+
+
 def team_summary(team: Any) -> dict[str, Any]:
     """Figures for a run's summary: where the agents ran and, for processes, their rounds."""
     if not isinstance(team, ProcessTeam):
@@ -552,7 +594,9 @@ __all__ = [
     "ProcessTeam",
     "RoundStats",
     "StayOnFallback",
+    "closing_team",
     "fallback_rules",
+    "in_agents_mode",
     "team_for",
     "team_summary",
 ]

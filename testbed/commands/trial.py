@@ -22,6 +22,14 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from learner.process_team import (
+    AGENT_MODES,
+    AgentDead,
+    closing_team,
+    fallback_rules,
+    in_agents_mode,
+    team_summary,
+)
 from learner.train import save_policy
 from scenarios import InputError, Scenario, load_scenario, with_overrides
 from testbed.commands._common import add_out, add_quiet, add_seed
@@ -77,6 +85,12 @@ def register(parser: argparse.ArgumentParser) -> None:
     )  # fmt: skip
     learn.add_argument("--no-learn", dest="learn", action="store_false", help="fly greedily")
     parser.add_argument("--gui", action="store_true", help="PyBullet GUI, paced to real time")
+    parser.add_argument(
+        "--agents",
+        choices=AGENT_MODES,
+        default=None,
+        help="inprocess, or one OS process per agent over ZeroMQ (default: the scenario's)",
+    )
     add_seed(parser)
     add_out(parser)
     add_quiet(parser)
@@ -93,6 +107,8 @@ def resolve(args: argparse.Namespace) -> Scenario:
         overrides["seed"] = args.seed
     if args.episodes is not None:
         overrides["trial.episodes"] = args.episodes
+    if getattr(args, "agents", None) is not None:
+        overrides["agents.mode"] = args.agents
     if overrides:
         s = with_overrides(s, overrides, f"{args.scenario} with flags")
     check_flyable(s, str(args.scenario))
@@ -127,6 +143,8 @@ def run(args: argparse.Namespace) -> int:
         summary = run_folder.summary
         summary.update(seed=scenario.seed, learn=learn, goal_reached=False, episodes=[])
         team, game, info = prepare_team(scenario, args.policy, run_folder.path)
+        # Trained (or loaded) in-process; flown by agent processes with --agents processes.
+        team = in_agents_mode(team, run_folder.path)
         summary.update(info)
         result = TrialResult()
         pbar, on_step = _progress(args.quiet, scenario.trial.episodes)
@@ -136,6 +154,7 @@ def run(args: argparse.Namespace) -> int:
         with (
             open_recorder(run_folder.path, scenario, fmt=args.bag_format) as rec,
             FlightLoop.create(scenario, rec, gui=args.gui) as loop,
+            closing_team(team),
         ):
             summary["bag"] = rec.path.name if rec.path is not None else None
 
@@ -145,9 +164,14 @@ def run(args: argparse.Namespace) -> int:
                 run_folder.save_summary()
 
             try:
-                run_trial(loop, game, team, options, result, on_step=checkpoint)
+                rules = fallback_rules(game, team)
+                run_trial(loop, game, team, options, result, rules=rules, on_step=checkpoint)
             except DroneCrashError as crash:
                 run_folder.fail(f"crash: {crash}")
+                result.landed = loop.land(ignore_crashes=True)
+                status = EXIT_CRASH
+            except AgentDead as dead:
+                run_folder.fail(f"agent: {dead}")
                 result.landed = loop.land(ignore_crashes=True)
                 status = EXIT_CRASH
             except NoSafePathError as blocked:
@@ -160,7 +184,8 @@ def run(args: argparse.Namespace) -> int:
             finally:
                 pbar.close()
                 _finish(run_folder, loop, result, t_start)
-        if learn:
+        summary.update(team_summary(team))
+        if learn and getattr(team, "dead", None) is None:  # a dead agent's theta is gone
             save_policy(
                 run_folder.path / "policy_after_trial.npz",
                 scenario,
