@@ -1,50 +1,64 @@
-"""Agent processes drive the hardware-in-the-loop trial loop exactly as the in-process team.
+"""``testbed trial --agents processes``: agent processes fly the hardware-in-the-loop trial.
 
-The trial trains in-process (fast), then flies; ``ProcessTeam.from_team`` moves the trained
-team into one process per agent, and ``fallback_rules`` gives the loop its move rules. The
-flown decisions must be the in-process team's, step by step.
+The trial trains in-process (fast), then the team is moved into one process per agent
+(``ProcessTeam.from_team``) and flies: the summary must be the in-process one apart from wall
+times. A killed agent ends the trial as failed with the reason, landed, its bag written.
 """
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
+from typing import Any
 
-import numpy as np
+from scenarios import load_scenario, to_toml, with_overrides
+from testbed.cli import build_parser
 
-from learner.process_team import ProcessTeam, fallback_rules
-from scenarios import load_scenario, with_overrides
-from testbed.recorder import open_recorder
-from testbed.trial import TrialOptions, TrialResult, prepare_team, run_trial
-from testbed.trial_flight import FlightLoop
+VARYING = {"wall_s", "train_wall_s", "flight_wall_s", "real_time_factor", "started_utc", "argv"}
+AGENTS = {"agents_mode", "agent_rounds", "agent_fallbacks", "agent_fallback_reasons"}
 
 
-def fly(tmp: Path, processes: bool) -> list[tuple[int, bool, list[list[int]]]]:
+def trial(scenario: Path, out: Path, *flags: str) -> tuple[int, dict[str, Any]]:
+    argv = ["trial", str(scenario), "--no-learn", "--quiet", "--out", str(out), *flags]
+    ns = build_parser().parse_args(argv)
+    code = int(ns._run(ns))
+    return code, json.loads((out / "summary.json").read_text())
+
+
+def test_trial_with_agent_processes(tmp_path: Path) -> None:
     s = with_overrides(
         load_scenario("lab_2drone"),
-        {"trial.train_episodes": 200, "trial.max_steps": 12, "recording.enabled": False},
+        {"trial.train_episodes": 300, "trial.max_steps": 12, "trial.episodes": 2},
     )
-    tmp.mkdir()
-    team, game, _ = prepare_team(s, None, tmp)
-    result = TrialResult()
-    if processes:
-        team = ProcessTeam.from_team(team, log_dir=tmp)
-    try:
-        with open_recorder(tmp, s) as rec, FlightLoop.create(s, rec) as loop:
-            rules = fallback_rules(game, team)
-            run_trial(loop, game, team, TrialOptions(2, False), result, rules=rules)
-        if processes:
-            assert team.stats.rounds > 0 and team.stats.fallbacks == 0
-    finally:
-        if processes:
-            team.close()
-    return [
-        (len(e.steps), e.goal_reached, [np.asarray(st.actions).tolist() for st in e.steps])
-        for e in result.episodes
-    ]
+    path = tmp_path / "s.toml"
+    path.write_text(to_toml(s))
+    code_a, a = trial(path, tmp_path / "inprocess")
+    code_b, b = trial(path, tmp_path / "processes", "--agents", "processes")
+    assert code_a == code_b == 0
+    assert b["agents_mode"] == "processes" and b["agent_rounds"] >= 2
+    assert b["agent_fallbacks"] == 0
+    assert {k: v for k, v in a.items() if k not in VARYING | AGENTS} == {
+        k: v for k, v in b.items() if k not in VARYING | AGENTS
+    }
 
-
-def test_the_trial_flies_the_same_decisions_with_agent_processes(tmp_path: Path) -> None:
-    ref = fly(tmp_path / "inprocess", processes=False)
-    got = fly(tmp_path / "processes", processes=True)
-    assert got == ref
-    assert sum(n for n, _, _ in ref) >= 2  # it did decide and fly
+    killed = tmp_path / "killed.toml"
+    killed.write_text(
+        to_toml(
+            with_overrides(
+                s,
+                {
+                    "agents.kill_agent": "ardrone2",
+                    "agents.kill_at_step": 1,
+                    "agents.dead_after_s": 1.0,
+                    "trial.episodes": 3,
+                },
+            )
+        )
+    )
+    out = tmp_path / "killed"
+    code, summary = trial(killed, out, "--agents", "processes")
+    assert code == 1
+    assert summary["status"] == "failed"
+    assert "agent 'ardrone2' is dead: no heartbeat" in summary["reason"]
+    assert summary["landed"] is True
+    assert (out / summary["bag"]).exists()
