@@ -40,6 +40,10 @@ class Trial(Section):
     train_episodes: int = Field(1000, ge=0)
     learn_online: bool = True
     explore_epsilon: float = Field(0.1, ge=0, le=1)
+    # The moving reference each move follows (testbed.trial_flight.FlightLoop.fly): slow
+    # enough that the PD lag stays a few centimetres off the planned straight path.
+    reference_speed_xy_m_s: float = Field(0.5, gt=0)
+    reference_speed_z_m_s: float = Field(0.4, gt=0)
 
 
 class Faults(Section):

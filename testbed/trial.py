@@ -295,12 +295,16 @@ def fly_moves(
         game.names,
         game.geo.cell_to_m(game.cells),
         floor_m=s.drone.hull_size_m,
+        split_vertical=True,
     )
     if not waves:
         return loop.fly(goal_m, timeout_s).settled
     ok = True
+    cur = np.asarray(start_m, dtype=float)
     for wave in waves:
-        ok = loop.fly(wave.targets, timeout_s).settled and ok
+        # Each wave's drones follow references along the straight paths it was planned on.
+        ok = loop.fly(wave.targets, timeout_s, start_m=cur).settled and ok
+        cur = wave.targets
     return ok
 
 

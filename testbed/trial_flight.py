@@ -59,7 +59,8 @@ class DroneCrashError(RuntimeError):
 
 @dataclass
 class FlightLog:
-    """Per control tick, for plots: time (k,), true and estimated positions and waypoints (k, n, 3)."""
+    """Per control tick, for plots: time (k,), true and estimated positions and the controllers'
+    references (the moving point of a move, then its waypoint), (k, n, 3)."""
 
     t_s: list[float] = field(default_factory=list)
     true_m: list[FloatArray] = field(default_factory=list)
@@ -137,6 +138,10 @@ class FlightLoop:
         self._gust_force = np.asarray(f.gust_force_n, dtype=float)
         self._wall0 = time.perf_counter()
         self._done_tick = -1
+        # The moving reference of the current leg (see fly): from, start time, durations (n,).
+        self._ref_from = self.waypoints
+        self._ref_t0 = 0.0
+        self._ref_duration = np.zeros(self.n)
         # Every pair of drones once, for the closest approach at each mocap tick.
         self._pair_a, self._pair_b = np.triu_indices(self.n, 1)
         self._tol_p = scenario.trial.settle_position_tol_m
@@ -231,7 +236,8 @@ class FlightLoop:
         vel = np.where(airborne[:, None], est.velocity_m_s, 0.0)
         yaw = np.where(airborne, est.yaw_rad, 0.0)
         rate = np.where(airborne, est.yaw_rate_rad_s, 0.0)
-        cmd = self.controller.command(t, pos, vel, yaw, rate, self.waypoints)
+        reference = self.reference(t)
+        cmd = self.controller.command(t, pos, vel, yaw, rate, reference)
         # Zero (the firmware's hover) for drones not flying or without an estimate yet.
         cmd[~airborne] = 0.0
         w.send_command(cmd)
@@ -241,7 +247,7 @@ class FlightLoop:
         self.log.t_s.append(t)
         self.log.true_m.append(st.position_m)
         self.log.estimate_m.append(est.position_m)
-        self.log.waypoint_m.append(self.waypoints)
+        self.log.waypoint_m.append(reference)
         if est.valid.all():
             err = est.position_m - st.position_m
             self.estimate_sq_errors.append(np.einsum("ij,ij->i", err, err))
@@ -264,6 +270,18 @@ class FlightLoop:
             self._event(self.world.tick)
             self._step_to_next_event()
 
+    def reference(self, t_s: float) -> FloatArray:
+        """(n, 3) m: where the controllers are asked to be at ``t_s`` (see :meth:`fly`)."""
+        dur = self._ref_duration
+        if not dur.any():
+            return self.waypoints
+        frac = np.clip((t_s - self._ref_t0) / np.maximum(dur, 1e-9), 0.0, 1.0)
+        frac[dur <= 0.0] = 1.0
+        if frac.min() >= 1.0:  # arrived: later ticks take the shortcut above
+            self._ref_duration = np.zeros(self.n)
+            return self.waypoints
+        return self._ref_from + frac[:, None] * (self.waypoints - self._ref_from)
+
     # -- what the trial asks ---------------------------------------------------------------
     def settled(self) -> bool:
         """Every drone's estimate within the ``[trial]`` tolerances of its waypoint, at rest."""
@@ -277,12 +295,39 @@ class FlightLoop:
             and (np.einsum("ij,ij->i", v, v) <= self._tol_v**2).all()
         )
 
-    def fly(self, waypoints_m: FloatArray, timeout_s: float | None = None) -> Leg:
-        """Fly every drone to ``waypoints_m`` (n, 3) until all are settled or ``timeout_s`` passes."""
-        self.waypoints = np.array(waypoints_m, dtype=float).reshape(self.n, 3)
-        self.world.show_targets(self.waypoints)
+    def fly(
+        self,
+        waypoints_m: FloatArray,
+        timeout_s: float | None = None,
+        start_m: FloatArray | None = None,
+    ) -> Leg:
+        """Fly every drone to ``waypoints_m`` (n, 3) until all are settled or the timeout passes.
+
+        With ``start_m`` (n, 3) the controllers follow a reference that moves along the
+        straight line from ``start_m`` at most at ``[trial] reference_speed_xy_m_s`` and
+        ``reference_speed_z_m_s`` (all axes arriving together), so that the drones fly the
+        straight paths the move order was planned on, rather than a step response that cuts
+        corners (vertical lags lateral) and overshoots long moves. The timeout
+        (``step_timeout_s`` by default) counts from the reference's arrival.
+        """
+        goal = np.array(waypoints_m, dtype=float).reshape(self.n, 3)
+        self.waypoints = goal
+        self.world.show_targets(goal)
         timeout = self.s.trial.step_timeout_s if timeout_s is None else timeout_s
         t0 = self.world.t_s
+        if start_m is None:
+            self._ref_from = goal
+            self._ref_duration = np.zeros(self.n)
+        else:
+            self._ref_from = np.array(start_m, dtype=float).reshape(self.n, 3)
+            delta = goal - self._ref_from
+            tr = self.s.trial
+            self._ref_duration = np.maximum(
+                np.linalg.norm(delta[:, :2], axis=1) / tr.reference_speed_xy_m_s,
+                np.abs(delta[:, 2]) / tr.reference_speed_z_m_s,
+            )
+        self._ref_t0 = t0
+        timeout += float(self._ref_duration.max())
         end = self.world.tick + round(timeout * self.s.physics.rate_hz)
         ok = False
         while True:
@@ -317,6 +362,7 @@ class FlightLoop:
         # The waypoint (for the logs) becomes the floor under each drone.
         self.waypoints = np.array(self.world.state().position_m)
         self.waypoints[:, 2] = self.world.airframe.hull_half_height_m
+        self._ref_duration = np.zeros(self.n)
         if max_s is None:
             top = self.s.grid.nz * self.s.grid.level_height_m
             max_s = top / self.s.firmware.landing_speed_m_s + LANDING_MARGIN_S

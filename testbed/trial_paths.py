@@ -10,16 +10,21 @@ When two paths come too close they are flown one after the other in rank order, 
 paper's lab convention says: "UAVs take turns to carry out an action" (Sec. III).
 
 Never, in any case, may a path come closer to a hovering drone than ``floor_m`` (the hull
-size: closer, the hulls touch). When no drone can move, the highest-ranked waiting drone
-takes a detour: the shortest two-leg path through an L corner of its path or one of the
-given via points (the trial passes every cell centre) that passes every other drone where it
-is. If there is none (a swap of neighbours: each would end where the other hovers), it steps
-aside to the nearest such point that keeps ``clearance_m`` from every other drone, its next
-target and the path between them, and the others go first. Positions are ENU metres, arrays (n, 3).
+size: closer, the hulls touch). With ``split_vertical`` a move that changes both the floor
+position and the altitude is flown as a vertical and a horizontal leg (climb first, descend
+last), since a drone's vertical response lags its lateral one and a slanted move is not
+flown straight. When no drone can move, the first waiting drone in rank order that can
+takes a detour to its final goal: the shortest route through one candidate point (an L
+corner, or one of the given via points: the trial passes every cell centre), its legs split
+at either corner, that passes every other drone where it is. If no drone has one (a swap of
+neighbours: each would end where the other hovers), one steps aside to the nearest point that
+keeps ``clearance_m`` from every other drone, its next target and the path between them, and
+the others go first. Positions are ENU metres, arrays (n, 3).
 """
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -91,6 +96,7 @@ def schedule_moves(
     names: Sequence[str] | None = None,
     via_points_m: FloatArray | None = None,
     floor_m: float = 0.0,
+    split_vertical: bool = False,
 ) -> list[Wave]:
     """Waves that take every drone from ``start_m`` to ``goal_m`` (n, 3) without close passes.
 
@@ -103,6 +109,9 @@ def schedule_moves(
         via_points_m: (k, 3) points a drone may step aside to (e.g. every cell centre);
             besides them, the two L corners of its straight path are tried.
         floor_m: no path ever comes closer than this to a hovering drone (the hull size).
+        split_vertical: fly a move that changes both the floor position and the altitude as
+            two legs, climbing first or descending last (a drone's vertical response lags
+            its lateral one, so a slanted path is not flown straight).
 
     Raises:
         NoSafePathError: when no drone can move and the waiting one has nowhere to step aside.
@@ -115,6 +124,8 @@ def schedule_moves(
     legs: dict[int, list[FloatArray]] = {
         i: [goal[i]] for i in rank_order if np.linalg.norm(goal[i] - cur[i]) > STILL_M
     }
+    if split_vertical:
+        legs = {i: _route(cur[i], goal[i], True) for i in legs}
     waves: list[Wave] = []
     asides = 0
     while legs:
@@ -137,11 +148,12 @@ def schedule_moves(
             asides += 1
             if asides > MAX_ASIDES_PER_DRONE * n:  # stepping aside does not untangle them
                 raise _blocked(cur, i, legs[i][0], clearance_m, label)
-            candidates = _candidates(cur[i], legs[i][0], via_points_m)
-            via = _detour(cur, i, legs[i][0], candidates, clearance_m, floor_m)
-            if via is None:
-                via = _step_aside(cur, legs, i, candidates, clearance_m, floor_m, label)
-            legs[i].insert(0, via)
+            fix = _untangle(
+                cur, legs, rank_order, clearance_m, floor_m, via_points_m, split_vertical
+            )
+            if fix is None:
+                raise _blocked(cur, i, legs[i][-1], clearance_m, label)
+            legs.update(fix)
             continue
         targets = cur.copy()
         for i in movers:
@@ -166,6 +178,49 @@ def _candidates(start: FloatArray, goal: FloatArray, via_points_m: FloatArray | 
     return points[order[keep[order]]]
 
 
+def _untangle(
+    cur: FloatArray,
+    legs: dict[int, list[FloatArray]],
+    rank_order: Sequence[int],
+    clearance_m: float,
+    floor_m: float,
+    via_points_m: FloatArray | None,
+    split_vertical: bool,
+) -> dict[int, list[FloatArray]] | None:
+    """A new route for one waiting drone when none can move, re-planned to its final goal
+    (its planned corners may be what blocks): the first drone in rank order with a clear
+    detour, else the first that can step aside; None when no drone can do either."""
+    waiting = [i for i in rank_order if i in legs]
+    plans = {i: _candidates(cur[i], legs[i][-1], via_points_m) for i in waiting}
+    for i in waiting:
+        route = _detour(cur, i, legs[i][-1], plans[i], clearance_m, floor_m, split_vertical)
+        if route is not None:
+            return {i: route}
+    for i in waiting:
+        aside = _step_aside(cur, legs, i, plans[i], clearance_m, floor_m)
+        if aside is not None:
+            final = legs[i][-1]
+            return {i: _route(cur[i], aside, split_vertical) + _route(aside, final, split_vertical)}
+    return None
+
+
+def _route(a: FloatArray, b: FloatArray, split_vertical: bool) -> list[FloatArray]:
+    """The points after ``a`` on the way to ``b``: ``[b]``, or with ``split_vertical`` a slanted
+    move as ``[corner, b]``, climbing first or descending last."""
+    return _routes(a, b, split_vertical)[0]
+
+
+def _routes(a: FloatArray, b: FloatArray, split_vertical: bool) -> list[list[FloatArray]]:
+    """The ways from ``a`` to ``b``, preferred first: straight, or a slanted move split at
+    either corner (with ``split_vertical``)."""
+    b = np.asarray(b)
+    if split_vertical and np.linalg.norm(b[:2] - a[:2]) > STILL_M and abs(b[2] - a[2]) > STILL_M:
+        over = np.array([a[0], a[1], b[2]])  # vertical leg first
+        across = np.array([b[0], b[1], a[2]])  # horizontal leg first
+        return [[over, b], [across, b]] if b[2] > a[2] else [[across, b], [over, b]]
+    return [[b]]
+
+
 def _detour(
     cur: FloatArray,
     i: int,
@@ -173,19 +228,26 @@ def _detour(
     candidates: FloatArray,
     clearance_m: float,
     floor_m: float,
-) -> FloatArray | None:
-    """The corner of the shortest two-leg path of drone ``i`` that passes every other drone,
-    where it is now, as a move past a hovering drone may; None if there is none."""
+    split_vertical: bool,
+) -> list[FloatArray] | None:
+    """The shortest route of drone ``i`` through one candidate point to ``goal`` whose every
+    leg passes the other drones, where they are now, as a move past a hovering drone may;
+    None if there is none."""
     start = cur[i]
     others = [cur[j] for j in range(cur.shape[0]) if j != i]
+
+    def clear(a: FloatArray, b: FloatArray) -> bool:
+        return all(_clear_of_still(a, b, p, clearance_m, floor_m) for p in others)
+
     for via in candidates:
-        if all(
-            np.linalg.norm(via - p) >= clearance_m - EPS_M
-            and _clear_of_still(start, via, p, clearance_m, floor_m)
-            and _clear_of_still(via, goal, p, clearance_m, floor_m)
-            for p in others
-        ):
-            return np.asarray(via)
+        if not all(np.linalg.norm(via - p) >= clearance_m - EPS_M for p in others):
+            continue
+        for first in _routes(start, via, split_vertical):
+            if not all(clear(a, b) for a, b in itertools.pairwise([start, *first])):
+                continue
+            for second in _routes(via, goal, split_vertical):
+                if all(clear(a, b) for a, b in itertools.pairwise([via, *second])):
+                    return first + second
     return None
 
 
@@ -196,11 +258,10 @@ def _step_aside(
     candidates: FloatArray,
     clearance_m: float,
     floor_m: float,
-    label: list[str],
-) -> FloatArray:
+) -> FloatArray | None:
     """Where drone ``i`` waits out of the way: the nearest candidate it can reach past the
     hovering drones that keeps ``clearance_m`` from every other drone, its next target and
-    the straight path between them."""
+    the straight path between them; None if there is none."""
     start = cur[i]
     others = [j for j in range(cur.shape[0]) if j != i]
     paths = [(cur[j], legs[j][0] if j in legs else cur[j]) for j in others]
@@ -209,7 +270,7 @@ def _step_aside(
             segment_distance(via, via, p0, p1) >= clearance_m - EPS_M for p0, p1 in paths
         ) and all(_clear_of_still(start, via, cur[j], clearance_m, floor_m) for j in others):
             return np.asarray(via)
-    raise _blocked(cur, i, legs[i][0], clearance_m, label)
+    return None
 
 
 def _blocked(

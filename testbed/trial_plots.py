@@ -4,8 +4,9 @@
   lab figure at k = 1, 10, 22, 35): field markers, grid, and each UAV's square FOV
   footprint on the floor from its estimated pose (half-width ``z tan(theta)``, eq. 1).
 - ``trajectories.png``: true 3-D paths of every drone, waypoints, the field on the floor.
-- ``tracking_error.png``: per drone, the true distance to the waypoint and the filter's
-  position error over simulation time.
+- ``tracking_error.png``: per drone, the true distance to the controllers' reference (the
+  moving point each move follows, then the waypoint) and the filter's position error over
+  simulation time.
 """
 
 from __future__ import annotations
@@ -95,7 +96,9 @@ def plot_trajectories(path: Path, loop: FlightLoop) -> None:
             break
         col = COLOURS[i % len(COLOURS)]
         ax.plot(true[:, i, 0], true[:, i, 1], true[:, i, 2], color=col, lw=1.0, label=name)
-        uniq = np.unique(np.round(wp[:, i], 3), axis=0)
+        # The waypoints: where the reference rests (it moves along a path between them).
+        still = np.all(np.abs(np.diff(wp[:, i], axis=0)) < 1e-9, axis=1)
+        uniq = np.unique(np.round(wp[1:, i][still], 3), axis=0).reshape(-1, 3)
         ax.scatter(uniq[:, 0], uniq[:, 1], uniq[:, 2], color=col, marker="x", s=14)
     ax.set_xlabel("x east (m)")
     ax.set_ylabel("y north (m)")
@@ -118,7 +121,7 @@ def plot_tracking(path: Path, loop: FlightLoop) -> None:
         err = np.linalg.norm(est[:, i] - true[:, i], axis=1)
         a2.semilogy(t, np.where(np.isfinite(err), np.maximum(err, 1e-5), np.nan), color=col, lw=0.6)
     a1.axhline(loop.s.trial.settle_position_tol_m, color="grey", ls=":", lw=0.8)
-    a1.set_ylabel("|true - waypoint| (m)")
+    a1.set_ylabel("|true - reference| (m)")
     a1.legend(fontsize=8)
     a2.set_ylabel("|estimate - true| (m)")
     a2.set_xlabel("simulation time (s)")

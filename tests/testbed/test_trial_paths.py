@@ -117,3 +117,41 @@ def _assert_safe(start, waves):
                     )
                     assert d >= max(min(CLEAR, ends), HULL) - 1e-9
         cur = w.targets
+
+
+def test_slanted_moves_climb_first_and_descend_last():
+    start = np.array([[0.0, 0.0, 0.62], [3.0, 0.0, 2.48]])
+    goal = np.array([[1.2, 1.2, 1.86], [3.0, 2.4, 0.62]])
+    waves = schedule_moves(start, goal, [0, 1], CLEAR, floor_m=HULL, split_vertical=True)
+    path0 = [start[0]] + [w.targets[0] for w in waves]
+    path1 = [start[1]] + [w.targets[1] for w in waves]
+    # Drone 0 climbs on the spot first; drone 1 flies level first and then descends.
+    corner0 = next(p for p in path0 if p[2] == goal[0, 2])
+    np.testing.assert_allclose(corner0[:2], start[0, :2])
+    corner1 = next(p for p in path1 if np.allclose(p[:2], goal[1, :2]))
+    assert corner1[2] == start[1, 2]
+    np.testing.assert_allclose(waves[-1].targets, goal)
+    _assert_safe(start, waves)
+
+
+def test_random_joint_moves_of_the_lab_grid_are_all_planned_safely():
+    from learner.game import CoverageGame
+    from scenarios import load_scenario
+
+    game = CoverageGame(load_scenario("lab_2drone"))
+    via = game.geo.cell_to_m(game.cells)
+    pads = np.array([[-0.6, -2.4, 0.8], [0.6, -2.4, 0.8]])
+    rng = np.random.default_rng(11)
+    for k in range(300):
+        goal = game.geo.cell_to_m(game.random_state(rng))
+        start = pads if k % 3 == 0 else game.geo.cell_to_m(game.random_state(rng))
+        start = start + rng.uniform(-0.03, 0.03, start.shape)  # settled, not exactly there
+        waves = schedule_moves(
+            start, goal, game.rank_order, CLEAR, game.names, via, floor_m=HULL, split_vertical=True
+        )
+        _assert_safe(start, waves)
+        np.testing.assert_allclose(waves[-1].targets, goal)
+        for w in waves:  # every leg flown is vertical or level
+            moved = np.abs(w.targets - start) > 1e-6
+            assert not (moved[:, :2].any(axis=1) & moved[:, 2]).any()
+            start = w.targets
