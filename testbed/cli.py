@@ -8,10 +8,13 @@ Each command lives in its own module under :mod:`testbed.commands` and exposes `
 from __future__ import annotations
 
 import argparse
+import ast
 import importlib
 import logging
 import pkgutil
 import sys
+from dataclasses import dataclass
+from pathlib import Path
 from types import ModuleType
 
 from scenarios import InputError
@@ -22,14 +25,39 @@ EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
 
 
+@dataclass(frozen=True)
+class CommandInfo:
+    """A command's name and help line, read from its module's source without importing it."""
+
+    name: str
+    help: str
+    module: str
+
+
+def command_infos() -> list[CommandInfo]:
+    """Every command, in name order. Reading ``NAME``/``HELP`` from the source keeps
+    ``testbed --help`` and every command's start-up free of the other commands' imports."""
+    infos = []
+    for info in pkgutil.iter_modules(commands.__path__):
+        if info.name.startswith("_"):
+            continue
+        source = Path(commands.__path__[0], f"{info.name}.py").read_text(encoding="utf-8")
+        consts = {
+            target.id: node.value.value
+            for node in ast.parse(source).body
+            if isinstance(node, ast.Assign) and isinstance(node.value, ast.Constant)
+            for target in node.targets
+            if isinstance(target, ast.Name)
+        }
+        if "NAME" in consts:
+            module = f"{commands.__name__}.{info.name}"
+            infos.append(CommandInfo(consts["NAME"], consts.get("HELP", ""), module))
+    return sorted(infos, key=lambda c: c.name)
+
+
 def command_modules() -> list[ModuleType]:
-    """Every command module, in name order."""
-    mods = [
-        importlib.import_module(f"{commands.__name__}.{info.name}")
-        for info in pkgutil.iter_modules(commands.__path__)
-        if not info.name.startswith("_")
-    ]
-    return sorted((m for m in mods if hasattr(m, "register")), key=lambda m: m.NAME)
+    """Every command module, imported, in name order."""
+    return [importlib.import_module(c.module) for c in command_infos()]
 
 
 class _Parser(argparse.ArgumentParser):
@@ -39,7 +67,8 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(EXIT_USAGE)
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(selected: str | None = None) -> argparse.ArgumentParser:
+    """The parser; only the ``selected`` command's module is imported (all when None)."""
     parser = _Parser(
         prog="testbed",
         description="Hardware-in-the-loop testbed for cooperative CE-Q field coverage.",
@@ -50,16 +79,24 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
-    for mod in command_modules():
-        p = sub.add_parser(mod.NAME, help=mod.HELP, description=mod.HELP)
-        mod.register(p)
-        p.set_defaults(_run=mod.run)
+    for info in command_infos():
+        p = sub.add_parser(info.name, help=info.help, description=info.help)
+        if selected is None or info.name == selected:
+            mod = importlib.import_module(info.module)
+            mod.register(p)
+            p.set_defaults(_run=mod.run)
     return parser
+
+
+def _selected_command(argv: list[str]) -> str | None:
+    names = {c.name for c in command_infos()}
+    return next((a for a in argv if a in names), None)
 
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the console script; returns the exit status."""
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else argv
+    parser = build_parser(_selected_command(argv) or "")
     args = parser.parse_args(argv)
     level = [logging.WARNING, logging.INFO, logging.DEBUG][min(args.verbose, 2)]
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")

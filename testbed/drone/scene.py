@@ -7,10 +7,11 @@ uses PyBullet's global default client.
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import io
 import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -18,7 +19,29 @@ from numpy.typing import NDArray
 from scenarios import InputError, Scenario
 from testbed.drone.airframe import Airframe
 
-with contextlib.redirect_stdout(io.StringIO()):  # pybullet prints its build line on import
+
+@contextlib.contextmanager
+def _quiet_fds() -> Iterator[None]:
+    """Silence file descriptors 1 and 2: pybullet's C code prints its build line on import."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = [os.dup(1), os.dup(2)]
+    try:
+        null = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(null, 1)
+        os.dup2(null, 2)
+        os.close(null)
+        yield
+    finally:
+        # The C library may buffer the line; flush it while the fds still point at /dev/null.
+        ctypes.CDLL(None).fflush(None)
+        os.dup2(saved[0], 1)
+        os.dup2(saved[1], 2)
+        for fd in saved:
+            os.close(fd)
+
+
+with _quiet_fds(), contextlib.redirect_stdout(io.StringIO()):
     import pybullet as pb
 
 FloatArray = NDArray[np.float64]
