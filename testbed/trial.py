@@ -325,6 +325,21 @@ def fly_to_cells(loop: FlightLoop, game: CoverageGame, cells: IntArray, timeout_
     return fly_moves(loop, game, where_drones_are(loop), game.geo.cell_to_m(cells), timeout_s)
 
 
+def land_safely(loop: FlightLoop, game: CoverageGame, max_s: float | None = None) -> bool:
+    """Land every drone; when two are over each other (floor distance under the path
+    clearance), first fly all back over their pads in safe waves, so that none lands onto
+    another. True when all are down within ``max_s`` of landing."""
+    pos = where_drones_are(loop)
+    a, b = np.triu_indices(len(pos), 1)
+    floor_gap = np.linalg.norm(pos[a, :2] - pos[b, :2], axis=1)
+    if floor_gap.size and floor_gap.min() < clearance_m(game.scenario):
+        log.info("drones over each other: back over the pads before landing")
+        fly_moves(
+            loop, game, pos, loop.home_m, START_TIMEOUT_STEPS * game.scenario.trial.step_timeout_s
+        )
+    return loop.land(max_s)
+
+
 def discrete_step(
     loop: FlightLoop,
     game: CoverageGame,
@@ -406,7 +421,7 @@ def run_trial(
                 "episode %d: %d steps, goal %s", e, len(rec.steps), "reached" if rec.goal_reached
                 else "not reached",
             )  # fmt: skip
-        result.landed = loop.land()
+        result.landed = land_safely(loop, game)
     finally:
         result.flight_wall_s = time.perf_counter() - t0
     return result

@@ -122,6 +122,8 @@ class FlightLoop:
         self.log = FlightLog()
         self.waypoints = np.array(world.state().position_m)
         self.waypoints[:, 2] = scenario.firmware.takeoff_altitude_m
+        # Over the pads at take-off altitude: where the drones return to land if need be.
+        self.home_m = self.waypoints.copy()
         self.estimate: Estimate = bank.estimate(world.t_s)
         self.min_separation_m = math.inf
         self.leg_errors: list[FloatArray] = []

@@ -42,6 +42,7 @@ from testbed.trial import (
     TrialOptions,
     TrialResult,
     check_flyable,
+    land_safely,
     prepare_team,
     run_trial,
     trial_figures,
@@ -55,7 +56,8 @@ HELP = (
     "hardware-in-the-loop trial: the CE-Q team flies emulated AR.Drones with mocap and PD control"
 )
 EXIT_CRASH = 1
-# Simulated seconds of landing after an interruption ("keep simulating for a moment").
+# Simulated seconds of landing after an interruption ("keep simulating for a moment"; drones
+# over each other first fly back over their pads).
 INTERRUPT_LANDING_S = 6.0
 log = logging.getLogger(__name__)
 
@@ -179,7 +181,11 @@ def run(args: argparse.Namespace) -> int:
                 result.landed = loop.land(ignore_crashes=True)
                 status = EXIT_CRASH
             except (KeyboardInterrupt, Interrupted):
-                result.landed = loop.land(INTERRUPT_LANDING_S, ignore_crashes=True)
+                try:
+                    result.landed = land_safely(loop, game, INTERRUPT_LANDING_S)
+                except (DroneCrashError, NoSafePathError) as exc:
+                    log.warning("landing after the interruption: %s", exc)
+                    result.landed = loop.land(INTERRUPT_LANDING_S, ignore_crashes=True)
                 raise
             finally:
                 pbar.close()

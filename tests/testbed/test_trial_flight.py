@@ -10,7 +10,13 @@ from learner.agents import Team
 from learner.game import CoverageGame
 from scenarios import load_scenario, with_overrides
 from testbed.recorder import open_recorder
-from testbed.trial import counts_from_estimates, fly_moves, fly_to_cells, rewards_from_counts
+from testbed.trial import (
+    counts_from_estimates,
+    fly_moves,
+    fly_to_cells,
+    land_safely,
+    rewards_from_counts,
+)
 from testbed.trial_flight import FlightLoop
 from testbed.trial_plots import footprint_steps
 
@@ -74,3 +80,17 @@ def test_baseline_team_gets_its_own_rewards() -> None:
 )
 def test_footprint_panels_spread_over_the_episode(n, expected) -> None:
     assert footprint_steps(n) == expected
+
+
+def test_drones_over_each_other_return_over_their_pads_before_landing(tmp_path) -> None:
+    s = with_overrides(load_scenario("lab_2drone"), {"recording.enabled": False})
+    game = CoverageGame(s)
+    stacked = np.array([[3, 3, 0], [3, 3, 2]])  # one 1.24 m above the other
+    with open_recorder(tmp_path, s) as rec, FlightLoop.create(s, rec) as loop:
+        loop.takeoff()
+        assert fly_to_cells(loop, game, stacked, 30.0)
+        assert land_safely(loop, game)
+        final = loop.world.state().position_m
+        assert not loop.world.crashed.any()
+        np.testing.assert_allclose(final[:, :2], loop.home_m[:, :2], atol=0.1)
+        assert (final[:, 2] < 0.1).all()
