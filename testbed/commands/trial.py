@@ -10,7 +10,9 @@ Writes into DIR: ``summary.json``, the bag (``trial.mcap`` folder, or ``trial.ba
 sqlite3), ``footprints.png``, ``trajectories.png``, ``tracking_error.png``,
 ``scenario.toml``, ``policy.npz`` (trained here) and, after online learning,
 ``policy_after_trial.npz``. Exit status 0 when the trial completed (goal reached or not:
-see ``goal_reached``), 1 after a crash (or when no safe path exists), 2 for a bad flag or scenario, 130 when interrupted.
+see ``goal_reached``), 1 after a crash (or a dead agent, or when no safe path exists), 2 for
+a bad flag or scenario, 130 when interrupted. Drones over each other fly back over their
+pads before they land (at the end and after an interruption).
 """
 
 from __future__ import annotations
