@@ -45,15 +45,51 @@ def resolve_source(name_or_path: str | Path) -> Path:
 
 
 def load_scenario(name_or_path: str | Path) -> Scenario:
-    """Load and fully check a scenario given by shipped name (``lab_2drone``) or by path."""
+    """Load and fully check a scenario given by shipped name (``lab_2drone``) or by path.
+
+    A file may start from another scenario with ``extends = "NAME_OR_PATH"`` (a shipped name,
+    or a path relative to the file): its tables are merged key by key over the base's, arrays
+    and values replace the base's. Run folders get the fully resolved scenario.
+    """
     path = resolve_source(name_or_path)
+    return scenario_from_dict(_read_with_bases(path, ()), str(path))
+
+
+def _read_toml(path: Path) -> dict[str, Any]:
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
+        return tomllib.loads(path.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(str(path), "", f"not valid TOML ({exc})") from None
     except UnicodeDecodeError:
         raise ScenarioError(str(path), "", "not a UTF-8 text file") from None
-    return scenario_from_dict(data, str(path))
+
+
+def _read_with_bases(path: Path, seen: tuple[Path, ...]) -> dict[str, Any]:
+    data = _read_toml(path)
+    base_ref = data.pop("extends", None)
+    if base_ref is None:
+        return data
+    if not isinstance(base_ref, str):
+        raise ScenarioError(str(path), "extends", "expected a scenario name or path (a string)")
+    relative = path.parent / base_ref
+    try:
+        base_path = resolve_source(relative if relative.is_file() else base_ref)
+    except ScenarioError as exc:
+        raise ScenarioError(str(path), "extends", exc.expected) from None
+    if base_path.resolve() in seen or base_path.resolve() == path.resolve():
+        raise ScenarioError(str(path), "extends", f"{base_ref!r} extends itself (a cycle)")
+    base = _read_with_bases(base_path, (*seen, path.resolve()))
+    return _merged(base, data)
+
+
+def _merged(base: dict[str, Any], top: Mapping[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in top.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merged(out[key], value)
+        else:
+            out[key] = value
+    return out
 
 
 def scenario_from_dict(data: Mapping[str, Any], source: str = "<scenario>") -> Scenario:

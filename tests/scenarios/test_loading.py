@@ -131,3 +131,28 @@ def test_overrides_are_rechecked() -> None:
     assert t.learner.alpha == 0.2 and t.seed == 11 and s.learner.alpha == 0.1
     with pytest.raises(ScenarioError, match="learner.alpha"):
         with_overrides(s, {"learner.alpha": -1.0})
+
+
+def test_extends_merges_tables_over_the_base(tmp_path: Path) -> None:
+    child = tmp_path / "child.toml"
+    child.write_text('name = "child"\nextends = "lab_2drone"\n[mocap]\nloss_rate = 0.2\n')
+    s = load_scenario(child)
+    base = load_scenario("lab_2drone")
+    assert s.name == "child" and s.mocap.loss_rate == 0.2
+    # Untouched keys of a merged table and whole untouched sections come from the base.
+    assert s.mocap.rate_hz == base.mocap.rate_hz and s.grid == base.grid and s.uavs == base.uavs
+    # The resolved text stands alone: no `extends` left in it.
+    assert "extends" not in to_toml(s) and scenario_from_dict(tomllib.loads(to_toml(s))) == s
+
+
+def test_extends_relative_path_and_errors(tmp_path: Path) -> None:
+    (tmp_path / "a.toml").write_text('name = "a"\nextends = "b.toml"\n')
+    (tmp_path / "b.toml").write_text('name = "b"\nextends = "a.toml"\n')
+    with pytest.raises(ScenarioError, match="extends.*cycle"):
+        load_scenario(tmp_path / "a.toml")
+    (tmp_path / "c.toml").write_text('name = "c"\nextends = "missing_base"\n')
+    with pytest.raises(ScenarioError, match=r"c\.toml: extends: .*shipped"):
+        load_scenario(tmp_path / "c.toml")
+    (tmp_path / "d.toml").write_text('name = "d"\nextends = 3\n')
+    with pytest.raises(ScenarioError, match="extends: expected a scenario name"):
+        load_scenario(tmp_path / "d.toml")
