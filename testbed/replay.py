@@ -9,8 +9,8 @@ Used by ``testbed replay``; each step is a function over :class:`mocap.recorded.
     checks = check_decisions(scenario, rec.decisions)   # coverage and GR recomputed
 
 Re-simulation: each drone starts hovering at its recorded state at the first command (ground
-truth if recorded, else the first mocap pose; yaw and velocity set through PyBullet), then the
-recorded commands are handed to the link at their stamps (zero-order hold). The simulated
+truth if recorded, else the first mocap pose; yaw and velocity set by ``LabWorld.reset_pose``),
+then the recorded commands are handed to the link at their stamps (zero-order hold). The simulated
 position is compared with the recorded one (ground truth, else mocap) at the recorded times.
 """
 
@@ -30,14 +30,12 @@ from mocap.frames import FrameBatch, yaw_from_quaternion
 from mocap.recorded import BodyRecord, Recorded
 from scenarios import InputError, Scenario, load_scenario, scenario_from_dict
 from testbed.drone import LabWorld
-from testbed.drone import scene as _scene
 from testbed.progress import bar
 
 log = logging.getLogger(__name__)
 
 FloatArray = NDArray[np.float64]
 DEFAULT_SCENARIO = "lab_2drone"
-pb = _scene.pb
 
 
 def resolve_scenario(rec: Recorded, name_or_path: str | None, bag: Path) -> tuple[Scenario, str]:
@@ -220,14 +218,7 @@ def _set_initial_pose(world: LabWorld, rows: FloatArray) -> None:
     Only the heading of the recorded attitude is used: the drone starts hovering level.
     """
     yaw = yaw_from_quaternion(rows[:, 3:7]) if np.any(rows[:, 3:7]) else np.zeros(len(rows))
-    for i, body in enumerate(world.body_ids):
-        q = (0.0, 0.0, float(np.sin(0.5 * yaw[i])), float(np.cos(0.5 * yaw[i])))
-        pb.resetBasePositionAndOrientation(
-            body, rows[i, 0:3].tolist(), q, physicsClientId=world.client_id
-        )
-        pb.resetBaseVelocity(
-            body, rows[i, 7:10].tolist(), [0.0, 0.0, 0.0], physicsClientId=world.client_id
-        )
+    world.reset_pose(rows[:, 0:3], yaw_rad=yaw, velocity_m_s=rows[:, 7:10])
 
 
 # -- decisions -----------------------------------------------------------------------------------
