@@ -25,6 +25,8 @@ does, so the streams stay in step.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from learner.ce import CeResult, CeSolver, own_action_of, sample_joint, social_choice
@@ -66,7 +68,89 @@ class SharedStream:
         return self._buf[p : p + self.per_step]
 
 
-class CeqAgent:
+class _Learner:
+    """What both kinds of agent share: identity, transport, ``theta`` of shape
+    (n_features, ``n_columns``), the TD update and the transition kept for the next step."""
+
+    kind = ""
+
+    def __init__(
+        self,
+        i: int,
+        game: CoverageGame,
+        features: Fsr | Rbf,
+        transport: Transport,
+        *,
+        alpha: float,
+        gamma: float,
+        theta: np.ndarray | None,
+        n_columns: int,
+        admissible_only: bool,
+    ) -> None:
+        self.admissible_only = admissible_only
+        self.i = i
+        self.game = game
+        self.m = game.m
+        self.name = game.names[i]
+        self.names = game.names
+        self.features = features
+        self.t = transport
+        self.alpha = float(alpha)
+        self.gamma = float(gamma)
+        shape = (features.n_features, n_columns)
+        self.theta = np.zeros(shape) if theta is None else np.array(theta, dtype=float)
+        if self.theta.shape != shape:
+            raise ValueError(f"{self.name}: theta has shape {self.theta.shape}, expected {shape}")
+        self.learning = True
+        self.pending: tuple[np.ndarray, int, float] | None = None
+        self.cell: tuple[int, int, int] = (0, 0, 0)
+        self.enc: np.ndarray | None = None
+        self.q: np.ndarray | None = None
+        self.action = -1
+
+    # -- phase 1 ---------------------------------------------------------------------------
+    def share_state(self, step: int, cell: np.ndarray | tuple[int, int, int]) -> None:
+        arr = np.array(cell, dtype=np.int64)
+        self.cell = tuple(arr.tolist())
+        self.t.broadcast(Message("state", self.name, step, {"cell": arr}))
+
+    def _joint_state(self, step: int) -> list[tuple[int, int, int]]:
+        """The own cell and the others' received cells of ``step``, in team order."""
+        return [
+            self.cell
+            if j == self.i
+            else tuple(self.t.receive("state", n, step).payload["cell"].tolist())
+            for j, n in enumerate(self.names)
+        ]
+
+    # -- learning --------------------------------------------------------------------------
+    def _apply_pending(self, bootstrap: Callable[[], float]) -> None:
+        """The kept transition's update with target r + gamma * ``bootstrap()`` (called only
+        when learning)."""
+        if self.pending is None:
+            return
+        enc, a, r = self.pending
+        self.pending = None
+        if self.learning:
+            self._update(enc, a, r + self.gamma * bootstrap())
+
+    def _keep(self, action: int, reward: float, done: bool) -> None:
+        """The step's transition: updated at once when ``done`` (no bootstrap), else kept."""
+        if not self.learning:
+            return
+        if done:
+            self._update(self.enc, action, float(reward))
+        else:
+            self.pending = (self.enc, action, float(reward))
+
+    def _update(self, enc: np.ndarray, a: int, target: float) -> None:
+        self.features.td_update(self.theta, enc, a, target, self.alpha)
+
+    def drop_pending(self) -> None:
+        self.pending = None
+
+
+class CeqAgent(_Learner):
     """A CE-Q learner for one UAV (index ``i`` in team order) with its own ``theta``.
 
     ``theta`` has shape (n_features, 6**m): column A is the block of joint action A.
@@ -90,57 +174,27 @@ class CeqAgent:
         theta: np.ndarray | None = None,
         admissible_only: bool = False,
     ) -> None:
-        self.admissible_only = admissible_only
-        self.i = i
-        self.game = game
-        self.m = game.m
-        self.name = game.names[i]
-        self.names = game.names
-        self.features = features
-        self.t = transport
-        self.alpha = float(alpha)
-        self.gamma = float(gamma)
         if backup not in ("max", "ce"):
             raise ValueError(f"backup must be 'max' or 'ce', not {backup!r}")
+        super().__init__(
+            i, game, features, transport, alpha=alpha, gamma=gamma, theta=theta,
+            n_columns=N_ACTIONS**game.m, admissible_only=admissible_only,
+        )  # fmt: skip
         self.backup = backup
         self.solver = CeSolver(self.m, objective, solver)
         self.stream = SharedStream(shared_seed, 3 + self.m)
-        shape = (features.n_features, N_ACTIONS**self.m)
-        self.theta = np.zeros(shape) if theta is None else np.array(theta, dtype=float)
-        if self.theta.shape != shape:
-            raise ValueError(f"{self.name}: theta has shape {self.theta.shape}, expected {shape}")
         self.turn = game.rank_order.index(i)  # 0 = highest rank
         self.higher = game.rank_order[: self.turn]
-        self.learning = True
-        self.pending: tuple[np.ndarray, int, float] | None = None
         self.mask: np.ndarray | None = None
-        self.cell: tuple[int, int, int] = (0, 0, 0)
         self.state: list[tuple[int, int, int]] = []
-        self.enc: np.ndarray | None = None
-        self.q: np.ndarray | None = None
         self.qs: list[np.ndarray] = []
-        self.action = -1
         self.joint = -1
         self.announced: dict[int, int] = {}
         self.last: CeResult | None = None
         self.last_path = ""
         self._ce_cache: tuple[int, CeResult] | None = None
 
-    # -- phase 1 ---------------------------------------------------------------------------
-    def share_state(self, step: int, cell: np.ndarray | tuple[int, int, int]) -> None:
-        arr = np.array(cell, dtype=np.int64)
-        self.cell = tuple(arr.tolist())
-        self.t.broadcast(Message("state", self.name, step, {"cell": arr}))
-
     # -- phase 2 ---------------------------------------------------------------------------
-    def _joint_state(self, step: int) -> list[tuple[int, int, int]]:
-        return [
-            self.cell
-            if j == self.i
-            else tuple(self.t.receive("state", n, step).payload["cell"].tolist())
-            for j, n in enumerate(self.names)
-        ]
-
     def share_q(self, step: int) -> None:
         self.state = self._joint_state(step)
         self.enc = self.features.encode(self.state)
@@ -158,6 +212,9 @@ class CeqAgent:
         self._ce_cache = (step, res)
         return res
 
+    def _backup_value(self, step: int) -> float:
+        return float(self.q.max()) if self.backup == "max" else self._stage(step).values[self.i]
+
     def decide(self, step: int, epsilon: float, act: bool = True) -> int:
         """Phase 3: learn from the pending transition, then choose and announce the own action."""
         self.qs = [
@@ -165,16 +222,7 @@ class CeqAgent:
             for j, n in enumerate(self.names)
         ]
         draws = self.stream.next()
-        if self.pending is not None:
-            enc, a, r = self.pending
-            self.pending = None
-            if self.learning:
-                v = (
-                    float(self.q.max())
-                    if self.backup == "max"
-                    else self._stage(step).values[self.i]
-                )
-                self._update(enc, a, r + self.gamma * v)
+        self._apply_pending(lambda: self._backup_value(step))
         self.announced = {}
         if not act:
             return -1
@@ -228,21 +276,10 @@ class CeqAgent:
                 a = int(self.t.receive("action", n, step).payload["action"])
             joint = joint * N_ACTIONS + a
         self.joint = joint
-        if not self.learning:
-            return
-        if done:
-            self._update(self.enc, joint, float(reward))
-        else:
-            self.pending = (self.enc, joint, float(reward))
-
-    def _update(self, enc: np.ndarray, a: int, target: float) -> None:
-        self.features.td_update(self.theta, enc, a, target, self.alpha)
-
-    def drop_pending(self) -> None:
-        self.pending = None
+        self._keep(joint, reward, done)
 
 
-class BaselineAgent:
+class BaselineAgent(_Learner):
     """The paper's baseline: an independent Q-learner over its own six actions (FSR of the
     joint state), maximising its own reward (own coverage minus a penalty per overlapping
     cell), exploring with its own random stream; it exchanges states only."""
@@ -262,41 +299,16 @@ class BaselineAgent:
         theta: np.ndarray | None = None,
         admissible_only: bool = False,
     ) -> None:
-        self.admissible_only = admissible_only
+        super().__init__(
+            i, game, features, transport, alpha=alpha, gamma=gamma, theta=theta,
+            n_columns=N_ACTIONS, admissible_only=admissible_only,
+        )  # fmt: skip
         self.own_ok: np.ndarray | None = None
-        self.i = i
-        self.game = game
-        self.m = game.m
-        self.name = game.names[i]
-        self.names = game.names
-        self.features = features
-        self.t = transport
-        self.alpha = float(alpha)
-        self.gamma = float(gamma)
         self.rng = np.random.default_rng(seed)
-        shape = (features.n_features, N_ACTIONS)
-        self.theta = np.zeros(shape) if theta is None else np.array(theta, dtype=float)
-        if self.theta.shape != shape:
-            raise ValueError(f"{self.name}: theta has shape {self.theta.shape}, expected {shape}")
-        self.learning = True
-        self.pending: tuple[np.ndarray, int, float] | None = None
-        self.cell: tuple[int, int, int] = (0, 0, 0)
-        self.enc: np.ndarray | None = None
-        self.q: np.ndarray | None = None
-        self.action = -1
         self.last_path = "independent"
 
-    def share_state(self, step: int, cell: np.ndarray | tuple[int, int, int]) -> None:
-        self.cell = (int(cell[0]), int(cell[1]), int(cell[2]))
-        self.t.broadcast(Message("state", self.name, step, {"cell": np.array(self.cell)}))
-
     def share_q(self, step: int) -> None:
-        rows = []
-        for j, n in enumerate(self.names):
-            rows.append(
-                self.cell if j == self.i else self.t.receive("state", n, step).payload["cell"]
-            )
-        self.enc = self.features.encode(np.array(rows, dtype=np.int64))
+        self.enc = self.features.encode(np.array(self._joint_state(step), dtype=np.int64))
         self.q = self.features.q_all(self.theta, self.enc)
         if self.admissible_only:
             # Its own moves that stay inside the space (it knows nothing of the others' plans).
@@ -307,11 +319,7 @@ class BaselineAgent:
             self.qv = self.q
 
     def decide(self, step: int, epsilon: float, act: bool = True) -> int:
-        if self.pending is not None:
-            enc, a, r = self.pending
-            self.pending = None
-            if self.learning:
-                self._update(enc, a, r + self.gamma * float(self.qv.max()))
+        self._apply_pending(lambda: float(self.qv.max()))
         if not act:
             return -1
         if self.rng.random() < epsilon:
@@ -322,18 +330,7 @@ class BaselineAgent:
         return self.action
 
     def observe(self, step: int, reward: float, done: bool) -> None:
-        if not self.learning:
-            return
-        if done:
-            self._update(self.enc, self.action, float(reward))
-        else:
-            self.pending = (self.enc, self.action, float(reward))
-
-    def _update(self, enc: np.ndarray, a: int, target: float) -> None:
-        self.features.td_update(self.theta, enc, a, target, self.alpha)
-
-    def drop_pending(self) -> None:
-        self.pending = None
+        self._keep(self.action, reward, done)
 
 
 class Team:
