@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from learner.agents import BaselineAgent, CeqAgent, Team
-from learner.game import N_ACTIONS, CoverageGame
+from learner.game import CoverageGame
 from learner.messaging import Message, MessageError, MessageTimeout
 from learner.transport_zmq import LinkFaults, Liveness, PeerDead, ZmqTransport, loss_rng
 from scenarios import Scenario, scenario_from_dict
@@ -244,7 +244,7 @@ class AgentServer:
             a.share_state(k, cell)
             a.share_q(k)
             action = a.decide(k, epsilon)
-            joint = self._joint(k) if isinstance(a, CeqAgent) else NO_JOINT
+            joint = a.agreed_joint(k) if isinstance(a, CeqAgent) else NO_JOINT
             return {"ok": True, "action": int(action), "joint": int(joint), "path": a.last_path}
         except (MessageTimeout, PeerDead) as exc:
             self.failed_rounds += 1
@@ -253,22 +253,6 @@ class AgentServer:
             return {"ok": False, "action": -1, "joint": NO_JOINT, "path": "", "error": str(exc)}
         finally:
             self.t.round_deadline = None
-
-    def _joint(self, k: int) -> int:
-        """The joint action from the own action and every peer's announcement of round ``k``."""
-        a = self.agent
-        assert isinstance(a, CeqAgent)
-        joint = 0
-        for j, n in enumerate(a.names):
-            if j == a.i:
-                own = a.action
-            elif j in a.announced:
-                own = a.announced[j]
-            else:
-                own = int(self.t.receive("action", n, k).payload["action"])
-                a.announced[j] = own  # so that observe() finds it and receives nothing
-            joint = joint * N_ACTIONS + own
-        return joint
 
     def finish(self, k: int, cell: np.ndarray) -> None:
         a = self.agent

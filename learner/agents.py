@@ -264,19 +264,20 @@ class CeqAgent(_Learner):
         return self.action
 
     # -- phase 4 ---------------------------------------------------------------------------
+    def agreed_joint(self, step: int) -> int:
+        """The joint action A_k of ``step``: the own action and every other agent's
+        announcement (those not yet received are received now and kept in ``announced``)."""
+        for j, n in enumerate(self.names):
+            if j != self.i and j not in self.announced:
+                self.announced[j] = int(self.t.receive("action", n, step).payload["action"])
+        return self.game.joint_index(
+            [self.action if j == self.i else self.announced[j] for j in range(self.m)]
+        )
+
     def observe(self, step: int, reward: float, done: bool) -> None:
         """Phase 4: the joint action from the announcements; keep or apply the update."""
-        joint = 0
-        for j, n in enumerate(self.names):
-            if j == self.i:
-                a = self.action
-            elif j in self.announced:
-                a = self.announced[j]
-            else:
-                a = int(self.t.receive("action", n, step).payload["action"])
-            joint = joint * N_ACTIONS + a
-        self.joint = joint
-        self._keep(joint, reward, done)
+        self.joint = self.agreed_joint(step)
+        self._keep(self.joint, reward, done)
 
 
 class BaselineAgent(_Learner):

@@ -36,7 +36,7 @@ import zmq
 
 from learner.agent_process import DRIVER, FIRST_COMMAND, NO_JOINT, setup_payload
 from learner.agents import Team
-from learner.game import N_ACTIONS, CoverageGame
+from learner.game import CoverageGame
 from learner.messaging import Message, MessageError, MessageTimeout
 from learner.transport_zmq import (
     LinkFaults,
@@ -397,7 +397,7 @@ class ProcessTeam:
             agreed = ok  # independent learners: nothing to agree, each acts on its own
         else:
             agreed = ok and len(joints) == 1 and NO_JOINT not in joints
-            if agreed and _joint_of(actions) != joints.pop():
+            if agreed and self.game.joint_index(actions) != joints.pop():
                 raise MessageError(f"round {k}: agents agreed a joint action none of them took")
         self.fell_back = not agreed
         self.stats.rounds += 1
@@ -515,13 +515,6 @@ class ProcessTeam:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
-
-
-def _joint_of(actions: np.ndarray) -> int:
-    j = 0
-    for a in actions:
-        j = j * N_ACTIONS + int(a)
-    return j
 
 
 AGENT_MODES = ("inprocess", "processes")
