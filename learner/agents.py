@@ -386,7 +386,7 @@ class Team:
                         i, game, self.features, self.hub.endpoint(name),
                         alpha=lr.alpha, gamma=lr.gamma,
                         objective=objective or lr.ce,
-                        solver=solver or ("auto" if lr.ce_solver == "auto" else lr.ce_solver),
+                        solver=solver or lr.ce_solver,
                         backup=backup or lr.backup,
                         shared_seed=shared_seed, theta=th,
                         admissible_only=admissible_only,
