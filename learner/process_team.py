@@ -207,18 +207,16 @@ class ProcessTeam:
     # -- start-up -----------------------------------------------------------------------
     def _check(self, s: Any) -> None:
         names = set(self.names)
-        for key, value in (("agents.kill_agent", self.cfg.kill_agent),):
-            if value is not None and value not in names:
-                raise ScenarioError(
-                    s.name, key, f"{value!r} is not a UAV; expected one of {sorted(names)}"
-                )
+
+        def not_a_uav(key: str, value: str) -> ScenarioError:
+            expected = f"{value!r} is not a UAV; expected one of {sorted(names)}"
+            return ScenarioError(s.name, key, expected)
+
+        if self.cfg.kill_agent is not None and self.cfg.kill_agent not in names:
+            raise not_a_uav("agents.kill_agent", self.cfg.kill_agent)
         for n in self.cfg.external:
             if n not in names:
-                raise ScenarioError(
-                    s.name,
-                    "agents.external",
-                    f"{n!r} is not a UAV; expected one of {sorted(names)}",
-                )
+                raise not_a_uav("agents.external", n)
         if self.cfg.kill_agent in self.cfg.external:
             raise ScenarioError(
                 s.name, "agents.kill_agent", "an external agent cannot be killed by the driver"
