@@ -61,7 +61,13 @@ class Drone(Section):
 class Firmware(Section):
     """The emulated onboard firmware: loop rate, watchdog, take-off and landing."""
 
-    rate_hz: int = Field(240, ge=1)
+    # 120 Hz, not the physics' 240: the real AR.Drone 2.0 firmware runs its control loops at
+    # 200 Hz (ardronelib), and ``testbed identify`` fits the same first-order responses at
+    # 120 Hz as at 240 Hz (lab_2drone: tilt tau 0.138 s against 0.140 s, yaw rate 0.038 s
+    # against 0.040 s, vz 1.239 s against 1.240 s; all within 5 % of the targets and of
+    # tum_ardrone within 25 %), while every firmware tick costs as much as the rest of a
+    # physics tick. 200 Hz does not divide 240 Hz physics.
+    rate_hz: int = Field(120, ge=1)
     watchdog_s: float = Field(2.0, gt=0)
     takeoff_altitude_m: float = Field(0.8, gt=0)
     landing_speed_m_s: float = Field(0.5, gt=0)

@@ -73,9 +73,10 @@ def rotation_matrices(q_xyzw: FloatArray) -> FloatArray:
     return (outer @ _QUAT_TO_R).reshape(n, 3, 3)
 
 
-def euler_zyx(r: FloatArray) -> FloatArray:
-    """ZYX (roll, pitch, yaw) in radians, (n, 3), from rotation matrices (n, 3, 3)."""
-    out = np.empty((len(r), 3))
+def euler_zyx(r: FloatArray, out: FloatArray | None = None) -> FloatArray:
+    """ZYX (roll, pitch, yaw) in radians, (n, 3), from rotation matrices (n, 3, 3) (into ``out``)."""
+    if out is None:
+        out = np.empty((len(r), 3))
     np.arctan2(r[:, 2, 1], r[:, 2, 2], out=out[:, 0])
     np.arctan2(r[:, 1, 0], r[:, 0, 0], out=out[:, 2])
     sin_pitch = np.negative(r[:, 2, 0], out=out[:, 1])

@@ -361,6 +361,8 @@ class LabWorld:
             if delivery is not None:
                 self.firmware.receive(delivery, t)
             if tick % self._fw_div == 0:
+                if not self._derived_fresh:
+                    self._derive()
                 self.firmware.update(
                     t,
                     self._pos,
@@ -429,13 +431,25 @@ class LabWorld:
             flat += v
             flat += w
         rows = np.array(flat).reshape(self.n, 13)
+        self._rows = rows
         self._pos = rows[:, 0:3]
         self._quat = rows[:, 3:7]
         self._vel = rows[:, 7:10]
         self._omega = rows[:, 10:13]
         self._rot = rotation_matrices(self._quat)
-        self._euler = euler_zyx(self._rot)
-        self._rates_body = (self._omega[:, None, :] @ self._rot)[:, 0, :]
+        # Euler angles and body rates only on the ticks that read them (firmware ticks,
+        # state()): the forces and the safety checks need only the rotation matrices.
+        self._derived_fresh = False
+
+    def _derive(self) -> None:
+        """Euler angles and body rates of the current tick, into one (n, 6) array."""
+        derived = np.empty((self.n, 6))
+        euler_zyx(self._rot, out=derived[:, 0:3])
+        np.matmul(self._omega[:, None, :], self._rot, out=derived[:, None, 3:6])
+        self._derived = derived
+        self._euler = derived[:, 0:3]
+        self._rates_body = derived[:, 3:6]
+        self._derived_fresh = True
 
     def _may_touch(self) -> bool:
         """Whether two drones are close enough to touch within the next geometry check."""
@@ -491,6 +505,13 @@ class LabWorld:
     # -- state -----------------------------------------------------------------------------
     def state(self) -> WorldState:
         """The true state after the last tick (frozen, read-only copies)."""
+        if not self._derived_fresh:
+            self._derive()
+        # Two copies hold the per-tick arrays; the state's fields are read-only views of them.
+        rows = self._rows.copy()
+        rows.setflags(write=False)
+        derived = self._derived.copy()
+        derived.setflags(write=False)
 
         def ro(a: NDArray[Any]) -> NDArray[Any]:
             a = np.array(a)
@@ -501,13 +522,13 @@ class LabWorld:
             t_s=self.t_s,
             tick=self.tick,
             names=self.names,
-            position_m=ro(self._pos),
-            quaternion_xyzw=ro(self._quat),
-            velocity_m_s=ro(self._vel),
-            angular_velocity_rad_s=ro(self._omega),
-            body_rates_rad_s=ro(self._rates_body),
-            euler_rad=ro(self._euler),
-            yaw_rad=ro(self._euler[:, 2]),
+            position_m=rows[:, 0:3],
+            quaternion_xyzw=rows[:, 3:7],
+            velocity_m_s=rows[:, 7:10],
+            angular_velocity_rad_s=rows[:, 10:13],
+            body_rates_rad_s=derived[:, 3:6],
+            euler_rad=derived[:, 0:3],
+            yaw_rad=derived[:, 2],
             mode=ro(self.firmware.mode),
             command=ro(self.firmware.command),
             crashed=ro(self.crashed),
