@@ -297,11 +297,7 @@ class ProcessTeam:
 
     # -- commands -----------------------------------------------------------------------
     def _command(self, op: str, **payload: Any) -> int:
-        c = self._cmd
-        self._cmd += 1
-        for name in self.names:
-            self.t.send(name, Message("hello", DRIVER, c, {"op": op, **payload}))
-        return c
+        return self._command_each(op, [payload] * len(self.names))
 
     def _command_each(self, op: str, per_agent: list[dict[str, Any]]) -> int:
         c = self._cmd
