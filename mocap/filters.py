@@ -456,21 +456,26 @@ class FilterBank:
         """
         n = len(self.bodies)
         d = self.model.dim_x
-        x = np.full((n, d), np.nan)
-        P = np.full((n, d, d), np.nan)
-        dt = np.zeros(n)
+        x = np.empty((n, d))
+        P = np.empty((n, d, d))
         valid = np.zeros(n, dtype=bool)
         age = np.full(n, np.inf)
+        matrices = self.kin.matrices
+        # One body at a time with the cached (F, Q) of its interval: the intervals repeat
+        # (capture grid, fixed latency), and two 8 x 8 products per body cost less than
+        # building the (n, d, d) batch of transitions and process noises every call.
         for i, f in enumerate(self._filters):
             if f.initialised:
                 valid[i] = True
-                x[i] = f.kf.x[:, 0]
-                P[i] = f.kf.P
-                dt[i] = max(t_now_s - f.t_state, 0.0)
+                F, Q = matrices(max(t_now_s - f.t_state, 0.0))
+                kf = f.kf
+                np.matmul(F, kf.x[:, 0], out=x[i])
+                np.matmul(F @ kf.P, F.T, out=P[i])
+                P[i] += Q
                 age[i] = t_now_s - f.t_accepted
-        F = self.kin.transition_batch(dt)
-        x = (F @ x[:, :, None])[:, :, 0]
-        P = F @ P @ F.transpose(0, 2, 1) + self.kin.process_noise_batch(dt)
+            else:
+                x[i] = np.nan
+                P[i] = np.nan
         x[:, 3] = wrap_angle(x[:, 3])
         fs = self._filters
         return Estimate(

@@ -12,7 +12,9 @@ policy, seed and episodes, so the same flight):
   link, safety, a crude P loop; :func:`testbed.benchmarks.physics.time_world`);
 - ``share_*``: one more (instrumented) run of the full trial timing each part: the lab world
   (PyBullet, firmware, link, safety), mocap emulator, filter bank, PD controller, recorder,
-  learner decisions, and the rest (the trial loop itself). Shares of the flight's wall time.
+  learner decisions, and the rest (the trial loop itself). Shares of the flight's wall time,
+  and ``ms_per_sim_s_*``: the same parts in wall milliseconds per simulated second (the
+  target, 40x, leaves 25 ms per simulated second for all of them together).
 
 ``cpu_*`` divide by the process's CPU time instead of wall time, steadier on a shared machine.
 A warm-up trial runs first; the two cases then take turns, best of two (one with ``--quick``).
@@ -147,10 +149,15 @@ def run(args: argparse.Namespace) -> dict[str, float]:
         folder = root / "instrumented"
         folder.mkdir()
         with timed_parts(acc):
-            _, wall, _ = fly(s, policy, folder, episodes)
+            sim, wall, _ = fly(s, policy, folder, episodes)
         for part in dict.fromkeys(p for _, _, p in PARTS):
             out[f"share_{part}"] = acc[part] / wall
-        out["share_trial_loop_rest"] = max(0.0, 1.0 - sum(acc.values()) / wall)
+            out[f"ms_per_sim_s_{part}"] = 1e3 * acc[part] / sim
+        rest = max(0.0, wall - sum(acc.values()))
+        out["share_trial_loop_rest"] = rest / wall
+        out["ms_per_sim_s_trial_loop_rest"] = 1e3 * rest / sim
+        # At the target every part together has 1000 / TARGET_RTF ms per simulated second.
+        out["ms_per_sim_s_instrumented"] = 1e3 * wall / sim
     out["target_rtf"] = TARGET_RTF
     out["episodes"] = float(episodes)
     return out
