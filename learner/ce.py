@@ -246,44 +246,23 @@ class HighsLp:
     def solve_q(self, qs: np.ndarray, c: np.ndarray) -> np.ndarray:
         """max c.sigma over the CEs of ``qs``: the constraint matrix straight from its fixed
         column pattern (:class:`CscPattern`), no dense G."""
-        hs = self._hs
         m, n = qs.shape
         pat = CscPattern.get(m)
-        lp = hs.HighsLp()
-        lp.num_col_ = n
-        lp.num_row_ = pat.n_rows
-        lp.col_cost_ = np.asarray(c, dtype=float)
-        lp.col_lower_ = np.zeros(n)
-        lp.col_upper_ = np.ones(n)
         lo = np.zeros(pat.n_rows)
         lo[-1] = 1.0
         up = np.full(pat.n_rows, np.inf)
         up[-1] = 1.0
-        lp.row_lower_ = lo
-        lp.row_upper_ = up
-        lp.sense_ = hs.ObjSense.kMaximize
-        lp.a_matrix_.format_ = hs.MatrixFormat.kColwise
-        lp.a_matrix_.start_ = pat.start
-        lp.a_matrix_.index_ = pat.index
-        lp.a_matrix_.value_ = pat.values(qs)
-        self.h.clearModel()
-        self.h.passModel(lp)
-        self.h.run()
-        status = self.h.getModelStatus()
-        if status != hs.HighsModelStatus.kOptimal:
-            raise RuntimeError(f"HiGHS: CE LP not solved ({self.h.modelStatusToString(status)})")
-        return _clean(np.asarray(self.h.getSolution().col_value, dtype=float)[:n])
+        cols = (np.asarray(c, dtype=float), np.zeros(n), np.ones(n))
+        return self._run(n, cols, (lo, up), (pat.start, pat.index, pat.values(qs)))
 
     def solve(self, G: np.ndarray, c: np.ndarray, egal: np.ndarray | None = None) -> np.ndarray:
         """max c.sigma (or, with ``egal`` (m, n), max t s.t. t <= egal_i.sigma) over CEs."""
-        hs = self._hs
         n = G.shape[1]
         if egal is None:
             A = sp.vstack([sp.csr_matrix(G), sp.csr_matrix(np.ones((1, n)))]).tocsc()
             cost = c
             lo = np.concatenate([np.zeros(len(G)), [1.0]])
             up = np.concatenate([np.full(len(G), np.inf), [1.0]])
-            ncol = n
             col_lo, col_up = np.zeros(n), np.ones(n)
         else:
             m = len(egal)
@@ -294,30 +273,43 @@ class HighsLp:
             cost = np.concatenate([np.zeros(n), [1.0]])
             lo = np.concatenate([np.zeros(len(G)), [1.0], np.zeros(m)])
             up = np.concatenate([np.full(len(G), np.inf), [1.0], np.full(m, np.inf)])
-            ncol = n + 1
             col_lo = np.concatenate([np.zeros(n), [-np.inf]])
             col_up = np.concatenate([np.ones(n), [np.inf]])
+        cols = (np.asarray(cost, dtype=float), col_lo, col_up)
+        return self._run(n, cols, (lo, up), (A.indptr, A.indices, A.data))
+
+    def _run(
+        self,
+        n: int,
+        cols: tuple[np.ndarray, np.ndarray, np.ndarray],
+        rows: tuple[np.ndarray, np.ndarray],
+        matrix: tuple[np.ndarray, np.ndarray, np.ndarray],
+    ) -> np.ndarray:
+        """Maximise over the LP given as ``cols`` (cost, lower, upper), ``rows`` (lower,
+        upper) and the column-wise ``matrix`` (start, index, value); sigma, the first ``n``
+        columns of the solution, cleaned."""
+        hs = self._hs
+        cost, col_lo, col_up = cols
+        start, index, value = matrix
         lp = hs.HighsLp()
-        lp.num_col_ = ncol
-        lp.num_row_ = A.shape[0]
-        lp.col_cost_ = np.asarray(cost, dtype=float)
+        lp.num_col_ = len(cost)
+        lp.num_row_ = len(rows[0])
+        lp.col_cost_ = cost
         lp.col_lower_ = col_lo
         lp.col_upper_ = col_up
-        lp.row_lower_ = lo
-        lp.row_upper_ = up
+        lp.row_lower_, lp.row_upper_ = rows
         lp.sense_ = hs.ObjSense.kMaximize
         lp.a_matrix_.format_ = hs.MatrixFormat.kColwise
-        lp.a_matrix_.start_ = A.indptr
-        lp.a_matrix_.index_ = A.indices
-        lp.a_matrix_.value_ = A.data
+        lp.a_matrix_.start_ = start
+        lp.a_matrix_.index_ = index
+        lp.a_matrix_.value_ = value
         self.h.clearModel()
         self.h.passModel(lp)
         self.h.run()
         status = self.h.getModelStatus()
         if status != hs.HighsModelStatus.kOptimal:
             raise RuntimeError(f"HiGHS: CE LP not solved ({self.h.modelStatusToString(status)})")
-        x = np.asarray(self.h.getSolution().col_value, dtype=float)[:n]
-        return _clean(x)
+        return _clean(np.asarray(self.h.getSolution().col_value, dtype=float)[:n])
 
 
 class CvxpyLp:
