@@ -42,6 +42,8 @@ log = logging.getLogger(__name__)
 # Tags the mocap stream in the scenario seed's SeedSequence ("mocap" in ASCII), so that
 # it is independent of the other streams derived from the same seed.
 MOCAP_STREAM = 0x6D6F636170
+_add_reduce = np.add.reduce
+_and_reduce = np.logical_and.reduce
 
 
 def mocap_rng(seed: int, stream: int = 0) -> np.random.Generator:
@@ -207,11 +209,12 @@ class MocapEmulator:
         if cfg.orientation_noise_rad > 0.0:
             dq = quaternion_from_rotvec(cfg.orientation_noise_rad * normal[:, 3:6])
             quat = quaternion_multiply(dq, quat)
-            quat /= np.sqrt(np.sum(quat * quat, axis=1))[:, None]
+            quat /= np.sqrt(_add_reduce(quat * quat, axis=1))[:, None]
         # Only the effects that are on cost array operations: this runs at every mocap tick.
+        # ufunc reductions directly (np.sum, ndarray.all wrap them in Python).
         counts = self._counts
-        keep = ((pos >= self._lo) & (pos <= self._hi)).all(axis=1)
-        if not keep.all():
+        keep = _and_reduce((pos >= self._lo) & (pos <= self._hi), axis=1)
+        if not _and_reduce(keep, axis=None):
             counts["outside_volume"] += ~keep
         if self._any_loss:
             self._step_occlusion(uniform[:, 3])

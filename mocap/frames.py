@@ -247,6 +247,8 @@ def _product_tensor() -> FloatArray:
 
 
 _PRODUCT = _product_tensor()
+_add_reduce = np.add.reduce
+_max_reduce = np.maximum.reduce
 
 
 def quaternion_multiply(a: FloatArray, b: FloatArray) -> FloatArray:
@@ -257,10 +259,11 @@ def quaternion_multiply(a: FloatArray, b: FloatArray) -> FloatArray:
 
 def quaternion_from_rotvec(v: FloatArray) -> FloatArray:
     """(m, 3) rotation vectors (axis times angle, radians) to (m, 4) ``(x, y, z, w)``."""
-    a2 = np.sum(v * v, axis=-1)
+    # ufunc reductions directly: np.sum / ndarray.max add microseconds of Python per call.
+    a2 = _add_reduce(v * v, axis=-1)
     angle = np.sqrt(a2)
     out = np.empty((*v.shape[:-1], 4))
-    if a2.max(initial=0.0) < 1e-4:
+    if _max_reduce(a2, axis=None, initial=0.0) < 1e-4:
         # sin(a/2)/a by its series: exact to 1e-18 below 0.01 rad (mocap noise), no 0/0.
         scale = 0.5 - a2 / 48.0 + a2 * a2 / 3840.0
     else:
