@@ -141,14 +141,20 @@ def evaluate(
     filter_tau_s: float = 0.0,
 ) -> Candidates:
     """Step metrics and phase margins of every (kp[i], kd[i]) on the sampled, delayed plant."""
-    stable = closed_loop_stable(p, kp, kd, ki=ki, filter_tau_s=filter_tau_s)
+    kw = {"step": step, "duration_s": duration_s, "ki": ki, "filter_tau_s": filter_tau_s}
+    metrics = _step_metrics(p, kp, kd, kw)
     with np.errstate(all="ignore"):
-        batch = simulate_steps(
-            p, kp, kd, ki=ki, filter_tau_s=filter_tau_s, step=step, duration_s=duration_s
-        )
-        metrics = step_metrics(batch, final=step, stable=stable)
         pm, _wc = phase_margins(p, kp, kd, ki=ki, filter_tau_s=filter_tau_s)
     return Candidates(np.asarray(kp, float), np.asarray(kd, float), metrics, pm)
+
+
+def _step_metrics(p: DiscretePlant, kp: Array, kd: Array, kw: dict[str, Any]) -> Metrics:
+    """Step metrics of every candidate (NaN where the closed loop is unstable); ``kw``:
+    ``step``, ``duration_s``, ``ki``, ``filter_tau_s`` as for :func:`evaluate`."""
+    stable = closed_loop_stable(p, kp, kd, ki=kw["ki"], filter_tau_s=kw["filter_tau_s"])
+    with np.errstate(all="ignore"):
+        batch = simulate_steps(p, kp, kd, **kw)
+        return step_metrics(batch, final=kw["step"], stable=stable)
 
 
 def _concat(a: Candidates, b: Candidates) -> Candidates:
@@ -166,10 +172,7 @@ def _concat(a: Candidates, b: Candidates) -> Candidates:
 
 def _overshoot(p: DiscretePlant, kp: Array, kd: Array, kw: dict[str, Any]) -> Array:
     """Overshoot (%) of each candidate; +inf where the closed loop is unstable."""
-    stable = closed_loop_stable(p, kp, kd, ki=kw["ki"], filter_tau_s=kw["filter_tau_s"])
-    with np.errstate(all="ignore"):
-        batch = simulate_steps(p, kp, kd, **kw)
-        os_pct = step_metrics(batch, final=kw["step"], stable=stable).overshoot_pct
+    os_pct = _step_metrics(p, kp, kd, kw).overshoot_pct
     return np.where(np.isfinite(os_pct), os_pct, np.inf)
 
 
