@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from mocap.bags import BagError, CorruptBagError, open_bag
+from mocap.bags import CorruptBagError, open_bag
 from mocap.recorded import load_topic_map, read_recorded
 from scenarios import to_toml
 from testbed.commands._common import add_out, add_quiet
@@ -64,8 +64,6 @@ def run(args: argparse.Namespace) -> int:
                 rec = read_recorded(bag, tmap)
         except CorruptBagError as exc:
             s["read_before_damage"] = exc.read
-            raise
-        except BagError:
             raise
         scenario, source = resolve_scenario(rec, args.scenario, args.bag)
         s["scenario"] = scenario.name
