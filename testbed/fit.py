@@ -95,15 +95,17 @@ def series_from_record(b: BodyRecord, delay_s: float = 0.0) -> FitSeries:
     # A grid finer than the stream: the command changes between mocap samples (48 Hz against
     # 120 Hz), and holding it to the next sample would make every response look early.
     grid = np.arange(t0, t1, FIT_STEP_S)
+
+    def on_grid(samples: FloatArray) -> FloatArray:
+        """(k, 3) stream samples at ``tc`` interpolated onto the grid, per column."""
+        return np.stack([np.interp(grid, tc, samples[:, a]) for a in range(3)], axis=1)
+
     euler = euler_from_quaternion(quat)
     euler[:, 2] = np.unwrap(euler[:, 2])
-    e = np.stack([np.interp(grid, tc, euler[:, a]) for a in range(3)], axis=1)
     # Derivatives on the stream's own samples, then onto the grid.
-    e_s = euler.copy()
     v_s = savgol_filter(pos, SG_WINDOW, SG_ORDER, deriv=1, delta=period, axis=0)
-    r_s = savgol_filter(e_s, SG_WINDOW, SG_ORDER, deriv=1, delta=period, axis=0)
-    v = np.stack([np.interp(grid, tc, v_s[:, a]) for a in range(3)], axis=1)
-    rates = np.stack([np.interp(grid, tc, r_s[:, a]) for a in range(3)], axis=1)
+    r_s = savgol_filter(euler, SG_WINDOW, SG_ORDER, deriv=1, delta=period, axis=0)
+    e, v, rates = on_grid(euler), on_grid(v_s), on_grid(r_s)
     idx = np.searchsorted(t_cmd, grid, side="right") - 1
     cmd = b.commands.values[np.clip(idx, 0, None)]
     cmd[idx < 0] = 0.0
