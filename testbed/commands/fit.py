@@ -68,8 +68,8 @@ def run(args: argparse.Namespace) -> int:
         for b in with_cmds:
             series = series_from_record(b, delay_s=scenario.link.latency_s)
             fits = fit_series(series)
-            bodies[b.body] = {"axes": fit_summary(fits), "drone": drone_fragment(fits)}
             fragments.append(drone_fragment(fits))
+            bodies[b.body] = {"axes": fit_summary(fits), "drone": fragments[-1]}
             plot_fit(run.file(f"fit_{b.body}.png"), b.body, series, fits)
         s["bodies"] = bodies
         fragment = mean_fragment(fragments)
