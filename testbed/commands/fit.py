@@ -3,14 +3,12 @@
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 from typing import Any
 
 import tomli_w
 
-from mocap.bags import CorruptBagError, open_bag
-from mocap.recorded import load_topic_map, read_recorded
 from scenarios import InputError, ScenarioError, to_toml, with_overrides
+from testbed.commands._bag_input import add_bag_input, read_bag
 from testbed.commands._common import add_out
 from testbed.fit import (
     drone_fragment,
@@ -30,29 +28,14 @@ FITTED_SCENARIO = "scenario_fitted.toml"
 
 
 def register(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("bag", type=Path, help="a ROS 1 .bag file or a ROS 2 bag folder")
-    parser.add_argument("--topics", type=Path, default=None, help="topic map (TOML), as replay")
-    parser.add_argument(
-        "--scenario", default=None, help="scenario (default: the bag's own, else lab_2drone)"
-    )
+    add_bag_input(parser)
     add_out(parser)
 
 
 def run(args: argparse.Namespace) -> int:
     with open_run(args.out, NAME) as run:
         s = run.summary
-        s["bag"] = str(args.bag)
-        tmap = load_topic_map(args.topics)
-        try:
-            with open_bag(args.bag) as bag:
-                s["topics"] = {
-                    t.topic: {"type": t.msgtype, "count": t.count} for t in bag.topics.values()
-                }
-                s["messages"] = bag.message_count
-                rec = read_recorded(bag, tmap)
-        except CorruptBagError as exc:
-            s["read_before_damage"] = exc.read
-            raise
+        rec = read_bag(run, args)
         scenario, source = resolve_scenario(rec, args.scenario, args.bag)
         s["scenario"], s["scenario_source"] = scenario.name, source
         with_cmds = [b for b in rec.bodies if len(b.commands)]

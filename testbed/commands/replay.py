@@ -3,14 +3,12 @@
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from mocap.bags import CorruptBagError, open_bag
-from mocap.recorded import load_topic_map, read_recorded
 from scenarios import to_toml
+from testbed.commands._bag_input import add_bag_input, read_bag
 from testbed.commands._common import add_out, add_quiet
 from testbed.replay import (
     check_decisions,
@@ -28,18 +26,7 @@ HELP = "read a ROS 1 or ROS 2 bag (lab or testbed): filter its poses, re-simulat
 
 
 def register(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("bag", type=Path, help="a ROS 1 .bag file or a ROS 2 bag folder")
-    parser.add_argument(
-        "--topics",
-        type=Path,
-        default=None,
-        help="topic map (TOML) for other labs' names (default: vrpn_client_ros, ardrone_autonomy)",
-    )
-    parser.add_argument(
-        "--scenario",
-        default=None,
-        help="scenario name or file (default: the bag's own, else lab_2drone)",
-    )
+    add_bag_input(parser)
     add_out(parser)
     add_quiet(parser)
 
@@ -47,24 +34,7 @@ def register(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     with open_run(args.out, NAME) as run:
         s = run.summary
-        s["bag"] = str(args.bag)
-        try:
-            tmap = load_topic_map(args.topics)
-            with open_bag(args.bag) as bag:
-                s["format"] = bag.format
-                s["topics"] = {
-                    t.topic: {"type": t.msgtype, "count": t.count, "decodable": t.decodable}
-                    for t in bag.topics.values()
-                }
-                s["messages"] = bag.message_count
-                print(f"{args.bag}: {bag.format}, {bag.message_count} messages")
-                for t in bag.topics.values():
-                    print(f"  {t.topic:<44} {t.msgtype:<36} {t.count:>8}")
-                run.save_summary()
-                rec = read_recorded(bag, tmap)
-        except CorruptBagError as exc:
-            s["read_before_damage"] = exc.read
-            raise
+        rec = read_bag(run, args, listing=True)
         scenario, source = resolve_scenario(rec, args.scenario, args.bag)
         s["scenario"] = scenario.name
         s["scenario_source"] = source

@@ -1,0 +1,57 @@
+"""The bag input that ``testbed replay`` and ``testbed fit`` share: arguments and reading."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from mocap.bags import CorruptBagError, open_bag
+from mocap.recorded import Recorded, load_topic_map, read_recorded
+from testbed.runs import RunFolder
+
+
+def add_bag_input(parser: argparse.ArgumentParser) -> None:
+    """The positional ``bag``, ``--topics MAP.toml`` and ``--scenario``."""
+    parser.add_argument("bag", type=Path, help="a ROS 1 .bag file or a ROS 2 bag folder")
+    parser.add_argument(
+        "--topics",
+        type=Path,
+        default=None,
+        help="topic map (TOML) for other labs' names (default: vrpn_client_ros, ardrone_autonomy)",
+    )
+    parser.add_argument(
+        "--scenario",
+        default=None,
+        help="scenario name or file (default: the bag's own, else lab_2drone)",
+    )
+
+
+def read_bag(run: RunFolder, args: argparse.Namespace, *, listing: bool = False) -> Recorded:
+    """Read ``args.bag`` with the ``args.topics`` map into a :class:`Recorded`.
+
+    The run's summary gets ``bag``, ``format``, ``topics`` (type, count, decodable) and
+    ``messages``, saved before the messages are read, and ``read_before_damage`` when the
+    bag is damaged part way (the error then propagates). ``listing`` prints the bag's
+    format and topics first (so they show even when reading then fails).
+    """
+    s = run.summary
+    s["bag"] = str(args.bag)
+    tmap = load_topic_map(args.topics)
+    try:
+        with open_bag(args.bag) as bag:
+            s["format"] = bag.format
+            s["topics"] = {
+                t.topic: {"type": t.msgtype, "count": t.count, "decodable": t.decodable}
+                for t in bag.topics.values()
+            }
+            s["messages"] = bag.message_count
+            if listing:
+                print(f"{args.bag}: {bag.format}, {bag.message_count} messages")
+                for t in bag.topics.values():
+                    print(f"  {t.topic:<44} {t.msgtype:<36} {t.count:>8}")
+            run.save_summary()
+            rec = read_recorded(bag, tmap)
+    except CorruptBagError as exc:
+        s["read_before_damage"] = exc.read
+        raise
+    return rec
