@@ -11,6 +11,8 @@ from typing import Any
 import numpy as np
 
 from controllers import design_scenario
+from controllers.design import SPEC_FIELDS
+from controllers.plant import AXES
 from scenarios import InputError, load_scenario, to_toml, with_overrides
 from testbed.commands._common import add_out, add_quiet, parse_kv
 from testbed.progress import bar
@@ -31,15 +33,6 @@ NAME = "tune"
 HELP = "design PD gains from specs, fly step responses in the simulator, sweep gains around them"
 
 log = logging.getLogger(__name__)
-
-SPEC_KEYS = {
-    "overshoot": "overshoot_pct",
-    "settling": "settling_s",
-    "pm": "phase_margin_deg",
-    "sat": "saturation",
-    "step": "step",
-}
-AXIS_PREFIXES = ("xy", "z", "yaw")
 
 
 def register(parser: argparse.ArgumentParser) -> None:
@@ -79,11 +72,11 @@ def spec_overrides(text: str) -> dict[str, float]:
     for key, value in parse_kv(text, "--spec").items():
         axis, _, name = key.rpartition(".")
         axis = axis or "xy"
-        if axis not in AXIS_PREFIXES or name not in SPEC_KEYS:
+        if axis not in AXES or name not in SPEC_FIELDS:
             raise InputError(
-                f"--spec: {key!r}: expected [xy.|z.|yaw.]KEY with KEY one of {', '.join(SPEC_KEYS)}"
+                f"--spec: {key!r}: expected [xy.|z.|yaw.]KEY with KEY one of {', '.join(SPEC_FIELDS)}"
             )
-        out[f"controller.spec_{axis}.{SPEC_KEYS[name]}"] = value
+        out[f"controller.spec_{axis}.{SPEC_FIELDS[name]}"] = value
     return out
 
 
