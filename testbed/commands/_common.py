@@ -23,6 +23,17 @@ def add_seed(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
 
 
+def add_agents(parser: argparse.ArgumentParser, modes: tuple[str, ...]) -> None:
+    """``--agents MODE``, one of ``modes`` (``learner.process_team.AGENT_MODES``; passed in so
+    that this module does not import the learner)."""
+    parser.add_argument(
+        "--agents",
+        choices=modes,
+        default=None,
+        help="inprocess, or one OS process per agent over ZeroMQ (default: the scenario's)",
+    )
+
+
 def parse_kv(text: str, flag: str) -> dict[str, float]:
     """``a=1,b=2`` to ``{"a": 1.0, "b": 2.0}``; a malformed pair is a one-line user error."""
     out: dict[str, float] = {}

@@ -21,7 +21,7 @@ from learner.game import CoverageGame
 from learner.process_team import AGENT_MODES, AgentDead, team_for, team_summary
 from learner.train import evaluate_greedy, load_policy, save_policy, train
 from scenarios import InputError, Scenario, ScenarioError, load_scenario, with_overrides
-from testbed.commands._common import add_out, add_quiet, add_seed
+from testbed.commands._common import add_agents, add_out, add_quiet, add_seed
 from testbed.progress import bar
 from testbed.runs import open_run
 
@@ -40,12 +40,7 @@ def register(parser: argparse.ArgumentParser) -> None:
     add_seed(parser)
     add_out(parser)
     add_quiet(parser)
-    parser.add_argument(
-        "--agents",
-        choices=AGENT_MODES,
-        default=None,
-        help="inprocess, or one OS process per agent over ZeroMQ (default: the scenario's)",
-    )
+    add_agents(parser, AGENT_MODES)
 
 
 def cover_check(game: CoverageGame, source: str) -> dict[str, Any]:

@@ -34,7 +34,7 @@ from learner.process_team import (
 )
 from learner.train import save_policy
 from scenarios import InputError, Scenario, load_scenario, with_overrides
-from testbed.commands._common import add_out, add_quiet, add_seed
+from testbed.commands._common import add_agents, add_out, add_quiet, add_seed
 from testbed.progress import bar
 from testbed.recorder import add_bag_format, open_recorder
 from testbed.runs import Interrupted, RunFolder, open_run
@@ -89,12 +89,7 @@ def register(parser: argparse.ArgumentParser) -> None:
     )  # fmt: skip
     learn.add_argument("--no-learn", dest="learn", action="store_false", help="fly greedily")
     parser.add_argument("--gui", action="store_true", help="PyBullet GUI, paced to real time")
-    parser.add_argument(
-        "--agents",
-        choices=AGENT_MODES,
-        default=None,
-        help="inprocess, or one OS process per agent over ZeroMQ (default: the scenario's)",
-    )
+    add_agents(parser, AGENT_MODES)
     add_seed(parser)
     add_out(parser)
     add_quiet(parser)
