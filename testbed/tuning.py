@@ -129,7 +129,7 @@ def fly_steps(s: Scenario, flights: Sequence[Flight]) -> list[FlownStep]:
     filter. One flight is the scenario's first UAV alone at ``START_M``.
     """
     k = len(flights)
-    if k < 1 or k > MAX_PER_WORLD or len({(f.axis, f.step, f.duration_s) for f in flights}) != 1:
+    if k < 1 or k > MAX_PER_WORLD or len({_world_key(f) for f in flights}) != 1:
         raise ValueError(
             f"expected 1 to {MAX_PER_WORLD} flights of one axis, step and duration, got {k}"
         )
@@ -287,18 +287,17 @@ def _warm(hold_s: float) -> int:
     return os.getpid()
 
 
+def _world_key(f: Flight) -> tuple[Axis, float, float]:
+    """What flights flown side by side in one world must share: axis, step and duration."""
+    return f.axis, f.step, f.duration_s
+
+
 def _chunks(flights: list[Flight], per_world: int) -> list[list[Flight]]:
     """Consecutive flights of the same axis, step and duration, ``per_world`` at most each."""
     out: list[list[Flight]] = []
     for f in flights:
-        last = out[-1] if out else None
-        same = last is not None and (last[0].axis, last[0].step, last[0].duration_s) == (
-            f.axis,
-            f.step,
-            f.duration_s,
-        )
-        if last is not None and same and len(last) < per_world:
-            last.append(f)
+        if out and len(out[-1]) < per_world and _world_key(out[-1][0]) == _world_key(f):
+            out[-1].append(f)
         else:
             out.append([f])
     return out
