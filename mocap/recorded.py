@@ -124,19 +124,21 @@ def match_topics(bag: BagReader, tmap: TopicMap) -> tuple[list[BodyTopics], dict
             if m:
                 found.setdefault(m.group("body"), {})[kind] = topic
     single = {k: (getattr(tmap, k) if getattr(tmap, k) in bag.topics else None) for k in SINGLE}
-    listing = ", ".join(f"{t.topic} ({t.msgtype}, {t.count})" for t in bag.topics.values())
+    listing = (
+        ", ".join(f"{t.topic} ({t.msgtype}, {t.count})" for t in bag.topics.values()) or "no topics"
+    )
     for key in tmap.given:
         hit = single.get(key) if key in SINGLE else any(key in v for v in found.values())
         if not hit:
             raise TopicMapError(
                 f"{tmap.source}: {key} = {getattr(tmap, key)!r} names no topic of {bag.path}; "
-                f"the bag has: {listing or 'no topics'}"
+                f"the bag has: {listing}"
             )
     for name in tmap.bodies:
         if name not in found or "pose" not in found[name]:
             raise TopicMapError(
                 f"{tmap.source}: bodies.{name}: no pose topic for {name!r} in {bag.path}; "
-                f"the bag has: {listing or 'no topics'}"
+                f"the bag has: {listing}"
             )
     bodies = [
         BodyTopics(tmap.bodies.get(b, b), b, {k: t.get(k) for k in KINDS})
@@ -145,8 +147,7 @@ def match_topics(bag: BagReader, tmap: TopicMap) -> tuple[list[BodyTopics], dict
     ]
     if not bodies:
         raise NoPoseTopicsError(
-            f"{bag.path}: no pose topics (expected {tmap.pose}); the bag has: "
-            f"{listing or 'no topics'}"
+            f"{bag.path}: no pose topics (expected {tmap.pose}); the bag has: {listing}"
         )
     for b in bodies:
         for kind, mapped in b.topics.items():
