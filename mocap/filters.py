@@ -46,6 +46,8 @@ MIN_POSITION_STD_M = 1e-5
 MIN_YAW_STD_RAD = 1e-5
 REINIT_AFTER_REJECTIONS = 5
 TWO_PI = 2.0 * pi
+_inv = np.linalg.inv
+_dot = np.dot
 
 
 @dataclass(frozen=True)
@@ -62,6 +64,8 @@ class NoiseModel:
         gate_chi2: NIS threshold (4 degrees of freedom).
         reinit_after_s: a gap without accepted frames longer than this re-initialises.
         rate_hz: the stream's nominal rate, to count lost frames from gaps.
+        backend: "filterpy" (filterpy's KalmanFilter methods) or "numpy" (the same
+            arithmetic written out; see ``[filter] backend``).
     """
 
     order: int
@@ -71,6 +75,7 @@ class NoiseModel:
     gate_chi2: float
     reinit_after_s: float
     rate_hz: float
+    backend: str = "filterpy"
 
     @property
     def dim_x(self) -> int:
@@ -104,6 +109,7 @@ class NoiseModel:
             filt.gate_chi2,
             filt.reinit_after_s,
             float(mocap.rate_hz),
+            filt.backend,
         )
 
 
@@ -298,6 +304,7 @@ class BodyFilter:
         self.t_seen = -np.inf
         self.rejected_in_row = 0
         self.frames = self.lost = self.rejected = self.stale = self.reinits = 0
+        self._numpy = model.backend == "numpy"
 
     def initialise(self, t: float, z: FloatArray) -> None:
         x = np.zeros((self.model.dim_x, 1))
@@ -353,7 +360,13 @@ class BodyFilter:
             return float("nan"), True
         kf = self.kf
         F, Q = self.kin.matrices(t - self.t_state)
-        kf.predict(F=F, Q=Q)
+        if self._numpy:
+            # filterpy's predict without its prior copies; np.dot as filterpy (cheaper than
+            # matmul's ufunc machinery on 8 x 8).
+            kf.x = _dot(F, kf.x)
+            kf.P = _dot(_dot(F, kf.P), F.T) + Q
+        else:
+            kf.predict(F=F, Q=Q)
         self.t_state = t
         if self.rejected_in_row >= REINIT_AFTER_REJECTIONS:
             log.debug("re-acquired at %.3f s after %d rejections", t, self.rejected_in_row)
@@ -363,6 +376,8 @@ class BodyFilter:
         # The yaw measurement unwrapped next to the state's, so the innovation is wrapped.
         yaw = float(kf.x[3, 0])
         z[3] = yaw + _wrap(float(z[3]) - yaw)
+        if self._numpy:
+            return self._update_numpy(t, z)
         kf.update(z.reshape(DIM_Z, 1))
         # Gate on filterpy's own innovation and S^-1 (no second inversion); a rejected frame
         # is undone, which is cheaper than gating first since rejections are rare.
@@ -374,6 +389,33 @@ class BodyFilter:
             self.rejected_in_row += 1
             return nis, False
         kf.x[3, 0] = _wrap(float(kf.x[3, 0]))
+        self.t_accepted = t
+        self.rejected_in_row = 0
+        return nis, True
+
+    def _update_numpy(self, t: float, z: FloatArray) -> tuple[float, bool]:
+        """filterpy's ``KalmanFilter.update`` (Joseph form) on the filter's arrays, gated first.
+
+        H only selects (x, y, z, yaw), so ``H x``, ``P H^T`` and ``H P H^T`` are slices, exactly
+        as filterpy's products with H give them; S is inverted with numpy as filterpy does.
+        """
+        kf = self.kf
+        x, P = kf.x, kf.P
+        y = z - x[:DIM_Z, 0]
+        pht = P[:, :DIM_Z]
+        si = _inv(pht[:DIM_Z] + kf.R)
+        nis = float(_dot(_dot(y, si), y))
+        if nis > self.model.gate_chi2:
+            self.rejected += 1
+            self.rejected_in_row += 1
+            return nis, False
+        k = _dot(pht, si)
+        x = x + _dot(k, y[:, None])
+        i_kh = self.kin.identity.copy()
+        i_kh[:, :DIM_Z] -= k
+        kf.P = _dot(_dot(i_kh, P), i_kh.T) + _dot(_dot(k, kf.R), k.T)
+        x[3, 0] = _wrap(float(x[3, 0]))
+        kf.x = x
         self.t_accepted = t
         self.rejected_in_row = 0
         return nis, True

@@ -76,3 +76,8 @@ class Filter(Section):
     initial_accel_std_m_s2: float = Field(2.0, gt=0)
     gate_chi2: float = Field(18.47, gt=0)  # chi-square, 4 dof, 0.999
     reinit_after_s: float = Field(0.5, gt=0)
+    # "filterpy": one filterpy KalmanFilter per body does each predict and update (the
+    # mission's filters). "numpy": the same predict and Joseph-form update written out in
+    # numpy on the filter's arrays (H only selects x, y, z, yaw), equal to filterpy's to
+    # 1e-12 (tests/mocap/test_filter_backend.py) at about half the cost per frame.
+    backend: Literal["filterpy", "numpy"] = "filterpy"
