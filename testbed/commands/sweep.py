@@ -10,13 +10,12 @@ from __future__ import annotations
 
 import argparse
 import os
-import pkgutil
 import shutil
 import sys
 from pathlib import Path
 from typing import Any
 
-from testbed import commands
+from testbed.cli import command_infos
 from testbed.commands._common import add_out, add_quiet
 from testbed.progress import bar
 from testbed.runs import default_out, open_run
@@ -53,9 +52,8 @@ def register(parser: argparse.ArgumentParser) -> None:
 
 
 def installed_commands() -> tuple[str, ...]:
-    return tuple(
-        i.name for i in pkgutil.iter_modules(commands.__path__) if not i.name.startswith("_")
-    )
+    """The names of the testbed commands, as the command line finds them."""
+    return tuple(c.name for c in command_infos())
 
 
 def run(args: argparse.Namespace) -> int:
