@@ -74,12 +74,13 @@ def euler_from_quaternion(q: FloatArray) -> FloatArray:
     return np.stack([roll, pitch, yaw], axis=1)
 
 
-def series_from_record(b: BodyRecord, delay_s: float = 0.0) -> FitSeries:
-    """The fit's series of one body (see the module doc); InputError when there is too little."""
+def series_from_record(b: BodyRecord, delay_s: float = 0.0, source: str = "<bag>") -> FitSeries:
+    """The fit's series of one body (see the module doc); InputError naming ``source`` (the
+    bag) when there is too little."""
     f = b.frames
     if len(b.commands) < 2 or len(f) < 3 * SG_WINDOW:
         raise InputError(
-            f"{b.body}: {len(b.commands)} commands and {len(f)} mocap frames; expected "
+            f"{source}: {b.body}: {len(b.commands)} commands and {len(f)} mocap frames; expected "
             f"commands on {b.topics.get('cmd_vel') or '/<body>/cmd_vel'} and at least "
             f"{3 * SG_WINDOW} poses to fit"
         )
@@ -91,7 +92,9 @@ def series_from_record(b: BodyRecord, delay_s: float = 0.0) -> FitSeries:
     t_cmd = b.commands.t_s + delay_s
     t0, t1 = max(tc[0], t_cmd[0]), min(tc[-1], t_cmd[-1] + 0.5)
     if t1 - t0 < 3 * SG_WINDOW * period:
-        raise InputError(f"{b.body}: commands and poses overlap for {t1 - t0:.2f} s; expected more")
+        raise InputError(
+            f"{source}: {b.body}: commands and poses overlap for {t1 - t0:.2f} s; expected more"
+        )
     # A grid finer than the stream: the command changes between mocap samples (48 Hz against
     # 120 Hz), and holding it to the next sample would make every response look early.
     grid = np.arange(t0, t1, FIT_STEP_S)

@@ -49,7 +49,7 @@ def run(args: argparse.Namespace) -> int:
         bodies: dict[str, Any] = {}
         fragments = []
         for b in with_cmds:
-            series = series_from_record(b, delay_s=scenario.link.latency_s)
+            series = series_from_record(b, scenario.link.latency_s, str(args.bag))
             fits = fit_series(series)
             fragments.append(drone_fragment(fits))
             bodies[b.body] = {"axes": fit_summary(fits), "drone": fragments[-1]}
