@@ -219,11 +219,17 @@ class ProcessTeam:
                 raise not_a_uav("agents.external", n)
         if self.cfg.kill_agent in self.cfg.external:
             raise ScenarioError(
-                s.name, "agents.kill_agent", "an external agent cannot be killed by the driver"
+                s.name,
+                "agents.kill_agent",
+                "an external agent cannot be killed by the driver; expected a driver-started agent",
             )
         for n in self.cfg.address_map():
             if n not in names and n != DRIVER:
-                raise ScenarioError(s.name, "agents.addresses", f"{n!r} is not a UAV or {DRIVER!r}")
+                raise ScenarioError(
+                    s.name,
+                    "agents.addresses",
+                    f"{n!r} is not a UAV or {DRIVER!r}; expected one of {[*sorted(names), DRIVER]}",
+                )
 
     def _address(self, name: str, index: int) -> str:
         port = self.cfg.base_port + 1 + index if self.cfg.base_port else 0
