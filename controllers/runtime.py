@@ -90,7 +90,11 @@ def to_cmd_vel(cmd: Array) -> Array:
 
 def world_to_body(vec_xy: Array, yaw: Array) -> Array:
     """Rotate world (east, north) vectors (n, 2) into the body (forward, left) frame by yaw (n,)."""
-    c, s = np.cos(yaw), np.sin(yaw)
+    return _rotate(vec_xy, np.cos(yaw), np.sin(yaw))
+
+
+def _rotate(vec_xy: Array, c: Array, s: Array) -> Array:
+    """:func:`world_to_body` with cos and sin of the yaw given (n,)."""
     return np.stack(
         [c * vec_xy[:, 0] + s * vec_xy[:, 1], -s * vec_xy[:, 0] + c * vec_xy[:, 1]], axis=1
     )
@@ -121,6 +125,10 @@ class PositionController:
         self._kd = np.array([[g.kd_xy, g.kd_xy, g.kd_z, g.kd_yaw] for g in rows])
         self._ki = np.array([[g.ki_xy, g.ki_xy, g.ki_z, 0.0] for g in rows])
         self._ilimit = np.array([[g.integral_limit] for g in rows])
+        # Constants of the integral, once (command runs at every control tick).
+        self._any_ki = bool(self._ki.any())
+        self._int_limit = np.where(self._ki > 0, self._ilimit / np.maximum(self._ki, 1e-300), 0.0)
+        self._neg_int_limit = -self._int_limit
         self.reset()
 
     @classmethod
@@ -190,7 +198,10 @@ class PositionController:
             rate[:, 3] = self._rows(yaw_rate, None, "yaw_rate")
         a = math.exp(-dt / self.gains.filter_tau_s) if self.gains.filter_tau_s > 0 else 0.0
         # A drone's first tick starts its filter at the measured rate rather than at zero.
-        self._rate_f = np.where(self._primed[:, None], a * self._rate_f + (1 - a) * rate, rate)
+        if self._primed.all():  # the usual tick: no drone starts its filter
+            self._rate_f = a * self._rate_f + (1 - a) * rate
+        else:
+            self._rate_f = np.where(self._primed[:, None], a * self._rate_f + (1 - a) * rate, rate)
         self._primed[:] = True
         err = np.empty((self.n, 4))
         err[:, :3] = waypoint - position
@@ -198,9 +209,11 @@ class PositionController:
         world = self._kp * err - self._kd * self._rate_f + self._ki * self._integral
         # u in (forward, left, climb, yaw) while integrating; columns swapped on return.
         u = world.copy()
-        u[:, :2] = world_to_body(world[:, :2], yaw)
-        clipped = np.clip(u, -COMMAND_LIMIT, COMMAND_LIMIT)
-        self._integrate(err, u, clipped, yaw, dt)
+        c, sn = np.cos(yaw), np.sin(yaw)
+        u[:, :2] = _rotate(world[:, :2], c, sn)
+        # minimum/maximum rather than np.clip: the same numbers without clip's Python layer.
+        clipped = np.minimum(np.maximum(u, -COMMAND_LIMIT), COMMAND_LIMIT)
+        self._integrate(err, u, clipped, c, sn, dt)
         self._t_last = t
         cmd = np.empty_like(clipped)
         cmd[:, COL_FORWARD] = clipped[:, 0]
@@ -208,8 +221,10 @@ class PositionController:
         cmd[:, 2:] = clipped[:, 2:]
         return cmd
 
-    def _integrate(self, err: Array, u: Array, cmd: Array, yaw: Array, dt: float) -> None:
-        if not self._ki.any():
+    def _integrate(
+        self, err: Array, u: Array, cmd: Array, cos_yaw: Array, sin_yaw: Array, dt: float
+    ) -> None:
+        if not self._any_ki:
             return
         if not self.gains.anti_windup:
             self._integral += err * dt
@@ -217,7 +232,7 @@ class PositionController:
         # Conditional integration: an axis saturated in the direction the error pushes does
         # not integrate. The lateral test is done in the body frame, where the clip acts.
         err_body = err.copy()
-        err_body[:, :2] = world_to_body(err[:, :2], yaw)
+        err_body[:, :2] = _rotate(err[:, :2], cos_yaw, sin_yaw)
         pushing = (u != cmd) & (np.sign(err_body) == np.sign(u))
         # Map the body-frame verdict back to both world lateral axes (either blocks both).
         block = pushing.copy()
@@ -226,8 +241,9 @@ class PositionController:
         block[:, 1] = lateral
         step = np.where(block, 0.0, err * dt)
         self._integral += step
-        limit = np.where(self._ki > 0, self._ilimit / np.maximum(self._ki, 1e-300), 0.0)
-        self._integral = np.clip(self._integral, -limit, limit)
+        self._integral = np.minimum(
+            np.maximum(self._integral, self._neg_int_limit), self._int_limit
+        )
 
     def _rows(self, a: Array, cols: int | None, name: str) -> Array:
         arr = np.asarray(a, dtype=float)
