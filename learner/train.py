@@ -19,6 +19,7 @@ import numpy as np
 
 from learner.agents import Team
 from learner.game import CoverageGame
+from learner.process_team import fallback_rules
 from scenarios import InputError, Scenario, scenario_from_dict, to_toml
 
 POLICY_FORMAT = 1
@@ -71,10 +72,11 @@ def run_episode(
 ) -> tuple[int, bool]:
     """One episode from ``start``: (steps taken, goal reached)."""
     state = start
+    # A process team whose agents did not agree falls back: every UAV stays (issue 8).
+    rules = fallback_rules(game, team)
     for k in range(max_steps):
         actions = team.act(state, epsilon)
-        # A process team whose agents did not agree falls back: every UAV stays (issue 8).
-        nxt = state.copy() if getattr(team, "fell_back", False) else game.step_cells(state, actions)
+        nxt = rules.step_cells(state, actions)
         r, done = step_rewards(game, team, nxt)
         team.observe(r, done)
         state = nxt
