@@ -209,10 +209,13 @@ class FlightLoop:
             log.info("t=%.2f s: gust off", t)
         st = None
         if tick % self._d_mocap == 0:
-            st = w.state()
-            self.emulator.capture(t, st.position_m, st.quaternion_xyzw)
+            if tick % self._d_control == 0 or (self._record_gt and tick % self._d_gt == 0):
+                st = w.state()  # needed below anyway
+                pos, quat = st.position_m, st.quaternion_xyzw
+            else:
+                pos, quat = w.poses()
+            self.emulator.capture(t, pos, quat)
             if self.n > 1:
-                pos = st.position_m
                 gap = pos[self._pair_a] - pos[self._pair_b]
                 closest = math.sqrt(float((gap * gap).sum(axis=1).min()))
                 if closest < self.min_separation_m:
@@ -232,16 +235,20 @@ class FlightLoop:
         self.recorder.record_estimates(t, est)
         mode = st.mode
         airborne = ((mode == HOVERING) | (mode == FLYING)) & est.valid
-        if not airborne.all():
-            self.controller.reset(~airborne)
-        pos = np.where(airborne[:, None], est.position_m, self.waypoints)
-        vel = np.where(airborne[:, None], est.velocity_m_s, 0.0)
-        yaw = np.where(airborne, est.yaw_rad, 0.0)
-        rate = np.where(airborne, est.yaw_rate_rad_s, 0.0)
         reference = self.reference(t)
-        cmd = self.controller.command(t, pos, vel, yaw, rate, reference)
-        # Zero (the firmware's hover) for drones not flying or without an estimate yet.
-        cmd[~airborne] = 0.0
+        if airborne.all():  # the usual tick: the estimates as they are
+            cmd = self.controller.command(
+                t, est.position_m, est.velocity_m_s, est.yaw_rad, est.yaw_rate_rad_s, reference
+            )
+        else:
+            self.controller.reset(~airborne)
+            pos = np.where(airborne[:, None], est.position_m, self.waypoints)
+            vel = np.where(airborne[:, None], est.velocity_m_s, 0.0)
+            yaw = np.where(airborne, est.yaw_rad, 0.0)
+            rate = np.where(airborne, est.yaw_rate_rad_s, 0.0)
+            cmd = self.controller.command(t, pos, vel, yaw, rate, reference)
+            # Zero (the firmware's hover) for drones not flying or without an estimate yet.
+            cmd[~airborne] = 0.0
         w.send_command(cmd)
         self.recorder.record_commands(t, self.names, cmd)
         # No copies: the state's and estimate's arrays are fresh each tick, and the

@@ -19,6 +19,7 @@ API (all arrays have one row per drone, in the order of ``world.names``)::
     w.send_command(command: (n, 4) array, mask: (n,) bool | None = None) -> None
     w.takeoff(mask=None), w.land(mask=None), w.emergency(mask=None), w.reset(mask=None)
     w.state() -> WorldState                  # frozen, read-only arrays (testbed.drone.state)
+    w.poses() -> (position_m (n, 3), quaternion_xyzw (n, 4))   # read-only, cheaper than state()
     w.set_external_force(force_n: (n, 3) | (3,)) -> None   # world frame, held until changed
     w.reset_pose(position_m: (n, 3), yaw_rad=None | (n,), velocity_m_s=None | (n, 3)) -> None
     w.show_targets(points_m: (k, 3)) -> None                # GUI only (no-op headless)
@@ -535,6 +536,13 @@ class LabWorld:
             crash_reason=tuple(self.crash_reason),
             external_force_n=ro(self.external_force_n),
         )
+
+    def poses(self) -> tuple[FloatArray, FloatArray]:
+        """(positions (n, 3) m, quaternions (n, 4) xyzw) after the last tick: read-only copies,
+        the part of :meth:`state` a mocap tick needs, without the rest."""
+        rows = self._rows.copy()
+        rows.setflags(write=False)
+        return rows[:, 0:3], rows[:, 3:7]
 
     def modes(self) -> tuple[Mode, ...]:
         """The firmware state of each drone."""
