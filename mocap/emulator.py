@@ -223,12 +223,22 @@ class MocapEmulator:
             counts["lost"] += lost
             keep = keep & ~lost
         counts["delivered"] += keep
+        all_kept = bool(_and_reduce(keep, axis=None))
         if cfg.jitter_s > 0.0:
             delay = np.maximum(cfg.latency_s + cfg.jitter_s * normal[:, 9], 0.0)
             arrival = np.rint((t + delay) * NS_PER_S) / NS_PER_S
         else:
             arrival = np.full(n, round((t + cfg.latency_s) * NS_PER_S) / NS_PER_S)
         arrival = np.maximum(arrival, self._last_arrival)
+        if all_kept and (n == 1 or _and_reduce(arrival[:-1] <= arrival[1:], axis=None)):
+            # The usual tick: every frame kept and already in arrival order, so the batch is
+            # the arrays themselves (fresh this tick), not fancy-indexed copies of them.
+            self._last_arrival = arrival.copy()
+            if cfg.orientation_noise_rad <= 0.0:
+                quat = quat.copy()  # otherwise still the caller's (or the swap's) array
+            batch = FrameBatch(self.bodies, self._index.copy(), np.full(n, t), arrival, pos, quat)
+            self._pending.append(batch)
+            return batch
         self._last_arrival = np.where(keep, arrival, self._last_arrival)
         idx = keep.nonzero()[0]
         if idx.shape[0] > 1:
