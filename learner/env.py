@@ -88,13 +88,10 @@ class CoverageParallelEnv(ParallelEnv):
         self.state_cells = self.game.step_cells(self.state_cells, acts)
         self._t += 1
         done = self.game.success(self.state_cells)
+        r = self.game.rewards(self.state_cells, done, own=self.reward_kind == "individual")
         if self.reward_kind == "global":
-            gr = self.game.reward if done else 0.0
-            rewards = {a: float(gr) for a in self.agents}
+            rewards = {a: float(r) for a in self.agents}
         else:
-            r = self.game.baseline_rewards(
-                self.state_cells, self.game.scenario.learner.baseline_overlap_penalty
-            )
             rewards = {a: float(r[i]) for i, a in enumerate(self.possible_agents)}
         trunc = self._t >= self.max_steps and not done
         terminations = {a: bool(done) for a in self.agents}

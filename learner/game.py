@@ -309,6 +309,14 @@ class CoverageGame:
         f, o = self.counts(state)
         return self.reward * f / max(self.n_points, 1) - penalty * o
 
+    def rewards(self, nxt: np.ndarray, done: bool, own: bool = False) -> np.ndarray | float:
+        """The rewards of reaching ``nxt`` (m, 3): with ``own`` the baseline's individual
+        rewards (m,) (the scenario's ``baseline_overlap_penalty``), else the shared GR
+        (``reward`` when ``done``, the goal, else 0)."""
+        if own:
+            return self.baseline_rewards(nxt, self.scenario.learner.baseline_overlap_penalty)
+        return self.reward if done else 0.0
+
     # -- brute force ----------------------------------------------------------------------
     def full_cover_configurations(self, limit: int | None = None) -> list[tuple[int, ...]]:
         """Every set of m distinct cells (flat indices, sorted) that reaches the goal: the

@@ -26,7 +26,7 @@ import numpy as np
 
 from learner.agents import Team
 from learner.game import CoverageGame, coverage_counts
-from learner.train import load_policy, rewards_at, save_policy
+from learner.train import load_policy, save_policy
 from scenarios import Scenario
 
 
@@ -121,7 +121,7 @@ class TeamPolicy:
         nxt = np.asarray(next_cells, dtype=np.int64).reshape(self.game.m, 3)
         ok = self.game.success(nxt) if done is None else bool(done)
         if reward is None:
-            reward = rewards_at(self.game, self.team.approx, nxt, ok)
+            reward = self.game.rewards(nxt, ok, own=self.team.approx == "baseline")
         self.team.observe(reward, ok)
         self._pending = False
         self._state = nxt

@@ -57,15 +57,7 @@ def step_rewards(
 ) -> tuple[np.ndarray | float, bool]:
     """The rewards of reaching ``nxt`` (GR, or the baseline's own rewards) and the goal flag."""
     done = game.success_flat([game.flat(c) for c in nxt])
-    return rewards_at(game, team.approx, nxt, done), done
-
-
-def rewards_at(game: CoverageGame, approx: str, nxt: np.ndarray, done: bool) -> np.ndarray | float:
-    """The rewards of reaching ``nxt`` (m, 3): the baseline's own rewards (m,), else the
-    shared GR (``game.reward`` when ``done``, the goal, else 0)."""
-    if approx == "baseline":
-        return game.baseline_rewards(nxt, game.scenario.learner.baseline_overlap_penalty)
-    return game.reward if done else 0.0
+    return game.rewards(nxt, done, own=team.approx == "baseline"), done
 
 
 def run_episode(
