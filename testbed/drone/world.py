@@ -165,6 +165,7 @@ class LabWorld:
         self._contact_possible = True
         self._everyone = np.ones(self.n, dtype=bool)
         self._everyone.setflags(write=False)
+        self._drive = np.zeros((self.n, 4))  # (1 - decay) * motor command, per firmware tick
         self._read_state()
 
     # -- construction ----------------------------------------------------------------------
@@ -354,6 +355,7 @@ class LabWorld:
         a = self._decay
         mix_t = self.airframe.mix.T
         drag = self.airframe.drag_force
+        drive = self._drive
         for _ in range(ticks):
             tick = self.tick
             t = tick * self._dt
@@ -373,19 +375,24 @@ class LabWorld:
                     self._rates_body,
                     self.motor_thrust_n,
                 )
+                # The motor commands hold until the next firmware tick: so does their share
+                # of the motor lag's step.
+                drive = self._drive = (1.0 - a) * self.firmware.motor_command
             m = self.motor_thrust_n
             m *= a
-            m += (1.0 - a) * self.firmware.motor_command  # exact ZOH step of the motor lag
+            m += drive  # exact ZOH step of the motor lag
             wrench = m @ mix_t
             wrench[:, 3] += self.firmware.yaw_torque_n_m
             force = self._rot[:, :, 2] * wrench[:, :1]
             force += drag(self._vel)
             force += self.external_force_n
             torque = (self._rot @ wrench[:, 1:, None])[:, :, 0]
-            forces, torques, positions = force.tolist(), torque.tolist(), self._pos.tolist()
+            forces, torques, flat = force.tolist(), torque.tolist(), self._flat
             for i, body in enumerate(self.body_ids):
                 # Positional client ids: PyBullet's keyword parsing costs ~0.7 us a call.
-                apply_force(body, -1, forces[i], positions[i], world_frame, client)
+                # The position is the state read's own floats (row i starts at 13 i).
+                k = 13 * i
+                apply_force(body, -1, forces[i], flat[k : k + 3], world_frame, client)
                 apply_torque(body, -1, torques[i], world_frame, client)
             pb.stepSimulation(client)
             self.tick = tick + 1
@@ -396,7 +403,7 @@ class LabWorld:
                 self._contact_possible = self._may_touch()
             contacts = (
                 pb.getContactPoints(physicsClientId=client)
-                if self._contact_possible or min(self._pos[:, 2].tolist()) < self._floor_clear_m
+                if self._contact_possible or min(self._flat[2::13]) < self._floor_clear_m
                 else ()
             )
             if contacts or geometry:
@@ -432,6 +439,7 @@ class LabWorld:
             flat += v
             flat += w
         rows = np.array(flat).reshape(self.n, 13)
+        self._flat = flat
         self._rows = rows
         self._pos = rows[:, 0:3]
         self._quat = rows[:, 3:7]
