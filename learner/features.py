@@ -36,13 +36,20 @@ class Fsr:
             dtype=np.int64,
         )
         self._offl = self._off.tolist()
+        # Encodings of joint states given as cell tuples, by state: an agent meets the same
+        # few joint states again and again (read-only arrays, shared by every caller).
+        self._cache: dict[tuple, np.ndarray] = {}
 
     def encode(self, state: np.ndarray | list) -> np.ndarray:
         """The active feature indices (3 m,) of a joint state (m, 3) (array or cell tuples)."""
         if isinstance(state, np.ndarray):
             return (self._off + state.astype(np.int64, copy=False)).ravel()
+        key = tuple(state)
+        hit = self._cache.get(key)
+        if hit is not None:
+            return hit
         offs = self._offl
-        return np.array(
+        enc = np.array(
             [
                 o + int(c)
                 for off, cell in zip(offs, state, strict=True)
@@ -50,11 +57,18 @@ class Fsr:
             ],
             dtype=np.int64,
         )
+        enc.flags.writeable = False
+        if len(self._cache) > 500_000:
+            self._cache.clear()
+        self._cache[key] = enc
+        return enc
 
     @staticmethod
     def q_all(theta: np.ndarray, enc: np.ndarray) -> np.ndarray:
-        """Q(S, A) for every column A of ``theta``."""
-        return theta[enc].sum(axis=0)
+        """Q(S, A) for every column A of ``theta``: the active rows (3 m, n_actions) summed
+        row after row (``take`` is the same gather as ``theta[enc]``, without the fancy-index
+        dispatch: the same sums, bit for bit)."""
+        return np.add.reduce(theta.take(enc, axis=0), axis=0)
 
     @staticmethod
     def q_one(theta: np.ndarray, enc: np.ndarray, a: int) -> float:
@@ -67,9 +81,13 @@ class Fsr:
 
     @staticmethod
     def td_update(theta: np.ndarray, enc: np.ndarray, a: int, target: float, alpha: float) -> None:
-        """One TD step toward ``target`` for joint action ``a`` (Algorithm 1's update)."""
+        """One TD step toward ``target`` for joint action ``a`` (Algorithm 1's update): the
+        active entries of column ``a`` gathered once, moved, written back (the same sums as
+        ``col[enc] += ...``, one gather fewer)."""
         col = theta[:, a]
-        col[enc] += alpha * (target - col[enc].sum())
+        v = col[enc]
+        v += alpha * (target - v.sum())
+        col[enc] = v
 
 
 class Rbf:
