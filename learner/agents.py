@@ -193,27 +193,38 @@ class CeqAgent(_Learner):
         self.last: CeResult | None = None
         self.last_path = ""
         self._ce_cache: tuple[int, CeResult] | None = None
+        self._qmax: float | None = None
 
     # -- phase 2 ---------------------------------------------------------------------------
     def share_q(self, step: int) -> None:
         self.state = self._joint_state(step)
         self.enc = self.features.encode(self.state)
         self.q = self.features.q_all(self.theta, self.enc)
+        self._qmax = None
         self.mask = self.game.admissible(self.state) if self.admissible_only else None
         self.t.broadcast(Message("q", self.name, step, {"q": self.q}))
+
+    def _q_max(self) -> float:
+        """max_A Q_i(S_k, A), once per step (the max backup and the closed form both need it)."""
+        v = self._qmax
+        if v is None:
+            v = self._qmax = float(self.q.max())
+        return v
 
     # -- phase 3 ---------------------------------------------------------------------------
     def _stage(self, step: int) -> CeResult:
         c = self._ce_cache
         if c is not None and c[0] == step:
             return c[1]
-        rows = self.qs if self.mask is None else [masked(q, self.mask) for q in self.qs]
-        res = self.solver.solve_rows(rows)
+        if self.mask is None:
+            res = self.solver.solve_rows(self.qs, self._q_max())
+        else:
+            res = self.solver.solve_rows([masked(q, self.mask) for q in self.qs])
         self._ce_cache = (step, res)
         return res
 
     def _backup_value(self, step: int) -> float:
-        return float(self.q.max()) if self.backup == "max" else self._stage(step).values[self.i]
+        return self._q_max() if self.backup == "max" else self._stage(step).values[self.i]
 
     def decide(self, step: int, epsilon: float, act: bool = True) -> int:
         """Phase 3: learn from the pending transition, then choose and announce the own action."""

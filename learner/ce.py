@@ -445,14 +445,28 @@ class CeSolver:
             self._backends[name] = b
         return b
 
-    def solve_rows(self, rows: list[np.ndarray]) -> CeResult:
+    def solve_rows(self, rows: list[np.ndarray], best: float | None = None) -> CeResult:
         """Like :meth:`solve` for the agents' Q vectors as a list; checks exact equality of
-        the raw bytes first (the common case with a shared reward costs no matrix)."""
+        the raw bytes first (the common case with a shared reward costs no matrix).
+
+        ``best``: the max of its own row when the caller has it already (used only when
+        the rows coincide, so it is then the max of every row). With a shared
+        ``memo`` the agents of one process that see the same Q bytes get the first one's
+        closed form (the identical result; ``counts`` still count one closed solve each)."""
         if self.solver == "auto":
             b = rows[0].tobytes()
             if all(r.tobytes() == b for r in rows[1:]):
                 self.counts["closed"] = self.counts.get("closed", 0) + 1
-                return closed_form_one(rows[0], self.m, self.objective)
+                memo = self.memo
+                if memo is None:
+                    return closed_form_one(rows[0], self.m, self.objective, best)
+                key = ("closed", self.objective, self.m, b)
+                hit = memo.get(key)
+                if hit is None:
+                    if len(memo) > 64:
+                        memo.clear()
+                    hit = memo[key] = closed_form_one(rows[0], self.m, self.objective, best)
+                return hit
         return self.solve(np.vstack(rows))
 
     def solve(self, qs: np.ndarray) -> CeResult:
@@ -529,10 +543,14 @@ def closed_form(qs: np.ndarray, objective: str = "uCE") -> CeResult:
     return closed_form_one(qs[0], len(qs), objective)
 
 
-def closed_form_one(q: np.ndarray, m: int, objective: str = "uCE") -> CeResult:
-    """The closed form from the one Q vector all m agents share."""
-    best = float(q.max())
-    pure = np.flatnonzero(q >= best - TIE_TOL * (1.0 + abs(best)))
+def closed_form_one(
+    q: np.ndarray, m: int, objective: str = "uCE", best: float | None = None
+) -> CeResult:
+    """The closed form from the one Q vector (n,) all m agents share (``best``: its max, if
+    known already)."""
+    if best is None:
+        best = float(q.max())
+    pure = (q >= best - TIE_TOL * (1.0 + abs(best))).nonzero()[0]
     optimum = best * m if objective == "uCE" else best
     return CeResult(None, None, "closed", pure, optimum, n=len(q), value_fill=(m, best))
 
