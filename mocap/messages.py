@@ -9,6 +9,9 @@ topic                           type                           content
 ``/<b>/cmd_vel``                ``geometry_msgs/Twist``        the AR.Drone command, each in [-1, 1]
 ``/<b>/estimate``               ``nav_msgs/Odometry``          the Kalman filter's estimate
 ``/<b>/ground_truth``           ``nav_msgs/Odometry``          the simulator's true state
+``/<b>/ardrone/takeoff``        ``std_msgs/Empty``             take-off request (ardrone_autonomy)
+``/<b>/ardrone/land``           ``std_msgs/Empty``             land request (ardrone_autonomy)
+``/<b>/ardrone/reset``          ``std_msgs/Empty``             emergency toggle (ardrone_autonomy)
 ``/testbed/decision``           ``covertestbed_msgs/Decision`` one discrete step of the learner
 ``/testbed/scenario``           ``std_msgs/String``            the resolved scenario (TOML), once
 =============================== ============================== =====================================
@@ -42,9 +45,13 @@ WORLD_FRAME = "world"
 TWIST = "geometry_msgs/msg/Twist"
 ODOMETRY = "nav_msgs/msg/Odometry"
 STRING = "std_msgs/msg/String"
+EMPTY = "std_msgs/msg/Empty"
 DECISION = "covertestbed_msgs/msg/Decision"
 
 SCENARIO_TOPIC = "/testbed/scenario"
+# ardrone_autonomy's request topics (shared/reference/ardrone2-and-lab.md): std_msgs/Empty on
+# /<ns>/ardrone/takeoff, /<ns>/ardrone/land and /<ns>/ardrone/reset (emergency toggle).
+REQUEST_KINDS = ("takeoff", "land", "reset")
 DECISION_TOPIC = "/testbed/decision"
 
 # The project's own message: registered in every bag with this definition, so that any
@@ -116,6 +123,18 @@ def pose_records_bytes(encoding: str, batch: FrameBatch) -> list[tuple[str, int,
 
 def cmd_topic(body: str) -> str:
     return f"/{body}/cmd_vel"
+
+
+def request_topic(body: str, kind: str) -> str:
+    """``/<body>/ardrone/<kind>``, ``kind`` one of :data:`REQUEST_KINDS`."""
+    if kind not in REQUEST_KINDS:
+        raise ValueError(f"request kind {kind!r}; expected one of {', '.join(REQUEST_KINDS)}")
+    return f"/{body}/ardrone/{kind}"
+
+
+def empty_bytes(encoding: str) -> bytes:
+    """``std_msgs/Empty`` bytes (``cdr`` or ``ros1``), as rosbags writes them."""
+    return wire.empty(encoding)
 
 
 def estimate_topic(body: str) -> str:

@@ -1,7 +1,9 @@
-"""What a bag recorded, per body: mocap frames, commands, estimates, ground truth, decisions.
+"""What a bag recorded, per body: mocap frames, commands, requests, estimates, ground truth,
+decisions.
 
 The topic names are mapped by a :class:`TopicMap`: by default the lab's conventions
-(vrpn_client_ros poses, ardrone_autonomy ``cmd_vel``, the testbed's own topics); another lab
+(vrpn_client_ros poses, ardrone_autonomy ``cmd_vel`` and ``ardrone/takeoff|land|reset``,
+the testbed's own topics); another lab
 gives its own patterns in a TOML file (``testbed replay BAG --topics MAP.toml``)::
 
     # MAP.toml: patterns with {body}; keys left out keep the defaults
@@ -34,7 +36,8 @@ from scenarios import InputError
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
-KINDS = ("pose", "cmd_vel", "estimate", "ground_truth")
+REQUESTS = msgs.REQUEST_KINDS  # ("takeoff", "land", "reset"): std_msgs/Empty topics
+KINDS = ("pose", "cmd_vel", "estimate", "ground_truth", *REQUESTS)
 SINGLE = ("decision", "scenario")
 EXPECTED_TYPES = {
     "pose": POSE_MSGTYPE,
@@ -43,6 +46,7 @@ EXPECTED_TYPES = {
     "ground_truth": msgs.ODOMETRY,
     "decision": msgs.DECISION,
     "scenario": msgs.STRING,
+    **dict.fromkeys(REQUESTS, msgs.EMPTY),
 }
 
 
@@ -62,6 +66,9 @@ class TopicMap:
     cmd_vel: str = "/{body}/cmd_vel"
     estimate: str = "/{body}/estimate"
     ground_truth: str = "/{body}/ground_truth"
+    takeoff: str = "/{body}/ardrone/takeoff"
+    land: str = "/{body}/ardrone/land"
+    reset: str = "/{body}/ardrone/reset"
     decision: str = msgs.DECISION_TOPIC
     scenario: str = msgs.SCENARIO_TOPIC
     bodies: Mapping[str, str] = field(default_factory=dict)
@@ -182,6 +189,31 @@ class Series:
 
 
 @dataclass(frozen=True)
+class Requests:
+    """ardrone_autonomy requests of one body, by send time: ``t_ns`` (k,) int64 and
+    ``kinds`` (k,) each ``takeoff``, ``land`` or ``reset``."""
+
+    t_ns: IntArray
+    kinds: tuple[str, ...]
+
+    @classmethod
+    def empty(cls) -> Requests:
+        return cls(np.zeros(0, dtype=np.int64), ())
+
+    @property
+    def t_s(self) -> FloatArray:
+        return from_ns(self.t_ns)
+
+    def __len__(self) -> int:
+        return int(self.t_ns.shape[0])
+
+
+def _requests(rows: list[tuple[int, str]]) -> Requests:
+    rows = sorted(rows, key=lambda r: r[0])  # stable: same-stamp requests keep bag order
+    return Requests(np.array([r[0] for r in rows], dtype=np.int64), tuple(r[1] for r in rows))
+
+
+@dataclass(frozen=True)
 class BodyRecord:
     """One body's recorded streams.
 
@@ -189,6 +221,7 @@ class BodyRecord:
         frames: the mocap frames, arrival order (capture and arrival times, ENU pose).
         commands: (k, 4) commands in the drone's order (``mocap.messages``), by send time.
         estimate, ground_truth: (k, 10) rows ``x, y, z, qx, qy, qz, qw, vx, vy, vz`` (world).
+        requests: take-off, land and reset requests (empty when the bag has none).
     """
 
     body: str
@@ -197,6 +230,7 @@ class BodyRecord:
     commands: Series
     estimate: Series
     ground_truth: Series
+    requests: Requests = field(default_factory=Requests.empty)
 
 
 @dataclass(frozen=True)
@@ -296,6 +330,7 @@ def read_recorded(bag: BagReader, tmap: TopicMap | None = None) -> Recorded:
         for b in bodies
         for kind in ("cmd_vel", "estimate", "ground_truth")
     }
+    requests: dict[str, list[tuple[int, str]]] = {b.body: [] for b in bodies}
     decisions: list[msgs.Decision] = []
     scenario_text: str | None = None
     try:
@@ -316,6 +351,8 @@ def read_recorded(bag: BagReader, tmap: TopicMap | None = None) -> Recorded:
                 a = acc[(kind, body)]
                 a.t.append(m.stamp_ns)
                 a.v.append(_odom_row(m.message))
+            elif kind in REQUESTS:
+                requests[body].append((m.stamp_ns, kind))
             elif kind == "decision":
                 decisions.append(msgs.decision_from_msg(m.message))
             elif kind == "scenario" and scenario_text is None:
@@ -332,6 +369,7 @@ def read_recorded(bag: BagReader, tmap: TopicMap | None = None) -> Recorded:
             Series(acc[("cmd_vel", b.body)].stamps(), acc[("cmd_vel", b.body)].values()),
             _odom_series(acc[("estimate", b.body)]),
             _odom_series(acc[("ground_truth", b.body)]),
+            _requests(requests[b.body]),
         )
         for b in bodies
     )

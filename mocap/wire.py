@@ -67,6 +67,11 @@ def twist(encoding: str, linear: tuple[float, ...], angular: tuple[float, ...]) 
     return _TWIST["ros1"].pack(*linear, *angular)
 
 
+def empty(encoding: str) -> bytes:
+    """``std_msgs/Empty`` bytes: ROS 2's one ``uint8`` placeholder member, ROS 1's nothing."""
+    return _CDR_LE + b"\x00" if encoding == "cdr" else b""
+
+
 @cache
 def odometry_layout(encoding: str, frame_id: str, child_frame_id: str) -> struct.Struct:
     """Layout of ``nav_msgs/Odometry``: header, child frame, pose (7), cov (36), twist (6), cov (36)."""

@@ -8,10 +8,12 @@ Usage (a trial, a tuning run, a replay's re-simulation)::
         rec.record_estimates(t_s, bank.estimate(t_s))      # filter estimates
         rec.record_ground_truth(t_s, world.state())        # true state (decimated)
         rec.record_decision(t_s, step, s, a, s1, gr, cov, ovl) # one learner step
+        rec.record_request(t_s, names, "takeoff")          # ardrone_autonomy take-off/land/reset
     rec.path, rec.counts
 
 Topics (``mocap.messages``): ``/vrpn_client_node/<body>/pose``, ``/<body>/cmd_vel``,
-``/<body>/estimate``, ``/<body>/ground_truth``, ``/testbed/decision`` and the resolved
+``/<body>/estimate``, ``/<body>/ground_truth``, ``/<body>/ardrone/{takeoff,land,reset}``
+(``std_msgs/Empty``, as ardrone_autonomy receives them), ``/testbed/decision`` and the resolved
 scenario on ``/testbed/scenario`` at stamp 0. Stamps are simulation time in integer
 nanoseconds; a mocap frame is logged at its arrival time with its capture time in the header.
 """
@@ -130,6 +132,23 @@ class Recorder:
         enc = w.encoding
         for name, row in zip(names, c, strict=True):
             w.write_raw(self._topic("cmd", name), msgs.TWIST, stamp, msgs.twist_bytes(enc, row))
+
+    def record_request(self, t_s: float, names: Sequence[str], kind: str) -> None:
+        """Requests sent at ``t_s`` to the drones ``names``: ``kind`` ``takeoff``, ``land`` or
+        ``reset`` (ardrone_autonomy's emergency toggle); one ``std_msgs/Empty`` on
+        ``/<name>/ardrone/<kind>`` per drone (``shared/reference/ardrone2-and-lab.md``).
+        """
+        if kind not in msgs.REQUEST_KINDS:
+            raise ValueError(
+                f"request kind {kind!r}; expected one of {', '.join(msgs.REQUEST_KINDS)}"
+            )
+        w = self.writer
+        if w is None:
+            return
+        stamp = _to_ns(t_s)
+        data = msgs.empty_bytes(w.encoding)
+        for name in names:
+            w.write_raw(msgs.request_topic(name, kind), msgs.EMPTY, stamp, data)
 
     def record_estimates(self, t_s: float, estimate: Estimate) -> None:
         """The filter bank's estimates at ``t_s`` (bodies without an accepted frame skipped)."""

@@ -355,6 +355,7 @@ class FlightLoop:
     def takeoff(self) -> None:
         """Take off from the pads and hover at ``firmware.takeoff_altitude_m`` above them."""
         self.world.takeoff()
+        self.recorder.record_request(self.world.t_s, self.names, "takeoff")
         end = self.world.tick + round(TAKEOFF_TIMEOUT_S * self.s.physics.rate_hz)
         while self.world.tick < end:
             self._event(self.world.tick)
@@ -368,6 +369,7 @@ class FlightLoop:
     def land(self, max_s: float | None = None, *, ignore_crashes: bool = False) -> bool:
         """Land every drone where it is; simulate until all are landed (or ``max_s``). True if landed."""
         self.world.land()
+        self.recorder.record_request(self.world.t_s, self.names, "land")
         # The waypoint (for the logs) becomes the floor under each drone.
         self.waypoints = np.array(self.world.state().position_m)
         self.waypoints[:, 2] = self.world.airframe.hull_half_height_m
