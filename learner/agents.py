@@ -233,7 +233,14 @@ class CeqAgent(_Learner):
             for j, n in enumerate(self.names)
         ]
         draws = self.stream.next()
-        self._apply_pending(lambda: self._backup_value(step))
+        # _apply_pending inlined (no closure per step): the same update, the same order.
+        p = self.pending
+        if p is not None:
+            self.pending = None
+            if self.learning:
+                enc, a, r = p
+                target = r + self.gamma * self._backup_value(step)
+                self.features.td_update(self.theta, enc, a, target, self.alpha)
         self.announced = {}
         if not act:
             return -1
@@ -278,12 +285,18 @@ class CeqAgent(_Learner):
     def agreed_joint(self, step: int) -> int:
         """The joint action A_k of ``step``: the own action and every other agent's
         announcement (those not yet received are received now and kept in ``announced``)."""
+        ann = self.announced
+        joint = 0
+        # The joint index of game.joint_index, accumulated while receiving.
         for j, n in enumerate(self.names):
-            if j != self.i and j not in self.announced:
-                self.announced[j] = int(self.t.receive("action", n, step).payload["action"])
-        return self.game.joint_index(
-            [self.action if j == self.i else self.announced[j] for j in range(self.m)]
-        )
+            if j == self.i:
+                a = self.action
+            else:
+                a = ann.get(j)
+                if a is None:
+                    a = ann[j] = int(self.t.receive("action", n, step).payload["action"])
+            joint = joint * N_ACTIONS + a
+        return joint
 
     def observe(self, step: int, reward: float, done: bool) -> None:
         """Phase 4: the joint action from the announcements; keep or apply the update."""

@@ -181,6 +181,11 @@ class CoverageGame:
         self.f_counts = self.cover_table.sum(axis=1)
         self.f_list = [int(c) for c in self.f_counts]
         self._admissible: dict[tuple[int, ...], np.ndarray] = {}
+        # target() of every cell of the grid and action, by cell tuple (step_cells' look-up).
+        self._targets: dict[tuple[int, int, int], tuple[tuple[int, int, int], ...]] = {
+            c: tuple(self.target(c, a) for a in range(N_ACTIONS))
+            for c in (tuple(int(v) for v in row) for row in cells.tolist())
+        }
 
     # -- cells --------------------------------------------------------------------------
     def flat(self, cell: tuple[int, int, int] | np.ndarray) -> int:
@@ -215,8 +220,10 @@ class CoverageGame:
         cur = [tuple(c) for c in np.asarray(state).tolist()]
         nxt = list(cur)
         acts = np.asarray(actions).tolist()
+        table = self._targets
         for i in self.rank_order:
-            t = self.target(cur[i], acts[i])
+            row = table.get(cur[i])
+            t = row[acts[i]] if row is not None else self.target(cur[i], acts[i])
             if t != nxt[i] and t not in nxt:
                 nxt[i] = t
         return np.array(nxt, dtype=np.int64)

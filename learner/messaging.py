@@ -223,12 +223,13 @@ class InProcessHub:
 class InProcessTransport:
     """An agent's end of an :class:`InProcessHub`."""
 
-    __slots__ = ("_hub", "_name", "_peers")
+    __slots__ = ("_box", "_hub", "_name", "_peers")
 
     def __init__(self, hub: InProcessHub, name: str) -> None:
         self._hub = hub
         self._name = name
         self._peers = tuple(n for n in hub.names if n != name)
+        self._box = hub._boxes[name]
 
     @property
     def name(self) -> str:
@@ -246,7 +247,13 @@ class InProcessTransport:
             self._hub.deliver(peer, msg)
 
     def receive(self, kind: str, sender: str, step: int, timeout: float | None = None) -> Message:
-        return self._hub.take(self._name, kind, sender, step)
+        # The common case (one message under its key) straight from the own box; the rest
+        # (not sent yet, or several under one key) as InProcessHub.take does it.
+        got = self._box.get((kind, sender, step))
+        if got is None or isinstance(got, list):
+            return self._hub.take(self._name, kind, sender, step)
+        del self._box[(kind, sender, step)]
+        return got
 
     def close(self) -> None:
         pass

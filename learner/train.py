@@ -56,7 +56,7 @@ def step_rewards(
     game: CoverageGame, team: Team, nxt: np.ndarray
 ) -> tuple[np.ndarray | float, bool]:
     """The rewards of reaching ``nxt`` (GR, or the baseline's own rewards) and the goal flag."""
-    done = game.success_flat([game.flat(c) for c in nxt])
+    done = game.success_flat([game.flat(c) for c in nxt.tolist()])
     return game.rewards(nxt, done, own=team.approx == "baseline"), done
 
 
