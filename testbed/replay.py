@@ -8,9 +8,11 @@ Used by ``testbed replay``; each step is a function over :class:`mocap.recorded.
     resim = resimulate(scenario, rec)                   # PyBullet, recorded commands, open loop
     checks = check_decisions(scenario, rec.decisions)   # coverage and GR recomputed
 
-Re-simulation: each drone starts hovering at its recorded state at the first command (ground
-truth if recorded, else the first mocap pose; yaw and velocity set by ``LabWorld.reset_pose``),
-then the recorded commands are handed to the link at their stamps (zero-order hold). The simulated
+Re-simulation: each drone starts at its recorded state at the first event, a take-off request
+or a command (ground truth if recorded, else the first mocap pose; yaw and velocity set by
+``LabWorld.reset_pose``): on the floor if its own first event is a take-off, else hovering. Then
+the recorded ardrone_autonomy requests (take-off, land, reset) and commands are handed to the
+link at their stamps (commands zero-order hold). The simulated
 position is compared with the recorded one (ground truth, else mocap) at the recorded times.
 """
 
@@ -29,7 +31,7 @@ from mocap.filters import FilterBank
 from mocap.frames import FrameBatch, yaw_from_quaternion
 from mocap.recorded import BodyRecord, Recorded
 from scenarios import InputError, Scenario, load_scenario, scenario_from_dict
-from testbed.drone import LabWorld
+from testbed.drone import LabWorld, Mode
 from testbed.progress import bar
 
 log = logging.getLogger(__name__)
@@ -153,34 +155,126 @@ def _initial_rows(t0: float, t: FloatArray, rows: FloatArray) -> FloatArray:
     return rows[max(k, 0)]
 
 
-def resimulate(scenario: Scenario, rec: Recorded, quiet: bool = True) -> dict[str, Resim]:
-    """Re-fly every body that has commands, open loop, in one PyBullet world.
+@dataclass(frozen=True)
+class RequestSchedule:
+    """The recorded requests of the re-flown drones, in ticks after the first event.
 
-    Returns per body the comparison over the recorded span after the first command.
+    ``ticks`` (k,) int64 in order; ``kinds`` (k,) ``takeoff``/``land``/``reset``;
+    ``body`` (k,) int64 index of the drone each request went to.
     """
-    bodies = [b for b in rec.bodies if len(b.commands)]
+
+    ticks: NDArray[np.int64]
+    kinds: tuple[str, ...]
+    body: NDArray[np.int64]
+
+    @classmethod
+    def of(cls, bodies: list[BodyRecord], t0: float, dt: float) -> RequestSchedule:
+        rows = [
+            (round((t - t0) / dt), i, kind)
+            for i, b in enumerate(bodies)
+            for t, kind in zip(b.requests.t_s.tolist(), b.requests.kinds, strict=True)
+            if t >= t0 - 0.5 * dt
+        ]
+        rows.sort(key=lambda r: r[0])  # stable: same-tick requests keep each body's order
+        return cls(
+            np.array([r[0] for r in rows], dtype=np.int64),
+            tuple(r[2] for r in rows),
+            np.array([r[1] for r in rows], dtype=np.int64),
+        )
+
+
+def _takeoff_times_s(b: BodyRecord) -> list[float]:
+    req = b.requests
+    return [t for t, k in zip(req.t_s.tolist(), req.kinds, strict=True) if k == "takeoff"]
+
+
+def first_event_s(b: BodyRecord) -> float:
+    """A body's first event, s: its first take-off request or first command (inf if neither)."""
+    t = [float(b.commands.t_s[0])] if len(b.commands) else []
+    return min(t + _takeoff_times_s(b), default=float("inf"))
+
+
+def starts_landed(b: BodyRecord) -> bool:
+    """Whether a body's first event is a take-off request (it then starts on the floor)."""
+    takeoffs = _takeoff_times_s(b)
+    if not takeoffs:
+        return False
+    return not len(b.commands) or takeoffs[0] <= float(b.commands.t_s[0])
+
+
+def _send_requests(world: LabWorld, kinds: tuple[str, ...], body: NDArray[np.int64]) -> None:
+    """Hand one tick's requests to the world, grouped by kind, in the order recorded.
+
+    ``reset`` is ardrone_autonomy's emergency toggle: emergency for a drone not in emergency,
+    back to landed for one that is.
+    """
+    n = world.n
+    for kind in dict.fromkeys(kinds):
+        mask = np.zeros(n, dtype=bool)
+        mask[body[[k == kind for k in kinds]]] = True
+        if kind == "takeoff":
+            world.takeoff(mask)
+        elif kind == "land":
+            world.land(mask)
+        else:
+            in_emergency = world.state().mode == int(Mode.EMERGENCY)
+            if (mask & ~in_emergency).any():
+                world.emergency(mask & ~in_emergency)
+            if (mask & in_emergency).any():
+                world.reset(mask & in_emergency)
+
+
+def resimulate(scenario: Scenario, rec: Recorded, quiet: bool = True) -> dict[str, Resim]:
+    """Re-fly every body that has commands or requests, open loop, in one PyBullet world.
+
+    Each drone starts at its recorded state at the first event (its first take-off request or
+    command, whichever is earlier over all drones): on the floor if its own first event is a
+    take-off, else hovering. Commands (zero-order hold) and take-off/land/reset requests are
+    handed to the link at their ticks, requests first. Returns per body the comparison over
+    the recorded span after the first event.
+    """
+    bodies = [b for b in rec.bodies if len(b.commands) or len(b.requests)]
+    bodies = [b for b in bodies if np.isfinite(first_event_s(b))]
     if not bodies:
         return {}
     names = tuple(b.body for b in bodies)
     refs = {b.body: _reference(b) for b in bodies}
-    t0 = min(float(b.commands.t_s[0]) for b in bodies)
+    t0 = min(first_event_s(b) for b in bodies)
     t_end = max(float(refs[b.body][0][-1]) for b in bodies)
     init = np.array([_initial_rows(t0, refs[b.body][0], refs[b.body][2]) for b in bodies])
+    landed = np.array([starts_landed(b) for b in bodies])
     world = LabWorld.create(
-        scenario, names, initial_positions=init[:, 0:3], airborne=True, geofence=False
+        scenario,
+        names,
+        initial_positions=init[:, 0:3],
+        airborne=not landed.any(),
+        geofence=False,
     )
     sim_t: list[float] = []
     sim_p: list[FloatArray] = []
     try:
-        _set_initial_pose(world, init)
+        if landed.any() and not landed.all():
+            # Those whose first event is a command fly from the start (as create(airborne=True)).
+            world.firmware.start_airborne(~landed, init[:, 2], 0.0)
+            world.motor_thrust_n[~landed] = world.airframe.hover_thrust_n(
+                scenario.physics.gravity_m_s2
+            )
+        if not landed.all():
+            _set_initial_pose(world, init, landed)
         dt = world.clock.dt_s()
         n_ticks = max(1, round((t_end - t0) / dt))
         # Per body: command stamps relative to t0 in ticks, and the next one to send.
         cmd_ticks = [np.rint((b.commands.t_s - t0) / dt).astype(np.int64) for b in bodies]
         nxt = [0] * len(bodies)
         current = np.zeros((len(bodies), 4))
+        requests = RequestSchedule.of(bodies, t0, dt)
+        r_next = 0
         progress = bar(n_ticks, "resimulate", quiet)
         for tick in range(n_ticks + 1):
+            if r_next < len(requests.ticks) and requests.ticks[r_next] <= tick:
+                r_end = int(np.searchsorted(requests.ticks, tick, side="right"))
+                _send_requests(world, requests.kinds[r_next:r_end], requests.body[r_next:r_end])
+                r_next = r_end
             changed = False
             for i, b in enumerate(bodies):
                 ticks = cmd_ticks[i]
@@ -212,13 +306,18 @@ def resimulate(scenario: Scenario, rec: Recorded, quiet: bool = True) -> dict[st
     return out
 
 
-def _set_initial_pose(world: LabWorld, rows: FloatArray) -> None:
+def _set_initial_pose(world: LabWorld, rows: FloatArray, landed: NDArray[np.bool_]) -> None:
     """Give each simulated drone the recorded yaw and velocity (LabWorld starts level, at rest).
 
-    Only the heading of the recorded attitude is used: the drone starts hovering level.
+    Only the heading of the recorded attitude is used: the drone starts hovering level. A drone
+    starting landed keeps the pose ``LabWorld.create`` gave it (standing on the floor).
     """
     yaw = yaw_from_quaternion(rows[:, 3:7]) if np.any(rows[:, 3:7]) else np.zeros(len(rows))
-    world.reset_pose(rows[:, 0:3], yaw_rad=yaw, velocity_m_s=rows[:, 7:10])
+    st = world.state()
+    pos = np.where(landed[:, None], st.position_m, rows[:, 0:3])
+    yaw = np.where(landed, yaw_from_quaternion(st.quaternion_xyzw), yaw)
+    vel = np.where(landed[:, None], 0.0, rows[:, 7:10])
+    world.reset_pose(pos, yaw_rad=yaw, velocity_m_s=vel)
 
 
 # -- decisions -----------------------------------------------------------------------------------
