@@ -35,6 +35,7 @@ from learner.game import N_ACTIONS, CoverageGame
 from learner.messaging import InProcessHub, Message, Transport
 
 _BLOCK = 8192
+_MAX = np.maximum.reduce
 
 
 def masked(q: np.ndarray, mask: np.ndarray) -> np.ndarray:
@@ -116,12 +117,16 @@ class _Learner:
 
     def _joint_state(self, step: int) -> list[tuple[int, int, int]]:
         """The own cell and the others' received cells of ``step``, in team order."""
-        return [
-            self.cell
-            if j == self.i
-            else tuple(self.t.receive("state", n, step).payload["cell"].tolist())
-            for j, n in enumerate(self.names)
-        ]
+        # Plain loops, not comprehensions: on Python 3.11 each comprehension is a function
+        # call, and these run m times per step.
+        out = []
+        receive = self.t.receive
+        for j, n in enumerate(self.names):
+            if j == self.i:
+                out.append(self.cell)
+            else:
+                out.append(tuple(receive("state", n, step).payload["cell"].tolist()))
+        return out
 
     # -- learning --------------------------------------------------------------------------
     def _apply_pending(self, bootstrap: Callable[[], float]) -> None:
@@ -208,7 +213,8 @@ class CeqAgent(_Learner):
         """max_A Q_i(S_k, A), once per step (the max backup and the closed form both need it)."""
         v = self._qmax
         if v is None:
-            v = self._qmax = float(self.q.max())
+            # The ufunc itself: ndarray.max goes through a Python wrapper (same value).
+            v = self._qmax = float(_MAX(self.q))
         return v
 
     # -- phase 3 ---------------------------------------------------------------------------
@@ -228,10 +234,11 @@ class CeqAgent(_Learner):
 
     def decide(self, step: int, epsilon: float, act: bool = True) -> int:
         """Phase 3: learn from the pending transition, then choose and announce the own action."""
-        self.qs = [
-            self.q if j == self.i else self.t.receive("q", n, step).payload["q"]
-            for j, n in enumerate(self.names)
-        ]
+        qs = []
+        receive = self.t.receive
+        for j, n in enumerate(self.names):
+            qs.append(self.q if j == self.i else receive("q", n, step).payload["q"])
+        self.qs = qs
         draws = self.stream.next()
         # _apply_pending inlined (no closure per step): the same update, the same order.
         p = self.pending
@@ -444,7 +451,10 @@ class Team:
             a.share_q(k)
         for i in self.order:
             agents[i].decide(k, epsilon)
-        return np.array([a.action for a in agents], dtype=np.int64)
+        actions = []
+        for a in agents:
+            actions.append(a.action)
+        return np.array(actions, dtype=np.int64)
 
     def observe(self, rewards: np.ndarray | float, done: bool) -> None:
         """Phase 4: each agent's reward (a scalar is the shared GR) and whether it ended."""

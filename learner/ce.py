@@ -455,7 +455,12 @@ class CeSolver:
         closed form (the identical result; ``counts`` still count one closed solve each)."""
         if self.solver == "auto":
             b = rows[0].tobytes()
-            if all(r.tobytes() == b for r in rows[1:]):
+            same = True
+            for r in rows:  # a loop, not all(generator): cheaper for a handful of rows
+                if r.tobytes() != b:
+                    same = False
+                    break
+            if same:
                 self.counts["closed"] = self.counts.get("closed", 0) + 1
                 memo = self.memo
                 if memo is None:
@@ -549,7 +554,7 @@ def closed_form_one(
     """The closed form from the one Q vector (n,) all m agents share (``best``: its max, if
     known already)."""
     if best is None:
-        best = float(q.max())
+        best = float(np.maximum.reduce(q))
     pure = (q >= best - TIE_TOL * (1.0 + abs(best))).nonzero()[0]
     optimum = best * m if objective == "uCE" else best
     return CeResult(None, None, "closed", pure, optimum, n=len(q), value_fill=(m, best))

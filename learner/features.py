@@ -86,7 +86,8 @@ class Fsr:
         ``col[enc] += ...``, one gather fewer)."""
         col = theta[:, a]
         v = col[enc]
-        v += alpha * (target - v.sum())
+        # np.add.reduce is what ndarray.sum runs, without its Python wrapper: the same sum.
+        v += alpha * (target - np.add.reduce(v))
         col[enc] = v
 
 

@@ -217,7 +217,9 @@ class CoverageGame:
         """The next joint state: UAVs move in rank order; a UAV whose target is occupied
         (by a UAV that moved already or one that has not moved yet) stays. Two UAVs never
         share a cell, and two UAVs cannot swap cells."""
-        cur = [tuple(c) for c in np.asarray(state).tolist()]
+        cur = []
+        for c in np.asarray(state).tolist():
+            cur.append(tuple(c))
         nxt = list(cur)
         acts = np.asarray(actions).tolist()
         table = self._targets

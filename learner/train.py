@@ -56,7 +56,10 @@ def step_rewards(
     game: CoverageGame, team: Team, nxt: np.ndarray
 ) -> tuple[np.ndarray | float, bool]:
     """The rewards of reaching ``nxt`` (GR, or the baseline's own rewards) and the goal flag."""
-    done = game.success_flat([game.flat(c) for c in nxt.tolist()])
+    flats = []
+    for c in nxt.tolist():
+        flats.append(game.flat(c))
+    done = game.success_flat(flats)
     return game.rewards(nxt, done, own=team.approx == "baseline"), done
 
 
