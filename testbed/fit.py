@@ -11,6 +11,16 @@ model per axis), run on series rebuilt from the bag:
 Body rates are approximated by the Euler rates (the drone stays close to level), which is
 what a lab's mocap gives. Segments of all-zero commands engage the firmware's hover (a
 different closed loop): a flight for fitting should keep at least one component non-zero.
+
+When the bag holds ardrone_autonomy take-off and land requests, the fit keeps to the span
+where the drone flies under the commands: from its reaching the take-off altitude after the
+first take-off request to the next land request (the firmware climbs and descends on its own
+then, whatever the command says).
+
+An axis is *identified* only if its command moved (standard deviation at least
+``MIN_COMMAND_STD``, and at least ``MIN_EXCITED_S`` seconds away from zero) and its fit explains
+the response (R^2 at least ``MIN_R2``); the others are reported with the reason and left out
+of the ``[drone]`` fragment (the scenario's values stay).
 """
 
 from __future__ import annotations
@@ -44,6 +54,16 @@ SG_WINDOW = 5
 SG_ORDER = 2
 FIT_STEP_S = 0.002
 MAX_DELAY_S = 0.2
+# Identifiability: a command (fraction of the firmware's limit) that barely moved, or moved for
+# less than a few time constants of the slowest axis (vz, ~1.25 s), says nothing about tau.
+MIN_COMMAND_STD = 0.05
+EXCITED_ABOVE = 0.05
+MIN_EXCITED_S = 2.0
+MIN_R2 = 0.8
+# The command column that excites each axis (drone order; drag is excited through pitch).
+EXCITING_COLUMN = {"roll": 0, "pitch": 1, "vz": 2, "yaw_rate": 3, "vx_drag": 1}
+# Reaching take-off altitude: within this of firmware.takeoff_altitude_m (m).
+TAKEOFF_REACHED_TOL_M = 0.05
 
 
 @dataclass(frozen=True)
@@ -74,9 +94,35 @@ def euler_from_quaternion(q: FloatArray) -> FloatArray:
     return np.stack([roll, pitch, yaw], axis=1)
 
 
-def series_from_record(b: BodyRecord, delay_s: float = 0.0, source: str = "<bag>") -> FitSeries:
-    """The fit's series of one body (see the module doc); InputError naming ``source`` (the
-    bag) when there is too little."""
+def flying_span(b: BodyRecord, takeoff_altitude_m: float) -> tuple[float, float] | None:
+    """(start, end) s where the drone flies under its commands, from its recorded requests.
+
+    Start: the first mocap capture after the first take-off request at which the drone is within
+    ``TAKEOFF_REACHED_TOL_M`` of ``takeoff_altitude_m``; end: the first land request after that
+    (inf if none). None when the bag has no take-off request for the body.
+    """
+    req = b.requests
+    takeoffs = [t for t, k in zip(req.t_s.tolist(), req.kinds, strict=True) if k == "takeoff"]
+    if not takeoffs:
+        return None
+    f = b.frames
+    up = (f.capture_time_s >= takeoffs[0]) & (
+        f.position_m[:, 2] >= takeoff_altitude_m - TAKEOFF_REACHED_TOL_M
+    )
+    start = float(f.capture_time_s[up].min()) if up.any() else takeoffs[0]
+    lands = [t for t, k in zip(req.t_s.tolist(), req.kinds, strict=True) if k == "land"]
+    end = min((t for t in lands if t > start), default=math.inf)
+    return start, end
+
+
+def series_from_record(
+    b: BodyRecord,
+    delay_s: float = 0.0,
+    source: str = "<bag>",
+    span_s: tuple[float, float] | None = None,
+) -> FitSeries:
+    """The fit's series of one body (see the module doc), within ``span_s`` (s) if given;
+    InputError naming ``source`` (the bag) when there is too little."""
     f = b.frames
     if len(b.commands) < 2 or len(f) < 3 * SG_WINDOW:
         raise InputError(
@@ -91,6 +137,8 @@ def series_from_record(b: BodyRecord, delay_s: float = 0.0, source: str = "<bag>
     period = float(np.median(np.diff(tc)))
     t_cmd = b.commands.t_s + delay_s
     t0, t1 = max(tc[0], t_cmd[0]), min(tc[-1], t_cmd[-1] + 0.5)
+    if span_s is not None:
+        t0, t1 = max(t0, span_s[0]), min(t1, span_s[1])
     if t1 - t0 < 3 * SG_WINDOW * period:
         raise InputError(
             f"{source}: {b.body}: commands and poses overlap for {t1 - t0:.2f} s; expected more"
@@ -141,15 +189,74 @@ def _best_delay(t: FloatArray, u: FloatArray, y: FloatArray) -> AxisFit:
     return max([best, *fine], key=lambda a: a.fit.r2)
 
 
+@dataclass(frozen=True)
+class Excitation:
+    """How much one axis's command moved: ``command_std`` (fraction of the firmware's limit)
+    and ``excited_s``, seconds with ``|command| > EXCITED_ABOVE``."""
+
+    command_std: float
+    excited_s: float
+
+
+def excitation(s: FitSeries) -> dict[str, Excitation]:
+    """Per axis of :mod:`testbed.identification`: the excitation of its command column."""
+    out: dict[str, Excitation] = {}
+    for axis, col in EXCITING_COLUMN.items():
+        c = s.command[:, col]
+        out[axis] = Excitation(
+            float(np.std(c)) if len(c) else 0.0,
+            float(np.count_nonzero(np.abs(c) > EXCITED_ABOVE)) * FIT_STEP_S,
+        )
+    return out
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """Whether an axis is identified; ``reason`` says why not (None when it is)."""
+
+    identified: bool
+    reason: str | None
+
+
+def judge_axes(exc: Mapping[str, Excitation], fits: Mapping[str, AxisFit]) -> dict[str, Verdict]:
+    """Per axis: identified only if excited enough (``MIN_COMMAND_STD``, ``MIN_EXCITED_S``)
+    and fitted with R^2 >= ``MIN_R2``."""
+    out: dict[str, Verdict] = {}
+    for axis, e in exc.items():
+        reason: str | None = None
+        if e.command_std < MIN_COMMAND_STD:
+            reason = f"command std {e.command_std:.3f} < {MIN_COMMAND_STD}"
+        elif e.excited_s < MIN_EXCITED_S:
+            reason = f"command beyond {EXCITED_ABOVE} for {e.excited_s:.2f} s < {MIN_EXCITED_S} s"
+        elif axis not in fits:
+            reason = "no fit (the response did not follow the command)"
+        elif fits[axis].fit.r2 < MIN_R2:
+            reason = f"fit r2 {fits[axis].fit.r2:.2f} < {MIN_R2}"
+        out[axis] = Verdict(reason is None, reason)
+    return out
+
+
+def identified_fits(
+    fits: Mapping[str, AxisFit], verdicts: Mapping[str, Verdict]
+) -> dict[str, AxisFit]:
+    """The fits of the identified axes only."""
+    return {a: f for a, f in fits.items() if a in verdicts and verdicts[a].identified}
+
+
 def fit_series(s: FitSeries, fit_delay: bool = True) -> dict[str, AxisFit]:
-    """Every axis of :mod:`testbed.identification` that the flight excites.
+    """Every axis of :mod:`testbed.identification` that the flight excites (commands that
+    barely moved, see :func:`excitation`, are not fitted).
 
     With ``fit_delay`` each axis also gets the input delay that fits best (else 0).
     """
     inputs = inputs_from_command(s.command, s.euler_rad)
     responses = responses_from_state(s.euler_rad, s.body_rates_rad_s, s.velocity_m_s)
+    exc = excitation(s)
     fits: dict[str, AxisFit] = {}
     for axis in inputs:
+        e = exc.get(axis)
+        if e is not None and (e.command_std < MIN_COMMAND_STD or e.excited_s < MIN_EXCITED_S):
+            continue
         u, y = np.asarray(inputs[axis]), np.asarray(responses[axis])
         try:
             fits[axis] = (
@@ -191,14 +298,26 @@ def mean_fragment(fragments: list[dict[str, float]]) -> dict[str, float]:
     return {k: float(np.mean([f[k] for f in fragments if k in f])) for k in keys}
 
 
-def fit_summary(axis_fits: Mapping[str, AxisFit]) -> dict[str, dict[str, Any]]:
-    """Per axis: the fit beside tum_ardrone's reference (``compare_to_reference``), its delay."""
+def fit_summary(
+    axis_fits: Mapping[str, AxisFit],
+    verdicts: Mapping[str, Verdict] | None = None,
+    exc: Mapping[str, Excitation] | None = None,
+) -> dict[str, dict[str, Any]]:
+    """Per axis: the fit beside tum_ardrone's reference (``compare_to_reference``), its delay;
+    with ``verdicts`` also ``identified`` and ``reason`` for every judged axis (fitted or not),
+    with ``exc`` its ``command_std`` and ``excited_s``."""
     out: dict[str, dict[str, Any]] = {
         k: dict(v)
         for k, v in compare_to_reference({a: f.fit for a, f in axis_fits.items()}).items()
     }
     for axis, f in axis_fits.items():
         out[axis]["delay_s"] = f.delay_s
+    for axis, v in (verdicts or {}).items():
+        row = out.setdefault(axis, {})
+        row["identified"], row["reason"] = v.identified, v.reason
+    for axis, e in (exc or {}).items():
+        row = out.setdefault(axis, {})
+        row["command_std"], row["excited_s"] = e.command_std, e.excited_s
     return out
 
 

@@ -12,8 +12,12 @@ from testbed.commands._bag_input import add_bag_input, read_bag
 from testbed.commands._common import add_out
 from testbed.fit import (
     drone_fragment,
+    excitation,
     fit_series,
     fit_summary,
+    flying_span,
+    identified_fits,
+    judge_axes,
     mean_fragment,
     plot_fit,
     series_from_record,
@@ -48,15 +52,30 @@ def run(args: argparse.Namespace) -> int:
             )
         bodies: dict[str, Any] = {}
         fragments = []
+        kept: dict[str, list[str]] = {}
+        left_out: dict[str, dict[str, str]] = {}
         for b in with_cmds:
-            series = series_from_record(b, scenario.link.latency_s, str(args.bag))
+            span = flying_span(b, scenario.firmware.takeoff_altitude_m)
+            series = series_from_record(b, scenario.link.latency_s, str(args.bag), span)
             fits = fit_series(series)
-            fragments.append(drone_fragment(fits))
-            bodies[b.body] = {"axes": fit_summary(fits), "drone": fragments[-1]}
-            plot_fit(run.file(f"fit_{b.body}.png"), b.body, series, fits)
+            exc = excitation(series)
+            verdicts = judge_axes(exc, fits)
+            good = identified_fits(fits, verdicts)
+            fragments.append(drone_fragment(good))
+            kept[b.body] = [a for a, v in verdicts.items() if v.identified]
+            left_out[b.body] = {a: str(v.reason) for a, v in verdicts.items() if not v.identified}
+            bodies[b.body] = {
+                "axes": fit_summary(fits, verdicts, exc),
+                "drone": fragments[-1],
+                "span_s": [float(series.t_s[0]), float(series.t_s[-1])],
+                "span_from_requests": span is not None,
+            }
+            plot_fit(run.file(f"fit_{b.body}.png"), b.body, series, good)
         s["bodies"] = bodies
+        s["identified"], s["not_identified"] = kept, left_out
         fragment = mean_fragment(fragments)
         s["drone"] = fragment
+        s["kept_keys"] = sorted(fragment)
         run.file(FRAGMENT).write_text(
             f"# [drone] values fitted from {args.bag} by testbed fit\n"
             + tomli_w.dumps({"drone": fragment})
@@ -67,7 +86,13 @@ def run(args: argparse.Namespace) -> int:
             s["fitted_scenario"] = FITTED_SCENARIO
         except ScenarioError as exc:
             s["fitted_scenario_error"] = str(exc)
+        for body in kept:
+            print(f"{body}: kept {', '.join(kept[body]) or 'no axis'}")
+            for axis, reason in left_out[body].items():
+                print(f"  left out {axis}: not identified ({reason})")
         for key, value in fragment.items():
             print(f"  drone.{key:<22} {value:.4g}")
+        if not fragment:
+            print("no axis identified: the fragment is empty, the scenario's [drone] stays")
         print(f"[drone] fragment: {run.file(FRAGMENT)}")
     return 0
