@@ -11,7 +11,8 @@ from mocap.emulator import MocapEmulator, mocap_rng
 from mocap.filters import FilterBank
 from scenarios import Scenario
 from testbed.drone import LabWorld
-from testbed.recorder import open_recorder
+from testbed.drone.state import WorldState
+from testbed.recorder import Recorder, open_recorder
 
 Profile = Callable[[float, int], np.ndarray]
 
@@ -40,6 +41,24 @@ def excitation_profile(t: float, i: int) -> np.ndarray:
     return c
 
 
+def sense_and_record(
+    w: LabWorld, emu: MocapEmulator, bank: FilterBank, rec: Recorder
+) -> WorldState:
+    """One tick's sensing, as the trial does it: mocap capture at mocap ticks, arrived frames
+    into the filters, frames and ground truth into the bag. Returns the world state."""
+    t = w.t_s
+    st = w.state()
+    assert not st.crashed.any(), st.crash_reason
+    if w.is_tick("mocap"):
+        emu.capture(t, st.position_m, st.quaternion_xyzw)
+    frames = emu.arrived(t)
+    if len(frames):
+        rec.record_frames(frames)
+        bank.update(frames)
+    rec.record_ground_truth(t, st)
+    return st
+
+
 def fly_and_record(
     scenario: Scenario,
     folder: Path,
@@ -63,15 +82,7 @@ def fly_and_record(
     ):
         while w.t_s < seconds:
             t = w.t_s
-            st = w.state()
-            assert not st.crashed.any(), st.crash_reason
-            if w.is_tick("mocap"):
-                emu.capture(t, st.position_m, st.quaternion_xyzw)
-            frames = emu.arrived(t)
-            if len(frames):
-                rec.record_frames(frames)
-                bank.update(frames)
-            rec.record_ground_truth(t, st)
+            sense_and_record(w, emu, bank, rec)
             if w.is_tick("control"):
                 cmd = np.array([profile(t, i) for i in range(len(names))])
                 w.send_command(cmd)

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_replay_flight import sense_and_record
 
 from mocap.bags import open_bag
 from mocap.emulator import MocapEmulator, mocap_rng
@@ -57,15 +58,7 @@ def fly_trial_like(folder: Path, fmt: str = "mcap") -> Path:
                 w.land()
                 rec.record_request(t, NAMES, "land")
                 landed_sent = True
-            st = w.state()
-            assert not st.crashed.any(), st.crash_reason
-            if w.is_tick("mocap"):
-                emu.capture(t, st.position_m, st.quaternion_xyzw)
-            frames = emu.arrived(t)
-            if len(frames):
-                rec.record_frames(frames)
-                bank.update(frames)
-            rec.record_ground_truth(t, st)
+            sense_and_record(w, emu, bank, rec)
             if w.is_tick("control") and t >= 1.0 and not landed_sent:
                 cmd = np.array([_moves(t, i) for i in range(len(NAMES))])
                 w.send_command(cmd)
