@@ -102,50 +102,42 @@ def test_outputs_saturate_at_one():
     assert cmd[2, COL_YAW] == 1.0
 
 
-def test_vectorised_rows_equal_separate_controllers():
-    rng = np.random.default_rng(0)
-    g = gains(ki_xy=0.1, ki_z=0.05)
-    together = PositionController(g, 3, RATE)
-    alone = [PositionController(g, 1, RATE) for _ in range(3)]
-    for k in range(20):
+def _assert_rows_match_alone(together, alone, rng, steps, with_ref):
+    """Each row of the vectorised controller equals a one-drone controller fed that row."""
+    for k in range(steps):
         pos, vel, wp = rng.normal(size=(3, 3)), rng.normal(size=(3, 3)), rng.normal(size=(3, 3))
-        yaw, rate, ref = rng.uniform(-3, 3, 3), rng.normal(size=3), rng.uniform(-3, 3, 3)
+        yaw, rate = rng.uniform(-3, 3, 3), rng.normal(size=3)
+        ref = rng.uniform(-3, 3, 3) if with_ref else None
         cmd = together.command(k / RATE, pos, vel, yaw, rate, wp, ref)
         for i, c in enumerate(alone):
+            row = slice(i, i + 1)
             one = c.command(
                 k / RATE,
-                pos[i : i + 1],
-                vel[i : i + 1],
-                yaw[i : i + 1],
-                rate[i : i + 1],
-                wp[i : i + 1],
-                ref[i : i + 1],
+                pos[row],
+                vel[row],
+                yaw[row],
+                rate[row],
+                wp[row],
+                None if ref is None else ref[row],
             )
             np.testing.assert_allclose(cmd[i], one[0], atol=1e-12)
 
 
+def test_vectorised_rows_equal_separate_controllers():
+    g = gains(ki_xy=0.1, ki_z=0.05)
+    together = PositionController(g, 3, RATE)
+    alone = [PositionController(g, 1, RATE) for _ in range(3)]
+    _assert_rows_match_alone(together, alone, np.random.default_rng(0), 20, with_ref=True)
+
+
 def test_per_drone_gains_equal_separate_controllers():
-    rng = np.random.default_rng(1)
     rows = [
         gains(kp_xy=0.5 + i, kd_z=0.2 * i, ki_z=0.1 * i, integral_limit=0.05 * (i + 1))
         for i in range(3)
     ]
     together = PositionController(rows, 3, RATE)
     alone = [PositionController(g, 1, RATE) for g in rows]
-    for k in range(30):
-        pos, vel, wp = rng.normal(size=(3, 3)), rng.normal(size=(3, 3)), rng.normal(size=(3, 3))
-        yaw, rate = rng.uniform(-3, 3, 3), rng.normal(size=3)
-        cmd = together.command(k / RATE, pos, vel, yaw, rate, wp)
-        for i, c in enumerate(alone):
-            one = c.command(
-                k / RATE,
-                pos[i : i + 1],
-                vel[i : i + 1],
-                yaw[i : i + 1],
-                rate[i : i + 1],
-                wp[i : i + 1],
-            )
-            np.testing.assert_allclose(cmd[i], one[0], atol=1e-12)
+    _assert_rows_match_alone(together, alone, np.random.default_rng(1), 30, with_ref=False)
     with pytest.raises(ValueError, match="filter_tau_s"):
         PositionController([gains(), gains(filter_tau_s=0.1)], 2, RATE)
 
