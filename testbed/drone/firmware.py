@@ -40,6 +40,7 @@ from numpy.typing import NDArray
 
 from scenarios.vehicle import Drone, Firmware
 from testbed.drone.airframe import Airframe
+from testbed.drone.kernels import firmware_inner_loops
 from testbed.drone.link import (
     REQUEST_EMERGENCY,
     REQUEST_LAND,
@@ -87,7 +88,6 @@ def _interp_linear(x: float, xs: tuple[float, ...], ys: tuple[float, ...]) -> fl
 
 # Mode codes as plain ints for the hot path (IntEnum attribute access is slow).
 LANDED, TAKING_OFF, HOVERING, FLYING, LANDING, EMERGENCY = (int(m) for m in Mode)
-_QUARTER = np.full((4, 1), 0.25)
 # Extremes of a few numbers: builtin max/min over .tolist() cost a fraction of a numpy
 # reduction on arrays this small (measured 0.2-0.5 us against 1-1.4 us).
 # Reference-model channels, in the command's column order.
@@ -168,7 +168,6 @@ class FirmwareEmulator:
         self.hold_z = np.zeros(n)
         self.motor_command = np.zeros((n, 4))
         self.yaw_torque_n_m = np.zeros(n)
-        self._meas = np.zeros((n, 4))
         tau = self.ref_model.tau_s
         self._k_ref = 1.0 - np.exp(-dt_s / tau)
         # The reference's mean slope over one tick (exact for the discrete first-order step).
@@ -193,6 +192,7 @@ class FirmwareEmulator:
         self._lead = decay / (1.0 - decay)
         self._alloc_lead = self._alloc * (1.0 + self._lead)
         self._ff_slope = self._ff * self._slope
+        self._gains = self.kernel_gains()
         self._hover_n = airframe.hover_thrust_n(gravity_m_s2)
         brake = HOVER_BRAKE_PER_S / gravity_m_s2
         self._hover_map = np.zeros((3, 4))
@@ -210,6 +210,7 @@ class FirmwareEmulator:
         mode = self.mode
         s = self.section
         self._active = ((mode != LANDED) & (mode != EMERGENCY)).astype(float)[:, None]
+        self._active_1d = np.ascontiguousarray(self._active[:, 0])
         self._flying = mode == FLYING
         self._not_flying = ~self._flying
         self._airborne = (mode == HOVERING) | self._flying
@@ -218,7 +219,6 @@ class FirmwareEmulator:
         self._any_airborne = bool(self._airborne.any())
         self._any_takeoff = bool((mode == TAKING_OFF).any())
         self._any_landing = bool((mode == LANDING).any())
-        self._all_active = bool(self._active.all())
         self._all_airborne = bool(self._airborne.all())
         self._hovering_f = (mode == HOVERING).astype(float)
         self._cmd_target = self.command * self.ref_model.scale * self._active
@@ -296,18 +296,44 @@ class FirmwareEmulator:
         self._dirty = True
 
     # -- one firmware tick -----------------------------------------------------------------
+    def kernel_gains(self) -> FloatArray:
+        """(19,) constants of :func:`testbed.drone.kernels.firmware_inner_loops`, packed."""
+        return np.concatenate(
+            (
+                self._ff_slope,
+                self._k_err,
+                self._k_ref,
+                [
+                    self._kd,
+                    self.g,
+                    self.airframe.mass_kg,
+                    self._lead,
+                    self.airframe.max_thrust_n,
+                    self._yaw_max,
+                    self._izz,
+                ],
+            )
+        ).astype(np.float64)
+
     def update(
         self,
         t_s: float,
-        position_m: FloatArray,
-        velocity_m_s: FloatArray,
+        rows: FloatArray,
         rot: FloatArray,
-        euler_rad: FloatArray,
-        body_rates_rad_s: FloatArray,
+        derived: FloatArray,
         motor_thrust_n: FloatArray,
     ) -> FloatArray:
-        """Advance the firmware by one of its ticks; returns the motor commands (n, 4) in N."""
-        z = position_m[:, 2]
+        """Advance the firmware by one of its ticks; returns the motor commands (n, 4) in N.
+
+        Args:
+            t_s: simulation time, seconds.
+            rows: (n, 13) true state rows ``[position, quaternion xyzw, velocity, angular
+                velocity]`` (world frame), as :class:`testbed.drone.world.LabWorld` reads them.
+            rot: (n, 3, 3) body-to-world rotations of those rows.
+            derived: (n, 6) ZYX Euler angles and body rates (rad, rad/s).
+            motor_thrust_n: (n, 4) current rotor thrusts, N.
+        """
+        z = rows[:, 2]
         if t_s > self._watchdog_at or self._any_takeoff or self._any_landing:
             self._transitions(t_s, z)
         if self._dirty:
@@ -315,7 +341,7 @@ class FirmwareEmulator:
         if self._all_flying:
             target = self._cmd_target
         else:
-            target = self._hover_targets(velocity_m_s, rot, z)
+            target = self._hover_targets(rows[:, 7:10], rot, z)
             np.copyto(target, self._cmd_target, where=self._flying[:, None])
         if self._any_flying:
             sec = self.section
@@ -327,54 +353,22 @@ class FirmwareEmulator:
                 np.maximum(vz, np.where(z <= sec.altitude_min_m, 0.0, -np.inf), out=vz)
             # Altitude held in hover is where the last flying command left the drone.
             np.copyto(self.hold_z, z, where=self._flying)
-
-        # Reference model: exact first-order step over one tick; its mean slope over the
-        # tick is the feed-forward of the inner loops.
-        diff = target - self.ref
-        meas = self._meas
-        meas[:, :2] = euler_rad[:, :2]
-        meas[:, 2] = velocity_m_s[:, 2]
-        meas[:, 3] = body_rates_rad_s[:, 2]
-        # Error against the reference at this tick's start, where the measurement is.
-        acc = diff * self._ff_slope + self._k_err * (self.ref - meas)
-        self.ref += self._k_ref * diff
-        acc[:, :2] -= self._kd * body_rates_rad_s[:, :2]
-        acc[:, 2] += self.g
-        acc[:, 2] *= self.airframe.mass_kg / np.maximum(rot[:, 2, 2], 0.5)
-        # Invert the motor lag: command what brings each motor to its target in one tick
-        # (the (1 + lead) factor is in the allocation), within the motor's limits.
-        cmd = acc @ self._alloc_lead
-        cmd -= self._lead * motor_thrust_n
-        flat = cmd.ravel().tolist()
-        if max(flat) > self.airframe.max_thrust_n or min(flat) < 0.0:
-            cmd = self._desaturate(cmd)
-        yaw = acc[:, 3] * self._izz
-        np.minimum(yaw, self._yaw_max, out=yaw)
-        np.maximum(yaw, -self._yaw_max, out=yaw)
-        if not self._all_active:
-            cmd *= self._active
-            yaw *= self._active[:, 0]
-        self.motor_command = cmd
-        self.yaw_torque_n_m = yaw
-        return cmd
-
-    def _desaturate(self, cmd: FloatArray) -> FloatArray:
-        """Collective first: shrink each drone's differential thrust until every motor is
-        within [0, max thrust], so attitude transients do not cost altitude."""
-        fmax = self.airframe.max_thrust_n
-        collective = np.minimum(np.maximum(cmd @ _QUARTER, 0.0), fmax)
-        cmd = cmd - collective
-        high = cmd.max(axis=1, keepdims=True)
-        low = -cmd.min(axis=1, keepdims=True)
-        shrink = np.minimum(
-            1.0,
-            np.minimum(
-                (fmax - collective) / np.maximum(high, 1e-9), collective / np.maximum(low, 1e-9)
-            ),
+        # Reference models (exact first-order step; its mean slope over the tick is the inner
+        # loops' feed-forward), inner loops, motor-lag inversion, thrust limits: compiled.
+        firmware_inner_loops(
+            target,
+            self.ref,
+            rows,
+            rot,
+            derived,
+            motor_thrust_n,
+            self._active_1d,
+            self._gains,
+            self._alloc_lead,
+            self.motor_command,
+            self.yaw_torque_n_m,
         )
-        cmd *= shrink
-        cmd += collective
-        return cmd
+        return self.motor_command
 
     def _hover_targets(
         self, velocity_m_s: FloatArray, rot: FloatArray, z: FloatArray

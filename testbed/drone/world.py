@@ -56,9 +56,15 @@ from numpy.typing import ArrayLike, NDArray
 
 from scenarios import InputError, Scenario
 from testbed.drone import scene
-from testbed.drone.airframe import Airframe, euler_zyx, quaternion_from_yaw, rotation_matrices
+from testbed.drone.airframe import Airframe, quaternion_from_yaw
 from testbed.drone.clock import MultiRateClock
 from testbed.drone.firmware import FirmwareEmulator
+from testbed.drone.kernels import (
+    euler_and_body_rates,
+    geometry_screen,
+    motor_forces,
+    rotations_from_rows,
+)
 from testbed.drone.link import (
     REQUEST_EMERGENCY,
     REQUEST_LAND,
@@ -79,7 +85,6 @@ BoolArray = NDArray[np.bool_]
 # a drone at 2 m/s moves 3 cm in between); contacts (floor impact, touching drones) every tick.
 SAFETY_GEOMETRY_TICKS = 4
 GUI_DRAW_HZ = 30
-_min = np.minimum.reduce
 # Independent random streams derived from the scenario seed.
 STREAM_LINK = 3001
 
@@ -166,6 +171,8 @@ class LabWorld:
         self._everyone = np.ones(self.n, dtype=bool)
         self._everyone.setflags(write=False)
         self._drive = np.zeros((self.n, 4))  # (1 - decay) * motor command, per firmware tick
+        self._force = np.zeros((self.n, 3))  # world-frame loads of the tick (kernel outputs)
+        self._torque = np.zeros((self.n, 3))
         self._read_state()
 
     # -- construction ----------------------------------------------------------------------
@@ -353,40 +360,38 @@ class LabWorld:
         apply_torque = pb.applyExternalTorque
         world_frame = pb.WORLD_FRAME
         a = self._decay
-        mix_t = self.airframe.mix.T
-        drag = self.airframe.drag_force
-        drive = self._drive
+        af = self.airframe
+        fw = self.firmware
+        force, torque = self._force, self._torque
+        lim = self.limits
         for _ in range(ticks):
             tick = self.tick
             t = tick * self._dt
             self.link.transmit(tick, tick % self._cmd_div == 0)
             delivery = self.link.receive(tick)
             if delivery is not None:
-                self.firmware.receive(delivery, t)
+                fw.receive(delivery, t)
             if tick % self._fw_div == 0:
                 if not self._derived_fresh:
                     self._derive()
-                self.firmware.update(
-                    t,
-                    self._pos,
-                    self._vel,
-                    self._rot,
-                    self._euler,
-                    self._rates_body,
-                    self.motor_thrust_n,
-                )
+                fw.update(t, self._rows, self._rot, self._derived, self.motor_thrust_n)
                 # The motor commands hold until the next firmware tick: so does their share
                 # of the motor lag's step.
-                drive = self._drive = (1.0 - a) * self.firmware.motor_command
-            m = self.motor_thrust_n
-            m *= a
-            m += drive  # exact ZOH step of the motor lag
-            wrench = m @ mix_t
-            wrench[:, 3] += self.firmware.yaw_torque_n_m
-            force = self._rot[:, :, 2] * wrench[:, :1]
-            force += drag(self._vel)
-            force += self.external_force_n
-            torque = (self._rot @ wrench[:, 1:, None])[:, :, 0]
+                np.multiply(fw.motor_command, 1.0 - a, out=self._drive)
+            motor_forces(
+                self.motor_thrust_n,
+                self._drive,
+                a,
+                af.mix,
+                fw.yaw_torque_n_m,
+                self._rot,
+                self._rows,
+                af.linear_drag_vector,
+                af.quadratic_drag_kg_m,
+                self.external_force_n,
+                force,
+                torque,
+            )
             forces, torques, flat = force.tolist(), torque.tolist(), self._flat
             for i, body in enumerate(self.body_ids):
                 # Positional client ids: PyBullet's keyword parsing costs ~0.7 us a call.
@@ -398,15 +403,24 @@ class LabWorld:
             self.tick = tick + 1
             impact = self._vel
             self._read_state()
-            geometry = self.tick % SAFETY_GEOMETRY_TICKS == 0
-            if geometry:
-                self._contact_possible = self._may_touch()
+            clear = True
+            if self.tick % SAFETY_GEOMETRY_TICKS == 0:
+                clear, self._contact_possible = geometry_screen(
+                    self._rows,
+                    self._rot,
+                    lim.volume_min_m,
+                    lim.volume_max_m,
+                    lim.geofence,
+                    lim.min_cos_tilt,
+                    lim.min_separation_m,
+                    self._touch_dist_m,
+                )
             contacts = (
                 pb.getContactPoints(physicsClientId=client)
                 if self._contact_possible or min(self._flat[2::13]) < self._floor_clear_m
                 else ()
             )
-            if contacts or geometry:
+            if contacts or not clear:  # the reasons, worded, only when something is up
                 events.extend(self._check_safety(impact, contacts))
         if self._overlay is not None:
             self._gui_frame()
@@ -445,7 +459,9 @@ class LabWorld:
         self._quat = rows[:, 3:7]
         self._vel = rows[:, 7:10]
         self._omega = rows[:, 10:13]
-        self._rot = rotation_matrices(self._quat)
+        # A fresh array each tick: the previous one is the impact velocity's rotation.
+        self._rot = np.empty((self.n, 3, 3))
+        rotations_from_rows(rows, self._rot)
         # Euler angles and body rates only on the ticks that read them (firmware ticks,
         # state()): the forces and the safety checks need only the rotation matrices.
         self._derived_fresh = False
@@ -453,21 +469,9 @@ class LabWorld:
     def _derive(self) -> None:
         """Euler angles and body rates of the current tick, into one (n, 6) array."""
         derived = np.empty((self.n, 6))
-        euler_zyx(self._rot, out=derived[:, 0:3])
-        np.matmul(self._omega[:, None, :], self._rot, out=derived[:, None, 3:6])
+        euler_and_body_rates(self._rows, self._rot, derived)
         self._derived = derived
-        self._euler = derived[:, 0:3]
-        self._rates_body = derived[:, 3:6]
         self._derived_fresh = True
-
-    def _may_touch(self) -> bool:
-        """Whether two drones are close enough to touch within the next geometry check."""
-        if self.n < 2:
-            return False
-        diff = self._pos[:, None, :] - self._pos[None, :, :]
-        dist2 = (diff * diff).sum(axis=2)
-        dist2[np.diag_indices(self.n)] = np.inf
-        return bool(_min(dist2, None) < self._touch_dist_m**2)
 
     def _contacts(self, contacts: tuple[Any, ...]) -> tuple[BoolArray, BoolArray]:
         """Drones touching the floor (n,) and each other (n, n) from PyBullet's contact list."""
