@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from controllers.kernels import pd_tick
 from scenarios import Scenario
 
 Array = NDArray[np.float64]
@@ -183,67 +184,44 @@ class PositionController:
         yaw = self._rows(yaw, None, "yaw")
         ref = np.zeros(self.n) if yaw_ref is None else self._rows(yaw_ref, None, "yaw_ref")
         dt = self.dt if self._t_last is None else max(t - self._t_last, 0.0) or self.dt
-        rate = np.empty((self.n, 4))
-        if velocity is None or yaw_rate is None:
+        vel = None if velocity is None else self._rows(velocity, 3, "velocity")
+        rate = None if yaw_rate is None else self._rows(yaw_rate, None, "yaw_rate")
+        if vel is None or rate is None:
             prev = getattr(self, "_prev_pose", None)
             pose = np.column_stack([position, yaw])
             diff = np.zeros_like(pose) if prev is None else (pose - prev) / dt
             diff[:, 3] = wrap_angle(diff[:, 3] * dt) / dt
             diff[~self._primed] = 0.0
             self._prev_pose = pose
-            rate[:] = diff
-        if velocity is not None:
-            rate[:, :3] = self._rows(velocity, 3, "velocity")
-        if yaw_rate is not None:
-            rate[:, 3] = self._rows(yaw_rate, None, "yaw_rate")
+            vel = diff[:, :3] if vel is None else vel
+            rate = diff[:, 3] if rate is None else rate
         a = math.exp(-dt / self.gains.filter_tau_s) if self.gains.filter_tau_s > 0 else 0.0
-        # A drone's first tick starts its filter at the measured rate rather than at zero.
-        if self._primed.all():  # the usual tick: no drone starts its filter
-            self._rate_f = a * self._rate_f + (1 - a) * rate
-        else:
-            self._rate_f = np.where(self._primed[:, None], a * self._rate_f + (1 - a) * rate, rate)
-        self._primed[:] = True
-        err = np.empty((self.n, 4))
-        err[:, :3] = waypoint - position
-        err[:, 3] = wrap_angle(ref - yaw)
-        world = self._kp * err - self._kd * self._rate_f + self._ki * self._integral
-        # u in (forward, left, climb, yaw) while integrating; columns swapped on return.
-        u = world.copy()
-        c, sn = np.cos(yaw), np.sin(yaw)
-        u[:, :2] = _rotate(world[:, :2], c, sn)
-        # minimum/maximum rather than np.clip: the same numbers without clip's Python layer.
-        clipped = np.minimum(np.maximum(u, -COMMAND_LIMIT), COMMAND_LIMIT)
-        self._integrate(err, u, clipped, c, sn, dt)
-        self._t_last = t
-        cmd = np.empty_like(clipped)
-        cmd[:, COL_FORWARD] = clipped[:, 0]
-        cmd[:, COL_LEFT] = clipped[:, 1]
-        cmd[:, 2:] = clipped[:, 2:]
-        return cmd
-
-    def _integrate(
-        self, err: Array, u: Array, cmd: Array, cos_yaw: Array, sin_yaw: Array, dt: float
-    ) -> None:
-        if not self._any_ki:
-            return
-        if not self.gains.anti_windup:
-            self._integral += err * dt
-            return
-        # Conditional integration: an axis saturated in the direction the error pushes does
-        # not integrate. The lateral test is done in the body frame, where the clip acts.
-        err_body = err.copy()
-        err_body[:, :2] = _rotate(err[:, :2], cos_yaw, sin_yaw)
-        pushing = (u != cmd) & (np.sign(err_body) == np.sign(u))
-        # Map the body-frame verdict back to both world lateral axes (either blocks both).
-        block = pushing.copy()
-        lateral = pushing[:, 0] | pushing[:, 1]
-        block[:, 0] = lateral
-        block[:, 1] = lateral
-        step = np.where(block, 0.0, err * dt)
-        self._integral += step
-        self._integral = np.minimum(
-            np.maximum(self._integral, self._neg_int_limit), self._int_limit
+        cmd = np.empty((self.n, 4))
+        # The equations of the module doc, in one compiled call (a drone's first tick starts
+        # its filter at the measured rate rather than at zero).
+        pd_tick(
+            position,
+            vel,
+            yaw,
+            rate,
+            waypoint,
+            ref,
+            dt,
+            a,
+            self._kp,
+            self._kd,
+            self._ki,
+            self._int_limit,
+            self._rate_f,
+            self._integral,
+            self._primed,
+            self._any_ki,
+            self.gains.anti_windup,
+            COMMAND_LIMIT,
+            cmd,
         )
+        self._t_last = t
+        return cmd
 
     def _rows(self, a: Array, cols: int | None, name: str) -> Array:
         arr = np.asarray(a, dtype=float)
