@@ -30,6 +30,7 @@ from controllers import PositionController
 from mocap import Estimate, FilterBank, MocapEmulator, mocap_rng
 from scenarios import Scenario
 from testbed.drone import CrashEvent, LabWorld, Mode
+from testbed.drone.kernels import min_pair_distance
 from testbed.recorder import Recorder
 
 log = logging.getLogger(__name__)
@@ -127,7 +128,6 @@ class FlightLoop:
         self.estimate: Estimate = bank.estimate(world.t_s)
         self.min_separation_m = math.inf
         self.leg_errors: list[FloatArray] = []
-        self.estimate_sq_errors: list[FloatArray] = []
         clock = world.clock
         self._d_mocap = clock.divisor("mocap")
         self._d_control = clock.divisor("control")
@@ -144,8 +144,6 @@ class FlightLoop:
         self._ref_from = self.waypoints
         self._ref_t0 = 0.0
         self._ref_duration = np.zeros(self.n)
-        # Every pair of drones once, for the closest approach at each mocap tick.
-        self._pair_a, self._pair_b = np.triu_indices(self.n, 1)
         self._tol_p = scenario.trial.settle_position_tol_m
         self._tol_v = scenario.trial.settle_speed_tol_m_s
 
@@ -216,8 +214,7 @@ class FlightLoop:
                 pos, quat = w.poses()
             self.emulator.capture(t, pos, quat)
             if self.n > 1:
-                gap = pos[self._pair_a] - pos[self._pair_b]
-                closest = math.sqrt(float((gap * gap).sum(axis=1).min()))
+                closest = min_pair_distance(pos)
                 if closest < self.min_separation_m:
                     self.min_separation_m = closest
         if self._record_gt and tick % self._d_gt == 0:
@@ -257,9 +254,6 @@ class FlightLoop:
         self.log.true_m.append(st.position_m)
         self.log.estimate_m.append(est.position_m)
         self.log.waypoint_m.append(reference)
-        if est.valid.all():
-            err = est.position_m - st.position_m
-            self.estimate_sq_errors.append(np.einsum("ij,ij->i", err, err))
         return True
 
     def _step_to_next_event(self) -> None:
@@ -399,10 +393,14 @@ class FlightLoop:
         return float(np.sqrt(np.mean(e**2)))
 
     def estimate_rmse_m(self) -> float:
-        """RMS of the filter estimate's position error against the truth at control ticks (m)."""
-        if not self.estimate_sq_errors:
+        """RMS of the filter estimate's position error against the truth at control ticks (m),
+        over the ticks where every drone has an estimate."""
+        _, true, est, _ = self.log.arrays()
+        err = (est - true).reshape(len(est), -1)
+        whole = ~np.isnan(err).any(axis=1)
+        if not whole.any():
             return math.nan
-        return float(np.sqrt(np.mean(np.concatenate(self.estimate_sq_errors))))
+        return float(np.sqrt(np.mean(np.square(err[whole]).reshape(-1, 3).sum(axis=1))))
 
     def mocap_counts(self) -> dict[str, int]:
         """Frames captured, delivered to the filters, lost, outside the volume, rejected by the gate."""

@@ -240,3 +240,18 @@ def geometry_screen(
             if d2 < touch2:
                 near = True
     return clear, near
+
+
+@njit(cache=True)
+def min_pair_distance(position_m: FloatArray) -> float:  # pragma: no cover - compiled
+    """The smallest distance between two of the (n, 3) positions, metres (inf for n < 2)."""
+    best = math.inf
+    n = position_m.shape[0]
+    for i in range(n):
+        for j in range(i + 1, n):
+            d2 = 0.0
+            for k in range(3):
+                d = position_m[i, k] - position_m[j, k]
+                d2 += d * d
+            best = min(best, d2)
+    return math.sqrt(best)

@@ -105,3 +105,13 @@ def test_geometry_screen_agrees_with_the_worded_check(case: str) -> None:
     if case != "nan":
         assert clear == (not any(reasons))
     assert near == (case == "close")
+
+
+def test_min_pair_distance() -> None:
+    rng = np.random.default_rng(5)
+    pos = rng.normal(size=(4, 3))
+    d = np.linalg.norm(pos[:, None] - pos[None], axis=2)
+    assert kernels.min_pair_distance(pos) == pytest.approx(
+        d[np.triu_indices(4, 1)].min(), rel=1e-14
+    )
+    assert kernels.min_pair_distance(pos[:1]) == np.inf
