@@ -94,6 +94,48 @@ class Leg:
     error_m: FloatArray
 
 
+@dataclass(frozen=True)
+class Ramp:
+    """The controllers' moving reference of one leg: straight lines from ``start_m`` to
+    ``goal_m`` (n, 3), drone i taking ``duration_s[i]`` seconds from ``t0_s`` (0: at the goal
+    at once). Build with :meth:`line` or :meth:`hold`; :meth:`at` is called every control tick.
+    """
+
+    start_m: FloatArray
+    goal_m: FloatArray
+    t0_s: float
+    end_s: float  # every drone at its goal from here on
+    rate_per_s: FloatArray  # (n,) 1 / duration, 0 where the duration is 0
+    floor: FloatArray  # (n,) 1 where the duration is 0 (at the goal at once), else 0
+
+    @classmethod
+    def hold(cls, goal_m: FloatArray) -> Ramp:
+        """Stay at ``goal_m`` (n, 3)."""
+        zero = np.zeros(len(goal_m))
+        return cls(goal_m, goal_m, 0.0, -math.inf, zero, zero + 1.0)
+
+    @classmethod
+    def line(
+        cls, start_m: FloatArray, goal_m: FloatArray, t0_s: float, duration_s: FloatArray
+    ) -> Ramp:
+        moving = duration_s > 0.0
+        rate = np.divide(1.0, duration_s, out=np.zeros_like(duration_s), where=moving)
+        end = t0_s + float(duration_s.max()) if moving.any() else -math.inf
+        return cls(start_m, goal_m, t0_s, end, rate, (~moving).astype(float))
+
+    @property
+    def duration_s(self) -> float:
+        """The longest of the drones' durations, seconds."""
+        return max(self.end_s - self.t0_s, 0.0)
+
+    def at(self, t_s: float) -> FloatArray:
+        """(n, 3) m: the reference at ``t_s`` (the goal itself once every drone is there)."""
+        if t_s >= self.end_s:
+            return self.goal_m
+        frac = np.maximum(np.minimum((t_s - self.t0_s) * self.rate_per_s, 1.0), self.floor)
+        return self.start_m + frac[:, None] * (self.goal_m - self.start_m)
+
+
 class FlightLoop:
     """The continuous loop of a trial around one :class:`LabWorld` (see the module doc).
 
@@ -140,10 +182,8 @@ class FlightLoop:
         self._gust_force = np.asarray(f.gust_force_n, dtype=float)
         self._wall0 = time.perf_counter()
         self._done_tick = -1
-        # The moving reference of the current leg (see fly): from, start time, durations (n,).
-        self._ref_from = self.waypoints
-        self._ref_t0 = 0.0
-        self._ref_duration = np.zeros(self.n)
+        # The moving reference of the current leg (see fly).
+        self._ramp = Ramp.hold(self.waypoints)
         self._tol_p = scenario.trial.settle_position_tol_m
         self._tol_v = scenario.trial.settle_speed_tol_m_s
 
@@ -275,15 +315,7 @@ class FlightLoop:
 
     def reference(self, t_s: float) -> FloatArray:
         """(n, 3) m: where the controllers are asked to be at ``t_s`` (see :meth:`fly`)."""
-        dur = self._ref_duration
-        if not dur.any():
-            return self.waypoints
-        frac = np.clip((t_s - self._ref_t0) / np.maximum(dur, 1e-9), 0.0, 1.0)
-        frac[dur <= 0.0] = 1.0
-        if frac.min() >= 1.0:  # arrived: later ticks take the shortcut above
-            self._ref_duration = np.zeros(self.n)
-            return self.waypoints
-        return self._ref_from + frac[:, None] * (self.waypoints - self._ref_from)
+        return self._ramp.at(t_s)
 
     # -- what the trial asks ---------------------------------------------------------------
     def settled(self) -> bool:
@@ -319,18 +351,17 @@ class FlightLoop:
         timeout = self.s.trial.step_timeout_s if timeout_s is None else timeout_s
         t0 = self.world.t_s
         if start_m is None:
-            self._ref_from = goal
-            self._ref_duration = np.zeros(self.n)
+            self._ramp = Ramp.hold(goal)
         else:
-            self._ref_from = np.array(start_m, dtype=float).reshape(self.n, 3)
-            delta = goal - self._ref_from
+            start = np.array(start_m, dtype=float).reshape(self.n, 3)
+            delta = goal - start
             tr = self.s.trial
-            self._ref_duration = np.maximum(
+            duration = np.maximum(
                 np.linalg.norm(delta[:, :2], axis=1) / tr.reference_speed_xy_m_s,
                 np.abs(delta[:, 2]) / tr.reference_speed_z_m_s,
             )
-        self._ref_t0 = t0
-        timeout += float(self._ref_duration.max())
+            self._ramp = Ramp.line(start, goal, t0, duration)
+        timeout += self._ramp.duration_s
         end = self.world.tick + round(timeout * self.s.physics.rate_hz)
         ok = False
         while True:
@@ -367,7 +398,7 @@ class FlightLoop:
         # The waypoint (for the logs) becomes the floor under each drone.
         self.waypoints = np.array(self.world.state().position_m)
         self.waypoints[:, 2] = self.world.airframe.hull_half_height_m
-        self._ref_duration = np.zeros(self.n)
+        self._ramp = Ramp.hold(self.waypoints)
         if max_s is None:
             top = self.s.grid.nz * self.s.grid.level_height_m
             max_s = top / self.s.firmware.landing_speed_m_s + LANDING_MARGIN_S
