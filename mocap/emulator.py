@@ -14,6 +14,12 @@ world axes), capture volume (a pose outside is not reported, as cortex_ros_bridg
 random loss and occlusion bursts (two-state model), latency plus jitter (delay
 ``max(0, latency_s + jitter_s * N(0, 1))``, arrival order kept per body, as a stream over one
 connection does). Capture and arrival times are whole nanoseconds.
+
+Cost: this runs at every mocap tick of a trial, so the per-tick arithmetic is one compiled
+(numba) kernel over the bodies, the random numbers are drawn for :data:`BLOCK_TICKS` ticks at
+once (a fixed number per body and tick, see :data:`NORMALS_PER_TICK`), and the frames are
+written into a store that batches are views of: a tick's batch and, in the usual case, the
+batch :meth:`MocapEmulator.arrived` returns are slices of it, not copies.
 """
 
 from __future__ import annotations
@@ -23,16 +29,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
-from mocap.frames import (
-    NS_PER_S,
-    FloatArray,
-    FrameBatch,
-    IntArray,
-    quantize_time,
-    quaternion_from_rotvec,
-    quaternion_multiply,
-)
+from mocap.frames import NS_PER_S, FloatArray, FrameBatch, IntArray, quantize_time
 from scenarios import Scenario
 from scenarios.sensing import Mocap
 from scenarios.vehicle import Box
@@ -42,13 +41,246 @@ log = logging.getLogger(__name__)
 # Tags the mocap stream in the scenario seed's SeedSequence ("mocap" in ASCII), so that
 # it is independent of the other streams derived from the same seed.
 MOCAP_STREAM = 0x6D6F636170
-_add_reduce = np.add.reduce
-_and_reduce = np.logical_and.reduce
+
+# Random numbers are drawn for this many ticks at once: one generator call per block
+# instead of two per tick (each call costs about a microsecond of Python).
+BLOCK_TICKS = 256
+# Per body and tick, whatever is switched on, so that one effect's stream does not shift
+# when another is changed: normals 0-2 position noise, 3-5 rotation noise (rotation vector),
+# 6-8 jump direction, 9 jitter; uniforms 0 swap, 1 swap partner, 2 jump, 3 occlusion state
+# step, 4 random loss.
+NORMALS_PER_TICK = 10
+UNIFORMS_PER_TICK = 5
+_U = NORMALS_PER_TICK  # first uniform column of a draw row
+
+# The emulator's settings and state in one float64 array, one argument of the kernel:
+# settings at these indices, then the last arrival time per body (n), then the occlusion
+# state per body (n, 0.0 or 1.0).
+_ENABLED, _POS_NOISE, _ORI_NOISE, _LATENCY, _JITTER = 0, 1, 2, 3, 4
+_LOSS, _OCCLUSION, _P_LEAVE, _P_ENTER = 5, 6, 7, 8
+_OUTLIER, _JUMP, _SWAP, _LO, _HI = 9, 10, 11, 12, 15
+_N_SETTINGS = 18
+
+# Rows of the counter array (7, n), int64.
+COUNTERS = ("captured", "delivered", "lost", "occluded", "outside_volume", "outliers", "swaps")
+_CAPTURED, _DELIVERED, _LOST, _OCCLUDED, _OUTSIDE, _OUTLIERS, _SWAPS = range(7)
+
+# The frame store of ``cap`` rows is two flat arrays, so that the kernels take two arguments
+# and each field is a contiguous view: int64 ``[body index | taken flag | scratch order]``
+# (3 cap) and float64 ``[position (cap, 3) | quaternion (cap, 4) | capture | arrival]`` (9 cap).
 
 
 def mocap_rng(seed: int, stream: int = 0) -> np.random.Generator:
     """The emulator's generator for a scenario seed (``stream`` tells several apart)."""
     return np.random.default_rng(np.random.SeedSequence([seed, MOCAP_STREAM, stream]))
+
+
+@njit(cache=True)
+def _capture_kernel(
+    t: float,
+    k: int,
+    pos: FloatArray,
+    quat: FloatArray,
+    draws: FloatArray,
+    state: FloatArray,
+    counts: IntArray,
+    store_i: IntArray,
+    store_f: FloatArray,
+    cap: int,
+    tail: int,
+) -> int:
+    """One capture tick of all bodies: the kept frames, by arrival, into store rows from ``tail``.
+
+    ``pos`` (n, 3) and ``quat`` (n, 4) are the true poses, ``draws[k]`` (n, 15) the tick's
+    random numbers; ``state`` and ``counts`` are updated in place. Returns the number of
+    frames written (0 to n).
+    """
+    n = pos.shape[0]
+    n_set = _N_SETTINGS
+    p = np.empty((n, 3))
+    q = np.empty((n, 4))
+    arrival = np.empty(n)
+    kept = np.empty(n, np.int64)
+    m = 0
+    if state[_ENABLED] == 0.0:
+        for i in range(n):
+            p[i] = pos[i]
+            q[i] = quat[i]
+            arrival[i] = t
+            kept[i] = i
+            counts[_CAPTURED, i] += 1
+            counts[_DELIVERED, i] += 1
+        m = n
+    else:
+        pos_noise = state[_POS_NOISE]
+        ori_noise = state[_ORI_NOISE]
+        for i in range(n):
+            counts[_CAPTURED, i] += 1
+            r = draws[k, i]
+            # Marker swap: another body's true pose (uniformly among the n - 1 others), or
+            # with one body its own turned half way about +z.
+            src = i
+            swap = r[_U] < state[_SWAP]
+            if swap:
+                counts[_SWAPS, i] += 1
+                if n > 1:
+                    src = (i + 1 + int(r[_U + 1] * (n - 1))) % n
+            px, py, pz = pos[src, 0], pos[src, 1], pos[src, 2]
+            qx, qy, qz, qw = quat[src, 0], quat[src, 1], quat[src, 2], quat[src, 3]
+            if swap and n == 1:
+                qx, qy, qz, qw = -qy, qx, qw, -qz  # (0, 0, 1, 0) * q
+            if r[_U + 2] < state[_OUTLIER]:
+                counts[_OUTLIERS, i] += 1
+                norm = max(np.sqrt(r[6] * r[6] + r[7] * r[7] + r[8] * r[8]), 1e-12)
+                jump = state[_JUMP] / norm
+                px += jump * r[6]
+                py += jump * r[7]
+                pz += jump * r[8]
+            px += pos_noise * r[0]
+            py += pos_noise * r[1]
+            pz += pos_noise * r[2]
+            if ori_noise > 0.0:
+                # dq from the rotation vector, then dq * q (a rotation in world axes).
+                vx, vy, vz = ori_noise * r[3], ori_noise * r[4], ori_noise * r[5]
+                a2 = vx * vx + vy * vy + vz * vz
+                angle = np.sqrt(a2)
+                if a2 < 1e-4:
+                    # sin(a/2)/a by its series: exact to 1e-18 below 0.01 rad (mocap noise).
+                    scale = 0.5 - a2 / 48.0 + a2 * a2 / 3840.0
+                else:
+                    scale = np.sin(0.5 * angle) / angle
+                dx, dy, dz, dw = vx * scale, vy * scale, vz * scale, np.cos(0.5 * angle)
+                qx, qy, qz, qw = (
+                    dw * qx + dx * qw + dy * qz - dz * qy,
+                    dw * qy - dx * qz + dy * qw + dz * qx,
+                    dw * qz + dx * qy - dy * qx + dz * qw,
+                    dw * qw - dx * qx - dy * qy - dz * qz,
+                )
+                norm = np.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+                qx, qy, qz, qw = qx / norm, qy / norm, qz / norm, qw / norm
+            inside = (
+                state[_LO] <= px <= state[_HI]
+                and state[_LO + 1] <= py <= state[_HI + 1]
+                and state[_LO + 2] <= pz <= state[_HI + 2]
+            )
+            if not inside:
+                counts[_OUTSIDE, i] += 1
+            # Two-state occlusion model, stepped for every body whether seen or not.
+            occluded = state[n_set + n + i] != 0.0
+            if state[_OCCLUSION] > 0.0:
+                u = r[_U + 3]
+                occluded = u >= state[_P_LEAVE] if occluded else u < state[_P_ENTER]
+                state[n_set + n + i] = 1.0 if occluded else 0.0
+            keep = inside
+            if inside and (occluded or r[_U + 4] < state[_LOSS]):
+                counts[_LOST, i] += 1
+                if occluded:
+                    counts[_OCCLUDED, i] += 1
+                keep = False
+            if state[_JITTER] > 0.0:
+                delay = max(state[_LATENCY] + state[_JITTER] * r[9], 0.0)
+            else:
+                delay = state[_LATENCY]
+            a = np.rint((t + delay) * NS_PER_S) / NS_PER_S
+            # One stream per body over one connection: a frame never overtakes the previous.
+            a = max(a, state[n_set + i])
+            if not keep:
+                continue
+            counts[_DELIVERED, i] += 1
+            state[n_set + i] = a
+            p[i, 0], p[i, 1], p[i, 2] = px, py, pz
+            q[i, 0], q[i, 1], q[i, 2], q[i, 3] = qx, qy, qz, qw
+            arrival[i] = a
+            # Insertion by arrival time, after equal ones (a stable sort of a few bodies).
+            j = m
+            while j > 0 and arrival[kept[j - 1]] > a:
+                kept[j] = kept[j - 1]
+                j -= 1
+            kept[j] = i
+            m += 1
+    for j in range(m):
+        i = kept[j]
+        row = tail + j
+        store_i[row] = i
+        store_i[cap + row] = 0
+        store_f[3 * row] = p[i, 0]
+        store_f[3 * row + 1] = p[i, 1]
+        store_f[3 * row + 2] = p[i, 2]
+        base = 3 * cap + 4 * row
+        store_f[base] = q[i, 0]
+        store_f[base + 1] = q[i, 1]
+        store_f[base + 2] = q[i, 2]
+        store_f[base + 3] = q[i, 3]
+        store_f[7 * cap + row] = t
+        store_f[8 * cap + row] = arrival[i]
+    return m
+
+
+@njit(cache=True)
+def _collect_kernel(
+    t_now: float, store_i: IntArray, store_f: FloatArray, cap: int, head: int, tail: int
+) -> tuple[int, int, int, bool]:
+    """Take the pending rows ``[head, tail)`` that have arrived by ``t_now``.
+
+    Returns ``(new head, first row, count, in place)``: with ``in place`` the frames are the
+    rows ``[first, first + count)`` as they are (the usual case); otherwise their rows, in
+    arrival order (stable: capture order, then the tick's order), are in the scratch region
+    ``store_i[2 cap : 2 cap + count]``.
+    """
+    while head < tail and store_i[cap + head] != 0:
+        head += 1
+    first = head
+    m = 0
+    in_place = True
+    previous = -np.inf
+    for row in range(head, tail):
+        if store_i[cap + row] != 0:
+            continue  # taken earlier, out of capture order
+        a = store_f[8 * cap + row]
+        if a <= t_now:
+            if row != first + m or a < previous:
+                in_place = False
+            previous = max(previous, a)
+            store_i[2 * cap + m] = row
+            m += 1
+    if not in_place:
+        rows = store_i[2 * cap : 2 * cap + m].copy()
+        order = np.argsort(store_f[8 * cap + rows], kind="mergesort")
+        for j in range(m):
+            store_i[2 * cap + j] = rows[order[j]]
+    for j in range(m):
+        store_i[cap + store_i[2 * cap + j]] = 1
+    while head < tail and store_i[cap + head] != 0:
+        head += 1
+    return head, first, m, in_place
+
+
+@njit(cache=True)
+def _carry_kernel(
+    old_i: IntArray,
+    old_f: FloatArray,
+    old_cap: int,
+    head: int,
+    tail: int,
+    new_i: IntArray,
+    new_f: FloatArray,
+    new_cap: int,
+) -> int:
+    """Copy the rows of ``[head, tail)`` not yet taken to the start of a new store; their count."""
+    m = 0
+    for row in range(head, tail):
+        if old_i[old_cap + row] != 0:
+            continue
+        new_i[m] = old_i[row]
+        new_i[new_cap + m] = 0
+        for c in range(3):
+            new_f[3 * m + c] = old_f[3 * row + c]
+        for c in range(4):
+            new_f[3 * new_cap + 4 * m + c] = old_f[3 * old_cap + 4 * row + c]
+        new_f[7 * new_cap + m] = old_f[7 * old_cap + row]
+        new_f[8 * new_cap + m] = old_f[8 * old_cap + row]
+        m += 1
+    return m
 
 
 @dataclass(frozen=True)
@@ -93,34 +325,41 @@ class MocapEmulator:
             raise ValueError(f"duplicate body names in {list(bodies)}")
         self.config = config
         self.bodies: tuple[str, ...] = tuple(bodies)
-        self._lo = np.asarray(capture_volume.min_m, dtype=np.float64)
-        self._hi = np.asarray(capture_volume.max_m, dtype=np.float64)
         self._rng = rng
         n = len(self.bodies)
-        self._index = np.arange(n, dtype=np.int64)
-        self._last_capture = -np.inf
-        self._last_arrival = np.full(n, -np.inf)
-        self._pending: list[FrameBatch] = []
+        state = np.zeros(_N_SETTINGS + 2 * n)
         # Gilbert occlusion model: leave a burst with r = 1 / L, enter with p = rate r / (1 - rate).
         rate = config.occlusion_rate
-        self._p_leave = 1.0 / config.burst_mean_frames
-        self._p_enter = rate * self._p_leave / (1.0 - rate)
-        self._any_loss = config.loss_rate > 0.0 or rate > 0.0
-        self._any_outlier = config.outlier_prob > 0.0 or config.swap_prob > 0.0
+        p_leave = 1.0 / config.burst_mean_frames
+        state[:_LO] = (
+            float(config.enabled),
+            config.position_noise_m,
+            config.orientation_noise_rad,
+            config.latency_s,
+            config.jitter_s,
+            config.loss_rate,
+            rate,
+            p_leave,
+            rate * p_leave / (1.0 - rate),
+            config.outlier_prob,
+            config.outlier_jump_m,
+            config.swap_prob,
+        )
+        state[_LO:_HI] = capture_volume.min_m
+        state[_HI:_N_SETTINGS] = capture_volume.max_m
+        state[_N_SETTINGS : _N_SETTINGS + n] = -np.inf  # last arrival per body
         # Start in the stationary distribution, so the long-run rate holds from the first frame.
-        self._occluded = rng.random(n) < rate
-        self._counts = {
-            k: np.zeros(n, np.int64)
-            for k in (
-                "captured",
-                "delivered",
-                "lost",
-                "occluded",
-                "outside_volume",
-                "outliers",
-                "swaps",
-            )
-        }
+        state[_N_SETTINGS + n :] = rng.random(n) < rate
+        self._state = state
+        self._counts = np.zeros((len(COUNTERS), n), np.int64)
+        self._last_capture = -np.inf
+        self._draws = np.zeros((BLOCK_TICKS, n, NORMALS_PER_TICK + UNIFORMS_PER_TICK))
+        self._tick = BLOCK_TICKS  # ticks of the block used: the first capture draws one
+        self._head = 0  # pending frames are the untaken rows of [head, tail) of the store
+        self._tail = 0
+        self._pending = 0
+        self._empty = FrameBatch.empty(self.bodies)
+        self._new_store(0)  # the first capture makes the first store, with its block
 
     @classmethod
     def from_scenario(
@@ -149,12 +388,14 @@ class MocapEmulator:
 
     def counts(self) -> EmulatorCounts:
         """The counters so far (copies)."""
-        return EmulatorCounts(self.bodies, **{k: v.copy() for k, v in self._counts.items()})
+        return EmulatorCounts(
+            self.bodies, **{k: self._counts[i].copy() for i, k in enumerate(COUNTERS)}
+        )
 
     @property
     def pending(self) -> int:
         """Frames captured but not yet collected by :meth:`arrived`."""
-        return sum(len(b) for b in self._pending)
+        return self._pending
 
     def capture(
         self, t_capture_s: float, positions_m: FloatArray, quaternions_xyzw: FloatArray
@@ -168,7 +409,8 @@ class MocapEmulator:
 
         Returns:
             The frames of this tick that are not lost (0 to n), sorted by arrival time; they
-            are also queued for :meth:`arrived`.
+            are also queued for :meth:`arrived`. Their arrays are views of the emulator's
+            store, written once and never again.
         """
         n = len(self.bodies)
         pos = np.asarray(positions_m, dtype=np.float64)
@@ -184,129 +426,92 @@ class MocapEmulator:
                 f"capture time {t} s does not follow the previous one {self._last_capture} s"
             )
         self._last_capture = t
-        self._counts["captured"] += 1
-        cfg = self.config
-        if not cfg.enabled:
-            batch = FrameBatch(
-                self.bodies,
-                self._index.copy(),
-                np.full(n, t),
-                np.full(n, t),
-                pos.copy(),
-                quat.copy(),
-            )
-            self._counts["delivered"] += 1
-            self._pending.append(batch)
-            return batch
-        rng = self._rng
-        # A fixed number of draws per tick, whatever is switched on: the stream of one
-        # effect does not shift when another effect is changed.
-        normal = rng.standard_normal((n, 10))
-        uniform = rng.random((n, 6))
-        if self._any_outlier:
-            pos, quat = self._outliers(pos, quat, normal[:, 6:9], uniform[:, 0:3])
-        pos = pos + cfg.position_noise_m * normal[:, 0:3]
-        if cfg.orientation_noise_rad > 0.0:
-            dq = quaternion_from_rotvec(cfg.orientation_noise_rad * normal[:, 3:6])
-            quat = quaternion_multiply(dq, quat)
-            quat /= np.sqrt(_add_reduce(quat * quat, axis=1))[:, None]
-        # Only the effects that are on cost array operations: this runs at every mocap tick.
-        # ufunc reductions directly (np.sum, ndarray.all wrap them in Python).
-        counts = self._counts
-        keep = _and_reduce((pos >= self._lo) & (pos <= self._hi), axis=1)
-        if not _and_reduce(keep, axis=None):
-            counts["outside_volume"] += ~keep
-        if self._any_loss:
-            self._step_occlusion(uniform[:, 3])
-            lost = keep & ((uniform[:, 4] < cfg.loss_rate) | self._occluded)
-            counts["occluded"] += keep & self._occluded
-            counts["lost"] += lost
-            keep = keep & ~lost
-        counts["delivered"] += keep
-        all_kept = bool(_and_reduce(keep, axis=None))
-        if cfg.jitter_s > 0.0:
-            delay = np.maximum(cfg.latency_s + cfg.jitter_s * normal[:, 9], 0.0)
-            arrival = np.rint((t + delay) * NS_PER_S) / NS_PER_S
-        else:
-            arrival = np.full(n, round((t + cfg.latency_s) * NS_PER_S) / NS_PER_S)
-        arrival = np.maximum(arrival, self._last_arrival)
-        if all_kept and (n == 1 or _and_reduce(arrival[:-1] <= arrival[1:], axis=None)):
-            # The usual tick: every frame kept and already in arrival order, so the batch is
-            # the arrays themselves (fresh this tick), not fancy-indexed copies of them.
-            self._last_arrival = arrival.copy()
-            if cfg.orientation_noise_rad <= 0.0:
-                quat = quat.copy()  # otherwise still the caller's (or the swap's) array
-            batch = FrameBatch(self.bodies, self._index.copy(), np.full(n, t), arrival, pos, quat)
-            self._pending.append(batch)
-            return batch
-        self._last_arrival = np.where(keep, arrival, self._last_arrival)
-        idx = keep.nonzero()[0]
-        if idx.shape[0] > 1:
-            idx = idx[np.argsort(arrival[idx], kind="stable")]
-        batch = FrameBatch(
-            self.bodies,
-            self._index[idx],
-            np.full(idx.shape[0], t),
-            arrival[idx],
-            pos[idx],
-            quat[idx],
-        )
-        if len(batch):
-            self._pending.append(batch)
-        return batch
+        k = self._tick
+        if k == BLOCK_TICKS:
+            self._next_block()
+            k = 0
+        self._tick = k + 1
+        if self._tail + n > self._cap:
+            self._next_store()
+        tail = self._tail
+        m = _capture_kernel(
+            t, k, pos, quat, self._draws, self._state, self._counts, self._si, self._sf,
+            self._cap, tail,
+        )  # fmt: skip
+        if m == 0:
+            return self._empty
+        self._tail = tail + m
+        self._pending += m
+        return self._view(tail, tail + m)
 
     def arrived(self, t_now_s: float) -> FrameBatch:
-        """Collect (and remove from the queue) the frames that arrived by ``t_now_s``, by arrival time."""
-        taken: list[FrameBatch] = []
-        kept: list[FrameBatch] = []
-        for batch in self._pending:
-            arrival = batch.arrival_time_s
-            if arrival[-1] <= t_now_s:  # batches are sorted by arrival: all of it is due
-                taken.append(batch)
-            elif arrival[0] > t_now_s:
-                kept.append(batch)
-            else:
-                due = arrival <= t_now_s
-                taken.append(batch.select(due))
-                kept.append(batch.select(~due))
-        self._pending = kept
-        if not taken:
-            return FrameBatch.empty(self.bodies)
-        if len(taken) == 1:
-            return taken[0]
-        out = FrameBatch.concatenate(self.bodies, taken)
-        order = np.argsort(out.arrival_time_s, kind="stable")
-        return out.select(order)
+        """Collect (and remove from the queue) the frames that arrived by ``t_now_s``, by arrival time.
 
-    def _outliers(
-        self, pos: FloatArray, quat: FloatArray, normal3: FloatArray, uniform3: FloatArray
-    ) -> tuple[FloatArray, FloatArray]:
-        """Marker swaps, then jumps, applied to the true poses of some bodies."""
-        cfg = self.config
+        Ties in arrival time keep capture order, then the order of ``bodies``.
+        """
+        if self._pending == 0:
+            return self._empty
+        head, first, m, in_place = _collect_kernel(
+            float(t_now_s), self._si, self._sf, self._cap, self._head, self._tail
+        )
+        self._head = head
+        if m == 0:
+            return self._empty
+        self._pending -= m
+        if in_place:
+            return self._view(first, first + m)
+        rows = self._si[2 * self._cap : 2 * self._cap + m].copy()
+        return FrameBatch.of_arrays(
+            self.bodies,
+            self._body_index[rows],
+            self._capture[rows],
+            self._arrival[rows],
+            self._position[rows],
+            self._quaternion[rows],
+        )
+
+    def _view(self, start: int, stop: int) -> FrameBatch:
+        """The store's rows ``[start, stop)`` as a batch (views, no copy)."""
+        return FrameBatch.of_arrays(
+            self.bodies,
+            self._body_index[start:stop],
+            self._capture[start:stop],
+            self._arrival[start:stop],
+            self._position[start:stop],
+            self._quaternion[start:stop],
+        )
+
+    def _new_store(self, cap: int) -> None:
+        """A fresh store of ``cap`` rows; the old one stays alive as long as batches view it."""
+        si = np.empty(3 * cap, np.int64)
+        sf = np.empty(9 * cap)
+        self._si, self._sf, self._cap = si, sf, cap
+        self._body_index = si[:cap]
+        self._position = sf[: 3 * cap].reshape(cap, 3)
+        self._quaternion = sf[3 * cap : 7 * cap].reshape(cap, 4)
+        self._capture = sf[7 * cap : 8 * cap]
+        self._arrival = sf[8 * cap :]
+
+    def _next_block(self) -> None:
+        """Draw the random numbers of the next :data:`BLOCK_TICKS` ticks."""
+        if not self.config.enabled:
+            return  # an ideal stream draws nothing
         n = len(self.bodies)
-        swap = uniform3[:, 0] < cfg.swap_prob
-        if swap.any():
-            pos, quat = pos.copy(), quat.copy()
-            if n > 1:
-                # Another body, uniformly among the n - 1 others.
-                other = (self._index + 1 + (uniform3[:, 1] * (n - 1)).astype(np.int64)) % n
-                pos[swap] = pos[other[swap]]
-                quat[swap] = quat[other[swap]]
-            else:
-                half_turn = np.array([0.0, 0.0, 1.0, 0.0])
-                quat[swap] = quaternion_multiply(half_turn[None, :], quat[swap])
-            self._counts["swaps"] += swap
-        jump = uniform3[:, 2] < cfg.outlier_prob
-        if jump.any():
-            direction = normal3 / np.maximum(np.linalg.norm(normal3, axis=1, keepdims=True), 1e-12)
-            pos = pos + np.where(jump[:, None], cfg.outlier_jump_m * direction, 0.0)
-            self._counts["outliers"] += jump
-        return pos, quat
+        normal = self._rng.standard_normal((BLOCK_TICKS, n, NORMALS_PER_TICK))
+        uniform = self._rng.random((BLOCK_TICKS, n, UNIFORMS_PER_TICK))
+        self._draws = np.concatenate([normal, uniform], axis=2)
 
-    def _step_occlusion(self, u: FloatArray) -> None:
-        """One tick of the two-state occlusion model, per body."""
-        if self.config.occlusion_rate <= 0.0:
-            return
-        leave = self._occluded & (u < self._p_leave)
-        enter = ~self._occluded & (u < self._p_enter)
-        self._occluded = (self._occluded & ~leave) | enter
+    def _next_store(self) -> None:
+        """Move the pending frames to the start of a fresh, larger store.
+
+        A fresh store rather than a reused ring: batches handed out stay views of rows that
+        are never written again. Room for a block of ticks, and at least as many rows again
+        as are pending, so that a caller who rarely collects costs amortised O(1) per frame.
+        """
+        n = len(self.bodies)
+        old_i, old_f, old_cap = self._si, self._sf, self._cap
+        self._new_store(self._pending + max(BLOCK_TICKS * n, self._pending))
+        self._tail = _carry_kernel(
+            old_i, old_f, old_cap, self._head, self._tail, self._si, self._sf, self._cap
+        )
+        self._head = 0

@@ -124,9 +124,37 @@ class FrameBatch:
         return int(self.body_index.shape[0])
 
     @staticmethod
+    def of_arrays(
+        bodies: tuple[str, ...],
+        body_index: IntArray,
+        capture_time_s: FloatArray,
+        arrival_time_s: FloatArray,
+        position_m: FloatArray,
+        quaternion_xyzw: FloatArray,
+    ) -> FrameBatch:
+        """The batch of these arrays as they are (no copy, no check), for per-tick callers.
+
+        Same fields as the constructor (``bodies`` already a tuple). The frozen dataclass's
+        ``__init__`` sets each field through ``object.__setattr__``, about 1.5 us a batch;
+        filling the instance dictionary directly costs a third of that, which counts at
+        every mocap tick.
+        """
+        batch = object.__new__(FrameBatch)
+        batch.__dict__.update(
+            bodies=bodies,
+            body_index=body_index,
+            capture_time_s=capture_time_s,
+            arrival_time_s=arrival_time_s,
+            position_m=position_m,
+            quaternion_xyzw=quaternion_xyzw,
+            _frames=None,
+        )
+        return batch
+
+    @staticmethod
     def empty(bodies: Sequence[str]) -> FrameBatch:
         """A batch with no frame."""
-        return FrameBatch(
+        return FrameBatch.of_arrays(
             tuple(bodies),
             np.zeros(0, np.int64),
             np.zeros(0),
@@ -143,7 +171,7 @@ class FrameBatch:
             return FrameBatch.empty(bodies)
         if len(batches) == 1:
             return batches[0]
-        return FrameBatch(
+        return FrameBatch.of_arrays(
             tuple(bodies),
             np.concatenate([b.body_index for b in batches]),
             np.concatenate([b.capture_time_s for b in batches]),
@@ -154,7 +182,7 @@ class FrameBatch:
 
     def select(self, mask: NDArray[np.bool_] | IntArray) -> FrameBatch:
         """The frames where ``mask`` is true (or at the given indices), same order."""
-        return FrameBatch(
+        return FrameBatch.of_arrays(
             self.bodies,
             self.body_index[mask],
             self.capture_time_s[mask],
