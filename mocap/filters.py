@@ -64,8 +64,9 @@ class NoiseModel:
         gate_chi2: NIS threshold (4 degrees of freedom).
         reinit_after_s: a gap without accepted frames longer than this re-initialises.
         rate_hz: the stream's nominal rate, to count lost frames from gaps.
-        backend: "filterpy" (filterpy's KalmanFilter methods) or "numpy" (the same
-            arithmetic written out; see ``[filter] backend``).
+        backend: "filterpy" (filterpy's KalmanFilter methods), "numpy" (the same
+            arithmetic written out) or "compiled" (numba kernels over all bodies,
+            :mod:`mocap.filter_kernel`); see ``[filter] backend``.
     """
 
     order: int
@@ -421,6 +422,115 @@ class BodyFilter:
         return nis, True
 
 
+def _estimate_unchecked(**fields: object) -> Estimate:
+    """An :class:`Estimate` of these fields, built without the frozen dataclass's ``__init__``.
+
+    Its ``object.__setattr__`` per field costs about 2 us of a 7 us compiled estimate; the
+    instance is the same (same ``__dict__``, still frozen against later assignment). Every
+    field must be given (the callers pass all of them by name).
+    """
+    est = object.__new__(Estimate)
+    est.__dict__.update(fields)
+    return est
+
+
+class _CompiledState:
+    """The bank's state as arrays for the numba kernels of :mod:`mocap.filter_kernel`.
+
+    One kernel call per :meth:`FilterBank.update` (all frames of the batch, all bodies) and
+    one per :meth:`FilterBank.estimate`; numba is imported only when this backend is used.
+    """
+
+    def __init__(self, n: int, model: NoiseModel) -> None:
+        # Imported here: numba (and the kernels' cache) only when this backend is used.
+        from mocap import filter_kernel
+
+        self._k = filter_kernel
+        self.n = n
+        self.d = model.dim_x
+        self.x, self.P, self.clock, self.count = filter_kernel.new_state(n, self.d)
+        self.params = filter_kernel.pack_params(
+            model.rate_hz,
+            model.reinit_after_s,
+            model.gate_chi2,
+            REINIT_AFTER_REJECTIONS,
+            model.q,
+            np.diag(model.r),
+            model.p0,
+        )
+        self._nis = np.empty(64)
+        self._ok = np.empty(64, dtype=np.bool_)
+
+    def update(
+        self, index: IntArray, batch: FrameBatch, innovations: list[Innovation] | None
+    ) -> int:
+        """Apply the batch's frames (bodies as ``index`` (m,)); returns how many were accepted."""
+        m = len(batch)
+        if m > self._nis.shape[0]:
+            self._nis = np.empty(2 * m)
+            self._ok = np.empty(2 * m, dtype=np.bool_)
+        # Scratch the kernel writes per frame, kept between calls (read only when recording).
+        nis, ok = self._nis, self._ok
+        accepted = self._k.update_batch(
+            self.x,
+            self.P,
+            self.clock,
+            self.count,
+            self.params,
+            index,
+            batch.capture_time_s,
+            batch.position_m,
+            batch.quaternion_xyzw,
+            nis,
+            ok,
+        )
+        if innovations is not None:
+            times = batch.capture_time_s.tolist()
+            innovations.extend(
+                Innovation(i, t, v, a)
+                for i, t, v, a in zip(
+                    index.tolist(), times, nis[:m].tolist(), ok[:m].tolist(), strict=True
+                )
+            )
+        return int(accepted)
+
+    def state(self, i: int) -> tuple[float, FloatArray, FloatArray]:
+        """(state time, x (d,), P (d, d)) of body ``i``, copies (nan if not initialised)."""
+        if not self.count[self._k.INITIALISED, i]:
+            d = self.d
+            return float("nan"), np.full(d, np.nan), np.full((d, d), np.nan)
+        return float(self.clock[self._k.T_STATE, i]), self.x[i].copy(), self.P[i].copy()
+
+    def estimate(self, bodies: tuple[str, ...], t_now_s: float) -> Estimate:
+        """Every body predicted to ``t_now_s`` in one kernel call (see FilterBank.estimate)."""
+        n = self.n
+        x = np.empty((n, self.d))
+        P = np.empty((n, DIM_OUT, DIM_OUT))
+        age = np.empty(n)
+        valid = np.empty(n, dtype=np.bool_)
+        counters = np.empty((5, n), dtype=np.int64)
+        t = float(t_now_s)
+        self._k.estimate_all(
+            t, self.x, self.P, self.clock, self.count, self.params, x, P, age, valid, counters
+        )
+        return _estimate_unchecked(
+            bodies=bodies,
+            t_s=t,
+            valid=valid,
+            position_m=x[:, 0:3],
+            velocity_m_s=x[:, AXES : AXES + 3],
+            yaw_rad=x[:, 3],
+            yaw_rate_rad_s=x[:, AXES + 3],
+            covariance=P,
+            age_s=age,
+            frames=counters[0],
+            lost=counters[1],
+            rejected=counters[2],
+            stale=counters[3],
+            reinits=counters[4],
+        )
+
+
 class FilterBank:
     """One Kalman filter per body (filterpy), fed with frames, asked for estimates.
 
@@ -435,9 +545,14 @@ class FilterBank:
         self.bodies: tuple[str, ...] = tuple(bodies)
         self.model = model
         self.kin = Kinematics(model.order, model.q)
-        self._filters = [BodyFilter(model, self.kin) for _ in self.bodies]
         self._lookup = {b: i for i, b in enumerate(self.bodies)}
         self.innovations: list[Innovation] | None = None
+        self._compiled = model.backend == "compiled"
+        if self._compiled:
+            self._filters: list[BodyFilter] = []
+            self._kernel = _CompiledState(len(self.bodies), model)
+        else:
+            self._filters = [BodyFilter(model, self.kin) for _ in self.bodies]
 
     @classmethod
     def from_scenario(cls, scenario: Scenario, bodies: Sequence[str] | None = None) -> FilterBank:
@@ -471,6 +586,8 @@ class FilterBank:
                     f"frames of unknown body {exc.args[0]!r}; expected one of {self.bodies}"
                 ) from None
             index = remap[batch.body_index]
+        if self._compiled:
+            return self._kernel.update(index, batch, self.innovations)
         yaw = yaw_from_quaternion(batch.quaternion_xyzw)
         z_all = np.concatenate([batch.position_m, yaw[:, None]], axis=1)
         accepted = 0
@@ -485,6 +602,8 @@ class FilterBank:
 
     def state(self, body: str) -> tuple[float, FloatArray, FloatArray]:
         """(state time, x (d,), P (d, d)) of one body's filter, copies (nan if not initialised)."""
+        if self._compiled:
+            return self._kernel.state(self._lookup[body])
         f = self._filters[self._lookup[body]]
         if not f.initialised:
             d = self.model.dim_x
@@ -496,6 +615,8 @@ class FilterBank:
 
         A body whose state is later than ``t_now_s`` is reported at its state time.
         """
+        if self._compiled:
+            return self._kernel.estimate(self.bodies, t_now_s)
         n = len(self.bodies)
         d = self.model.dim_x
         x = np.empty((n, d))

@@ -80,4 +80,7 @@ class Filter(Section):
     # mission's filters). "numpy": the same predict and Joseph-form update written out in
     # numpy on the filter's arrays (H only selects x, y, z, yaw), equal to filterpy's to
     # 1e-12 (tests/mocap/test_filter_backend.py) at about half the cost per frame.
-    backend: Literal["filterpy", "numpy"] = "filterpy"
+    # "compiled": the same filter for all bodies in numba kernels (mocap/filter_kernel.py),
+    # one call per batch of frames and one per estimate, equal to filterpy's within 1e-9
+    # with the same gating decisions (tests/mocap/test_filter_compiled.py).
+    backend: Literal["filterpy", "numpy", "compiled"] = "filterpy"

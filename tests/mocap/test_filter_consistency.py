@@ -52,10 +52,11 @@ def truth(model: NoiseModel, rate_hz: int, ticks: int, rng: np.random.Generator)
     return out
 
 
+@pytest.mark.parametrize("backend", ["filterpy", "compiled"])
 @pytest.mark.parametrize("kind", ["cv", "ca"])
-def test_nees_and_nis_inside_chi_square_bounds(kind: str) -> None:
+def test_nees_and_nis_inside_chi_square_bounds(kind: str, backend: str) -> None:
     mocap = Mocap(loss_rate=0.25)
-    filt = Filter(model=kind)
+    filt = Filter(model=kind, backend=backend)
     model = NoiseModel.from_sections(filt, mocap)
     bodies = [f"b{i}" for i in range(M)]
     emu = MocapEmulator(mocap, bodies, BIG, mocap_rng(11))
