@@ -92,6 +92,7 @@ LANDED, TAKING_OFF, HOVERING, FLYING, LANDING, EMERGENCY = (int(m) for m in Mode
 # reduction on arrays this small (measured 0.2-0.5 us against 1-1.4 us).
 # Reference-model channels, in the command's column order.
 ROLL, PITCH, VZ, YAW_RATE = 0, 1, 2, 3
+_or_reduce = np.logical_or.reduce
 
 
 @dataclass(frozen=True)
@@ -193,6 +194,7 @@ class FirmwareEmulator:
         self._alloc_lead = self._alloc * (1.0 + self._lead)
         self._ff_slope = self._ff * self._slope
         self._gains = self.kernel_gains()
+        self._scale = self.ref_model.scale
         self._hover_n = airframe.hover_thrust_n(gravity_m_s2)
         brake = HOVER_BRAKE_PER_S / gravity_m_s2
         self._hover_map = np.zeros((3, 4))
@@ -283,9 +285,10 @@ class FirmwareEmulator:
         self.command = np.minimum(np.maximum(command, -1.0), 1.0)
         self.last_rx_s[:] = t_s
         self._watchdog_at = t_s + self.section.watchdog_s
-        self._cmd_target = self.command * self.ref_model.scale
-        flying = self.command.any(axis=1)
-        if not np.array_equal(flying, self._flying):
+        self._cmd_target = self.command * self._scale
+        flying = _or_reduce(self.command != 0.0, axis=1)
+        # Lists: comparing a few booleans costs a fraction of np.array_equal's checks.
+        if flying.tolist() != self._flying.tolist():
             self.mode[:] = np.where(flying, FLYING, HOVERING)
             self._dirty = True
 

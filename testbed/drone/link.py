@@ -11,7 +11,7 @@ ARDroneLib repeats until acknowledged: they are delayed like the others but neve
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -29,8 +29,7 @@ REQUEST_EMERGENCY = 3
 REQUEST_RESET = 4
 
 
-@dataclass(frozen=True)
-class Delivery:
+class Delivery(NamedTuple):
     """What arrives at the drones at one physics tick.
 
     Attributes:
@@ -55,6 +54,8 @@ class CommandLink:
         self._pending_cmd = np.zeros((n, 4))
         self._pending_fresh = np.zeros(n, dtype=bool)
         self._pending_request = np.zeros(n, dtype=np.int8)
+        self._no_command = np.zeros(n, dtype=bool)  # a request-only packet's (read-only)
+        self._no_command.setflags(write=False)
         self._in_flight: deque[tuple[int, Delivery]] = deque()
         self._has_command = False
         self._has_request = False
@@ -80,19 +81,24 @@ class CommandLink:
         """Put this tick's packets on the wire (requests every tick, commands at command ticks)."""
         if not (self._has_request or (command_tick and self._has_command)):
             return
-        fresh = self._pending_fresh.copy() if command_tick else np.zeros(self.n, dtype=bool)
-        request = self._pending_request
-        if fresh.any() and self.loss_prob > 0.0:
-            lost = fresh & (self._rng.random(self.n) < self.loss_prob)
-            self.lost += int(lost.sum())
-            fresh = fresh & ~lost
-        self.sent += int(np.count_nonzero(self._pending_fresh)) if command_tick else 0
-        self._in_flight.append(
-            (tick + self.delay_ticks, Delivery(self._pending_cmd.copy(), fresh, request.copy()))
-        )
+        # The pending arrays are replaced, never reused, so the packet can keep them.
         if command_tick:
+            fresh = self._pending_fresh
             self._pending_fresh = np.zeros(self.n, dtype=bool)
             self._has_command = False
+            self.sent += int(np.count_nonzero(fresh))
+            if self.loss_prob > 0.0 and fresh.any():
+                lost = fresh & (self._rng.random(self.n) < self.loss_prob)
+                self.lost += int(np.count_nonzero(lost))
+                fresh = fresh & ~lost
+        else:
+            fresh = self._no_command
+        self._in_flight.append(
+            (
+                tick + self.delay_ticks,
+                Delivery(self._pending_cmd.copy(), fresh, self._pending_request),
+            )
+        )
         self._pending_request = np.zeros(self.n, dtype=np.int8)
         self._has_request = False
 
