@@ -159,7 +159,7 @@ class BagWriter:
             }
             if missing:
                 store.register(missing)
-            seq_prefix = _header_first_only(self.typestore, msgtype)
+            seq_prefix = header_first_only(self.typestore, msgtype)
             conn = writer.add_connection(topic, msgtype, typestore=store)
         else:
             seq_prefix = False
@@ -171,12 +171,7 @@ class BagWriter:
 
     def serialize(self, message: object, msgtype: str, *, seq_prefix: bool = False) -> bytes:
         """The bytes of ``message`` in this bag's encoding (CDR for ROS 2, ROS 1 otherwise)."""
-        if self.format != "ros1":
-            return bytes(self.typestore.serialize_cdr(message, msgtype))
-        raw = bytes(self.typestore.serialize_ros1(message, msgtype))
-        # ROS 1's Header is ROS 2's with a leading uint32 seq; for a type whose only Header is
-        # its first field the ROS 1 bytes are the ROS 2 type's ROS 1 bytes behind a zero seq.
-        return b"\0\0\0\0" + raw if seq_prefix else raw
+        return serialize_message(self.typestore, self.format, message, msgtype, seq_prefix)
 
     @property
     def encoding(self) -> str:
@@ -206,6 +201,22 @@ class BagWriter:
         self.counts[topic] += 1
 
 
+def serialize_message(
+    store: Typestore, fmt: BagFormat, message: object, msgtype: str, seq_prefix: bool = False
+) -> bytes:
+    """The bytes of ``message`` (a ROS 2 typestore object) in a bag of format ``fmt``.
+
+    ``seq_prefix`` (ROS 1 only): the type's one Header is its first field
+    (:func:`header_first_only`).
+    """
+    if fmt != "ros1":
+        return bytes(store.serialize_cdr(message, msgtype))
+    raw = bytes(store.serialize_ros1(message, msgtype))
+    # ROS 1's Header is ROS 2's with a leading uint32 seq; for a type whose only Header is
+    # its first field the ROS 1 bytes are the ROS 2 type's ROS 1 bytes behind a zero seq.
+    return b"\0\0\0\0" + raw if seq_prefix else raw
+
+
 def _closure(store: Typestore, msgtype: str, known: Iterable[str] = ()) -> set[str]:
     """``msgtype`` and every message type it nests, recursively, except those ``known``."""
     skip = set(known)
@@ -221,7 +232,7 @@ def _closure(store: Typestore, msgtype: str, known: Iterable[str] = ()) -> set[s
     return seen
 
 
-def _header_first_only(store: Typestore, msgtype: str) -> bool:
+def header_first_only(store: Typestore, msgtype: str) -> bool:
     """True when ``msgtype`` has a Header as first field and nowhere else (checked recursively)."""
     fields = store.fielddefs[msgtype][1]
     if not fields:

@@ -10,10 +10,16 @@ from scenarios.base import Section
 
 
 class Recording(Section):
-    """What a run records into its bag."""
+    """What a run records into its bag, and how.
+
+    ``writer`` ``process`` writes the bag in a separate writer process (as a lab records with
+    ``rosbag record``; ``mocap.bag_process``): the run only packs each message's bytes and
+    hands them over in batches. ``inline`` writes it in the run's own process.
+    """
 
     enabled: bool = True
     bag_format: Literal["mcap", "sqlite3", "ros1"] = "mcap"
+    writer: Literal["process", "inline"] = "process"
     ground_truth: bool = True
     ground_truth_hz: int = Field(48, ge=1)
 

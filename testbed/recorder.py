@@ -30,6 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mocap import messages as msgs
+from mocap.bag_process import ProcessBagWriter
 from mocap.bags import BAG_FORMATS, BagFormat, BagWriter, bag_path, check_format
 from mocap.filters import Estimate
 from mocap.frames import FrameBatch
@@ -42,6 +43,8 @@ log = logging.getLogger(__name__)
 
 FloatArray = NDArray[np.float64]
 BAG_STEM = "trial"
+# Either writer: the same calls, the same bag (mocap.bag_process).
+AnyBagWriter = BagWriter | ProcessBagWriter
 
 
 def add_bag_format(parser: argparse.ArgumentParser) -> None:
@@ -64,14 +67,16 @@ def _to_ns(t_s: float) -> int:
 
 
 class Recorder:
-    """Writes a run's messages into an open :class:`mocap.bags.BagWriter` (or nothing when None).
+    """Writes a run's messages into an open bag writer (or nothing when None).
 
     Args:
-        writer: the open bag, or None when recording is disabled (every call is then a no-op).
+        writer: the open :class:`mocap.bags.BagWriter` or
+            :class:`mocap.bag_process.ProcessBagWriter`, or None when recording is disabled
+            (every call is then a no-op).
         recording: the scenario's ``[recording]`` section (ground truth on/off and its rate).
     """
 
-    def __init__(self, writer: BagWriter | None, recording: Recording) -> None:
+    def __init__(self, writer: AnyBagWriter | None, recording: Recording) -> None:
         self.writer = writer
         self.recording = recording
         self._gt_period_ns = msgs.NS_PER_S // recording.ground_truth_hz
@@ -245,14 +250,20 @@ def open_recorder(
     """A recorder writing ``folder/<stem>[.bag]``; the bag is closed readable on every exit.
 
     With ``recording.enabled = false`` the recorder writes nothing (``rec.path`` is None).
-    The resolved scenario is written first, at stamp 0.
+    ``recording.writer`` chooses who writes the bag: a writer process (``process``, the
+    default) or this process (``inline``). The resolved scenario is written first, at stamp 0.
     """
     recording = scenario.recording
     if not recording.enabled:
         yield Recorder(None, recording)
         return
     bag_format = resolve_format(recording, fmt)
-    writer = BagWriter(bag_path(Path(folder), bag_format, stem), bag_format, msgs.typestore())
+    path = bag_path(Path(folder), bag_format, stem)
+    writer: AnyBagWriter = (
+        ProcessBagWriter(path, bag_format, msgs.typestore())
+        if recording.writer == "process"
+        else BagWriter(path, bag_format, msgs.typestore())
+    )
     writer.open()
     try:
         rec = Recorder(writer, recording)

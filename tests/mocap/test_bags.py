@@ -260,12 +260,14 @@ import sys
 
 import numpy as np
 from pathlib import Path
-from scenarios import load_scenario
+from scenarios import load_scenario, with_overrides
 from testbed.recorder import open_recorder
 from testbed.runs import install_signal_handlers
 
 install_signal_handlers()
 scenario = load_scenario("lab_2drone")
+if len(sys.argv) > 3:  # recording.writer: the default writer process, or inline
+    scenario = with_overrides(scenario, {"recording.writer": sys.argv[3]})
 with open_recorder(Path(sys.argv[1]), scenario, fmt=sys.argv[2]) as rec:
     k = 0
     while True:
@@ -288,6 +290,7 @@ with open_recorder(Path(sys.argv[1]), scenario, fmt=sys.argv[2]) as rec:
     ],
 )
 def test_interrupted_recording_is_readable(tmp_path, fmt, sig):
+    """The default writer process (the inline writer: the killed test below)."""
     proc = subprocess.Popen(
         [sys.executable, "-c", INTERRUPTED_SCRIPT, str(tmp_path), fmt],
         stdout=subprocess.PIPE,
@@ -379,7 +382,8 @@ def test_estimate_odometry_mapping():
 
 @pytest.mark.parametrize("fmt", ["mcap", "ros1"])
 def test_killed_recording_reports_what_it_holds(tmp_path, fmt):
-    """SIGKILL cannot be caught: the bag is not closed, but its complete chunks are counted."""
+    """SIGKILL cannot be caught: a bag written inline is not closed, but its complete chunks
+    are counted (a writer process closes it: tests/testbed/test_recorder_process.py)."""
     proc = subprocess.Popen(
         [
             sys.executable,
@@ -387,6 +391,7 @@ def test_killed_recording_reports_what_it_holds(tmp_path, fmt):
             INTERRUPTED_SCRIPT.replace("2000", "8000"),
             str(tmp_path),
             fmt,
+            "inline",
         ],
         stdout=subprocess.PIPE,
         text=True,

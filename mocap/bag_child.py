@@ -1,0 +1,151 @@
+"""The bag writer process: the child side of :class:`mocap.bag_process.ProcessBagWriter`.
+
+Like ``rosbag record`` beside a lab's nodes, this process owns the real
+:class:`mocap.bags.BagWriter` and writes what the recording process hands it. It is started
+as a fresh interpreter (never a fork of a parent holding PyBullet and numba) that runs this
+file by path (``runpy.run_path``), so its first lines run before the ``mocap`` package (and
+filterpy, numpy, rosbags) is imported: a reader thread drains the connection into memory
+while the main thread imports, so the parent never waits on a full socket at start-up.
+
+Protocol (pickled tuples, one per ``send_bytes``), parent to child:
+
+- ``("open", path, fmt)``: create the bag (first message);
+- ``("batch", new_topics, items)``: ``new_topics`` ``[(tid, topic, msgtype)]`` defined since
+  the last batch, ``items`` ``[(tid, stamp_ns, data)]`` in call order, ``data`` the bytes in
+  the bag's encoding;
+- ``("close",)``: close the bag and reply.
+
+Child to parent: ``("error", exc)`` as soon as a call fails (the child then closes the bag,
+keeping what it wrote, and drains the rest), and ``("done", counts)`` after ``close``.
+SIGINT and SIGTERM are ignored: the child ends when the parent closes (or, dying, drops)
+its end of the connection, and then closes the bag so that it stays readable.
+
+Only the standard library is imported at module level (see above), and the child imports
+``mocap.bags`` and ``mocap.messages`` without the ``mocap`` package's ``__init__``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import pickle
+import signal
+import sys
+import threading
+import types
+from multiprocessing.connection import Connection
+from pathlib import Path
+from queue import SimpleQueue
+from typing import Any
+
+# What the parent runs with ``python -c``: ignore the signals first, then run this file.
+BOOTSTRAP = (
+    "import signal; signal.signal(signal.SIGINT, signal.SIG_IGN); "
+    "signal.signal(signal.SIGTERM, signal.SIG_IGN); "
+    "import runpy, sys; runpy.run_path(sys.argv[1])['main'](int(sys.argv[2]))"
+)
+
+
+def _import_mocap_without_its_init() -> None:
+    """Make ``mocap``'s submodules importable without ``mocap/__init__.py``.
+
+    The package's ``__init__`` imports the emulator and the filters (filterpy, scipy): 0.6 s
+    of a 0.9 s start-up this process does not need. A bare package module over the same
+    folder lets ``mocap.bags`` and ``mocap.messages`` import alone (0.3 s).
+    """
+    if "mocap" not in sys.modules:
+        package = types.ModuleType("mocap")
+        package.__path__ = [str(Path(__file__).resolve().parent)]
+        sys.modules["mocap"] = package
+
+
+def _reader(conn: Connection, inbox: SimpleQueue[bytes | None]) -> None:
+    """Move every message from the connection to ``inbox``; None at end of file."""
+    try:
+        while True:
+            inbox.put(conn.recv_bytes())
+    except (EOFError, OSError):  # the parent closed its end, or died
+        inbox.put(None)
+
+
+def _reply(conn: Connection, message: tuple[Any, ...]) -> None:
+    """Send ``message``; an exception that does not pickle goes as its type name and text."""
+    try:
+        data = pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL)
+        pickle.loads(data)  # an exception class may pickle but not unpickle
+    except Exception:
+        exc = message[1]
+        data = pickle.dumps(
+            (message[0], RuntimeError(f"{type(exc).__name__}: {exc}")),
+            protocol=pickle.HIGHEST_PROTOCOL,
+        )
+    with contextlib.suppress(OSError):  # the parent is gone: nobody to tell
+        conn.send_bytes(data)
+
+
+def main(fd: int) -> None:
+    """Serve one bag over the connection on file descriptor ``fd`` until close or end of file."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    conn = Connection(fd)
+    inbox: SimpleQueue[bytes | None] = SimpleQueue()
+    threading.Thread(target=_reader, args=(conn, inbox), daemon=True).start()
+
+    _import_mocap_without_its_init()
+    from mocap import messages
+    from mocap.bags import BagWriter
+
+    writer: BagWriter | None = None
+    topics: dict[int, tuple[str, str]] = {}
+    failed = False
+    closing = False
+    try:
+        while True:
+            raw = inbox.get()
+            if raw is None:
+                break
+            msg = pickle.loads(raw)
+            kind = msg[0]
+            if kind == "close":
+                closing = True
+                break
+            if failed:
+                continue  # drain: the parent learns of the error and stops
+            try:
+                if kind == "open":
+                    writer = BagWriter(Path(msg[1]), msg[2], messages.typestore())
+                    writer.open()
+                elif kind == "batch":
+                    assert writer is not None
+                    for tid, topic, msgtype in msg[1]:
+                        topics[tid] = (topic, msgtype)
+                    write_raw = writer.write_raw
+                    for tid, stamp, data in msg[2]:
+                        topic, msgtype = topics[tid]
+                        write_raw(topic, msgtype, stamp, data)
+                else:
+                    raise ValueError(f"bag writer process: unknown request {kind!r}")
+            except Exception as exc:
+                failed = True
+                if writer is not None:
+                    # Keep what was written readable; a second error is the first one's echo.
+                    with contextlib.suppress(Exception):
+                        writer.close()
+                _reply(conn, ("error", exc))
+    finally:
+        counts: dict[str, int] = {}
+        error: Exception | None = None
+        if writer is not None:
+            counts = dict(writer.counts)
+            try:
+                writer.close()
+            except Exception as exc:
+                error = exc
+        if error is not None and not failed:
+            _reply(conn, ("error", error))
+        if closing:
+            _reply(conn, ("done", counts))
+        conn.close()
+
+
+if __name__ == "__main__":
+    main(int(sys.argv[1]))
