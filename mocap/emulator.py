@@ -24,12 +24,13 @@ batch :meth:`MocapEmulator.arrived` returns are slices of it, not copies.
 
 from __future__ import annotations
 
+import functools
 import logging
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
-from numba import njit
 
 from mocap.frames import NS_PER_S, FloatArray, FrameBatch, IntArray, quantize_time
 from scenarios import Scenario
@@ -75,7 +76,6 @@ def mocap_rng(seed: int, stream: int = 0) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence([seed, MOCAP_STREAM, stream]))
 
 
-@njit(cache=True)
 def _capture_kernel(
     t: float,
     k: int,
@@ -216,7 +216,6 @@ def _capture_kernel(
     return m
 
 
-@njit(cache=True)
 def _collect_kernel(
     t_now: float, store_i: IntArray, store_f: FloatArray, cap: int, head: int, tail: int
 ) -> tuple[int, int, int, bool]:
@@ -255,7 +254,6 @@ def _collect_kernel(
     return head, first, m, in_place
 
 
-@njit(cache=True)
 def _carry_kernel(
     old_i: IntArray,
     old_f: FloatArray,
@@ -281,6 +279,22 @@ def _carry_kernel(
         new_f[8 * new_cap + m] = old_f[8 * old_cap + row]
         m += 1
     return m
+
+
+@functools.cache
+def _kernels() -> tuple[Callable[..., Any], Callable[..., Any], Callable[..., Any]]:
+    """The capture, collect and carry kernels, compiled (or loaded from numba's cache).
+
+    On first use rather than at import: ``import mocap`` (say, to read a lab bag) does not
+    pull in numba.
+    """
+    from numba import njit
+
+    return (
+        njit(cache=True)(_capture_kernel),
+        njit(cache=True)(_collect_kernel),
+        njit(cache=True)(_carry_kernel),
+    )
 
 
 @dataclass(frozen=True)
@@ -359,6 +373,7 @@ class MocapEmulator:
         self._tail = 0
         self._pending = 0
         self._empty = FrameBatch.empty(self.bodies)
+        self._capture_k, self._collect_k, self._carry_k = _kernels()
         self._new_store(0)  # the first capture makes the first store, with its block
 
     @classmethod
@@ -434,7 +449,7 @@ class MocapEmulator:
         if self._tail + n > self._cap:
             self._next_store()
         tail = self._tail
-        m = _capture_kernel(
+        m = self._capture_k(
             t, k, pos, quat, self._draws, self._state, self._counts, self._si, self._sf,
             self._cap, tail,
         )  # fmt: skip
@@ -451,7 +466,7 @@ class MocapEmulator:
         """
         if self._pending == 0:
             return self._empty
-        head, first, m, in_place = _collect_kernel(
+        head, first, m, in_place = self._collect_k(
             float(t_now_s), self._si, self._sf, self._cap, self._head, self._tail
         )
         self._head = head
@@ -511,7 +526,7 @@ class MocapEmulator:
         n = len(self.bodies)
         old_i, old_f, old_cap = self._si, self._sf, self._cap
         self._new_store(self._pending + max(BLOCK_TICKS * n, self._pending))
-        self._tail = _carry_kernel(
+        self._tail = self._carry_k(
             old_i, old_f, old_cap, self._head, self._tail, self._si, self._sf, self._cap
         )
         self._head = 0
