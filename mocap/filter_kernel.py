@@ -123,17 +123,17 @@ def _propagate(
     x_out: FloatArray,
     P_out: FloatArray,
     fp: FloatArray,
+    coef: FloatArray,
+    fact: FloatArray,
 ) -> None:  # pragma: no cover - compiled
     """``x_out = F x_in`` (d,) and the leading ``rows`` x ``rows`` of ``F P_in F^T + Q`` into P_out.
 
     ``F[a + 4 i, a + 4 j] = dt^(j-i) / (j-i)!`` for ``j >= i`` (zero elsewhere) and
     ``Q[a + 4 i, a + 4 j] = q_a dt^p / ((m-1-i)! (m-1-j)! p)`` with ``p = 2 m - 1 - i - j``.
     ``x_out`` may not alias ``x_in``; ``P_out`` may alias ``P_in`` (``fp``, (d, d) scratch,
-    holds ``F P_in`` first).
+    holds ``F P_in`` first). Scratch: ``coef`` (m,), ``fact`` (2 m,).
     """
     d = AXES * m
-    coef = np.empty(m)
-    fact = np.empty(2 * m)
     fact[0] = 1.0
     for k in range(1, 2 * m):
         fact[k] = fact[k - 1] * k
@@ -179,13 +179,13 @@ def _propagate(
 
 
 @njit(cache=True)
-def _invert(S: FloatArray, out: FloatArray) -> bool:  # pragma: no cover - compiled
-    """``out = S^-1`` of a small square matrix by Gauss-Jordan with partial pivoting.
+def _invert(a: FloatArray, out: FloatArray) -> bool:  # pragma: no cover - compiled
+    """``out = a^-1`` of a small square matrix by Gauss-Jordan with partial pivoting.
 
-    Returns False (``out`` undefined) when S is singular, as LAPACK's getrf reports it.
+    ``a`` is overwritten. Returns False (``out`` undefined) when it is singular, as LAPACK's
+    getrf reports it.
     """
-    n = S.shape[0]
-    a = S.copy()
+    n = a.shape[0]
     for i in range(n):
         for j in range(n):
             out[i, j] = 1.0 if i == j else 0.0
@@ -261,19 +261,20 @@ def _gated_update(
     S: FloatArray,
     SI: FloatArray,
     K: FloatArray,
+    KR: FloatArray,
     A: FloatArray,
-    B: FloatArray,
+    y: FloatArray,
 ) -> tuple[float, bool]:  # pragma: no cover - compiled
     """filterpy's ``KalmanFilter.update`` (Joseph form) on one body, if the gate passes.
 
     ``y = z - H x``, ``S = H P H^T + R``, NIS ``y^T S^-1 y``; above ``gate_chi2`` nothing
     changes. Else ``K = P H^T S^-1``, ``x += K y``, ``P = (I - K H) P (I - K H)^T + K R K^T``
     and the posterior yaw is wrapped. H selects x, y, z, yaw, so ``H x``, ``P H^T`` and
-    ``H P H^T`` are slices, as filterpy's products with H give them exactly. Scratch: S, SI
-    (4, 4), K (d, 4), A, B (d, d). A singular S (NaN NIS) is rejected.
+    ``H P H^T`` are slices, as filterpy's products with H give them exactly; ``K R K^T`` is
+    ``(K R) K^T``. Scratch: S, SI (4, 4), K, KR (d, 4), A (d, d), y (4,). A singular S is
+    rejected (NaN NIS).
     """
     d = x.shape[0]
-    y = np.empty(DIM_Z)
     for i in range(DIM_Z):
         y[i] = z[i] - x[i]
         for j in range(DIM_Z):
@@ -299,7 +300,7 @@ def _gated_update(
         for k in range(DIM_Z):
             s += K[r, k] * y[k]
         x[r] += s
-    # A = (I - K H) P, then B = A (I - K H)^T + K R K^T.
+    # A = (I - K H) P, then P = A (I - K H)^T + (K R) K^T.
     for r in range(d):
         for c in range(d):
             s = 0.0
@@ -307,19 +308,19 @@ def _gated_update(
                 s += K[r, k] * P[k, c]
             A[r, c] = P[r, c] - s
     for r in range(d):
-        for c in range(d):
+        for c in range(DIM_Z):
             s = 0.0
             for k in range(DIM_Z):
-                s += A[r, k] * K[c, k]
-            B[r, c] = A[r, c] - s
+                s += K[r, k] * params[P_R + DIM_Z * k + c]
+            KR[r, c] = s
     for r in range(d):
         for c in range(d):
             s = 0.0
+            t = 0.0
             for k in range(DIM_Z):
-                kr = K[r, k]
-                for j in range(DIM_Z):
-                    s += kr * params[P_R + DIM_Z * k + j] * K[c, j]
-            P[r, c] = B[r, c] + s
+                s += A[r, k] * K[c, k]
+                t += KR[r, k] * K[c, k]
+            P[r, c] = (A[r, c] - s) + t
     x[3] = _wrap(x[3])
     return nis, True
 
@@ -364,13 +365,15 @@ def update_batch(
     reinit_after = params[P_REINIT_AFTER_S]
     max_in_row = int(params[P_REINIT_AFTER_REJECTIONS])
     z = np.empty(DIM_Z)
+    y = np.empty(DIM_Z)
     xp = np.empty(d)
+    coef = np.empty(m)
+    fact = np.empty(2 * m)
     fp = np.empty((d, d))
     S = np.empty((DIM_Z, DIM_Z))
     SI = np.empty((DIM_Z, DIM_Z))
     K = np.empty((d, DIM_Z))
-    A = np.empty((d, d))
-    B = np.empty((d, d))
+    KR = np.empty((d, DIM_Z))
     accepted = 0
     for k in range(body_index.shape[0]):
         b = body_index[k]
@@ -407,7 +410,7 @@ def update_batch(
             accepted_out[k] = True
             accepted += 1
             continue
-        _propagate(xb, Pb, t - clock[T_STATE, b], m, params, d, xp, Pb, fp)
+        _propagate(xb, Pb, t - clock[T_STATE, b], m, params, d, xp, Pb, fp, coef, fact)
         xb[:] = xp
         clock[T_STATE, b] = t
         if count[IN_ROW, b] >= max_in_row:
@@ -420,7 +423,7 @@ def update_batch(
             continue
         # The yaw measurement unwrapped next to the state's, so the innovation is wrapped.
         z[3] = xb[3] + _wrap(z[3] - xb[3])
-        nis, ok = _gated_update(xb, Pb, z, params, S, SI, K, A, B)
+        nis, ok = _gated_update(xb, Pb, z, params, S, SI, K, KR, fp, y)
         nis_out[k] = nis
         if ok:
             clock[T_ACCEPTED, b] = t
@@ -458,6 +461,8 @@ def estimate_all(
     d = x.shape[1]
     m = d // AXES
     fp = np.empty((d, d))
+    coef = np.empty(m)
+    fact = np.empty(2 * m)
     for b in range(n):
         for r in range(ESTIMATE_COUNTERS):
             counters_out[r, b] = count[r, b]
@@ -469,6 +474,6 @@ def estimate_all(
             continue
         valid_out[b] = True
         dt = max(t_now_s - clock[T_STATE, b], 0.0)
-        _propagate(x[b], P[b], dt, m, params, DIM_OUT, x_out[b], P_out[b], fp)
+        _propagate(x[b], P[b], dt, m, params, DIM_OUT, x_out[b], P_out[b], fp, coef, fact)
         x_out[b, 3] = _wrap(x_out[b, 3])
         age_out[b] = t_now_s - clock[T_ACCEPTED, b]

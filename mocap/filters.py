@@ -471,16 +471,19 @@ class _CompiledState:
             self._ok = np.empty(2 * m, dtype=np.bool_)
         # Scratch the kernel writes per frame, kept between calls (read only when recording).
         nis, ok = self._nis, self._ok
+        # Contiguous arrays (a no-op for the emulator's batches): a strided view, say columns
+        # of a replayed bag's rows, would otherwise cost a second compilation of the kernel.
+        c = np.ascontiguousarray
         accepted = self._k.update_batch(
             self.x,
             self.P,
             self.clock,
             self.count,
             self.params,
-            index,
-            batch.capture_time_s,
-            batch.position_m,
-            batch.quaternion_xyzw,
+            c(index, dtype=np.int64),
+            c(batch.capture_time_s, dtype=np.float64),
+            c(batch.position_m, dtype=np.float64),
+            c(batch.quaternion_xyzw, dtype=np.float64),
             nis,
             ok,
         )
