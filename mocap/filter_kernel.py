@@ -339,7 +339,7 @@ def update_batch(
     nis_out: FloatArray,
     accepted_out: NDArray[np.bool_],
 ) -> int:  # pragma: no cover - compiled
-    """Apply m frames in the given (arrival) order; returns how many were accepted.
+    """Apply m frames in the given (arrival) order; returns how many were accepted (or < 0).
 
     Args:
         x, P, clock, count: the bank's state (module docstring), updated in place.
@@ -358,9 +358,16 @@ def update_batch(
     frame, or one after ``reinit_after_s`` without an accepted frame, initialises; otherwise
     predict to its capture time, re-acquire after ``reinit_after_rejections`` rejections in a
     row, else unwrap the yaw next to the state's and apply the gated update.
+
+    A body index outside the state's rows returns ``-1 - k`` (k: the first such frame)
+    before any frame is applied.
     """
     d = x.shape[1]
     m = d // AXES
+    # Checked first, so that a bad batch changes nothing (no bounds checks in compiled code).
+    for k in range(body_index.shape[0]):
+        if body_index[k] < 0 or body_index[k] >= x.shape[0]:
+            return -1 - k
     rate = params[P_RATE_HZ]
     reinit_after = params[P_REINIT_AFTER_S]
     max_in_row = int(params[P_REINIT_AFTER_REJECTIONS])

@@ -487,6 +487,12 @@ class _CompiledState:
             nis,
             ok,
         )
+        if accepted < 0:
+            k = -1 - accepted
+            raise ValueError(
+                f"frame {k} of the batch: body index {int(index[k])} is out of range for "
+                f"{self.n} bodies"
+            )
         if innovations is not None:
             times = batch.capture_time_s.tolist()
             innovations.extend(

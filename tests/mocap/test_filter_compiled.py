@@ -191,6 +191,18 @@ def test_compiled_backend_before_any_frame_and_with_frame_lists() -> None:
     assert abs(wrap_angle(est.yaw_rad[1] - (np.pi - 1e-3))) < 1e-6
     with pytest.raises(ValueError, match="unknown body 'x'"):
         bank.update([Frame("x", 0.0, 0.0, np.zeros(3), np.array([0.0, 0.0, 0.0, 1.0]))])
+    # A malformed batch (index past the bodies) is refused before any frame is applied.
+    bad = FrameBatch(
+        bank.bodies,
+        np.array([0, 2]),
+        np.array([1.0, 1.0]),
+        np.array([1.0, 1.0]),
+        np.zeros((2, 3)),
+        np.tile([0.0, 0.0, 0.0, 1.0], (2, 1)),
+    )
+    with pytest.raises(ValueError, match="frame 1 of the batch: body index 2"):
+        bank.update(bad)
+    assert bank.estimate(1.0).frames.tolist() == [0, 3]
 
 
 def test_compiled_is_an_accepted_backend_name() -> None:
