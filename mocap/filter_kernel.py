@@ -28,6 +28,7 @@ filterpy's BLAS products (``tests/mocap/test_filter_compiled.py``: equal within 
 from __future__ import annotations
 
 import math
+from math import factorial
 
 import numpy as np
 from numba import njit
@@ -57,7 +58,7 @@ INITIALISED = 6
 COUNT_ROWS = 7
 ESTIMATE_COUNTERS = 5
 
-# params layout: scalars, then q (4,), R (4, 4) row-major, p0 (d,)
+# params layout: scalars, then q (4,), R (4, 4) row-major, p0 (d,), 1 / k! (m,), Q's factors (m, m)
 P_RATE_HZ = 0
 P_REINIT_AFTER_S = 1
 P_GATE_CHI2 = 2
@@ -87,12 +88,23 @@ def pack_params(
         R: (4, 4) measurement covariance (x, y, z in m^2, yaw in rad^2).
         p0: (d,) initial state variances.
     """
+    p0 = np.asarray(p0, dtype=np.float64).ravel()
+    m = p0.shape[0] // AXES
+    # Constant factors of F and Q (see _propagate): 1 / k! (m,), 1 / ((m-1-i)! (m-1-j)! p) (m, m).
+    f_coef = [1.0 / factorial(k) for k in range(m)]
+    q_coef = [
+        1.0 / (factorial(m - 1 - i) * factorial(m - 1 - j) * (2 * m - 1 - i - j))
+        for i in range(m)
+        for j in range(m)
+    ]
     return np.concatenate(
         [
             [rate_hz, reinit_after_s, gate_chi2, float(reinit_after_rejections)],
             np.asarray(q, dtype=np.float64).reshape(AXES),
             np.asarray(R, dtype=np.float64).reshape(DIM_Z * DIM_Z),
-            np.asarray(p0, dtype=np.float64).ravel(),
+            p0,
+            f_coef,
+            q_coef,
         ]
     )
 
@@ -124,58 +136,57 @@ def _propagate(
     P_out: FloatArray,
     fp: FloatArray,
     coef: FloatArray,
-    fact: FloatArray,
+    dtp: FloatArray,
 ) -> None:  # pragma: no cover - compiled
     """``x_out = F x_in`` (d,) and the leading ``rows`` x ``rows`` of ``F P_in F^T + Q`` into P_out.
 
     ``F[a + 4 i, a + 4 j] = dt^(j-i) / (j-i)!`` for ``j >= i`` (zero elsewhere) and
     ``Q[a + 4 i, a + 4 j] = q_a dt^p / ((m-1-i)! (m-1-j)! p)`` with ``p = 2 m - 1 - i - j``.
-    ``x_out`` may not alias ``x_in``; ``P_out`` may alias ``P_in`` (``fp``, (d, d) scratch,
-    holds ``F P_in`` first). Scratch: ``coef`` (m,), ``fact`` (2 m,).
+    ``rows`` is a multiple of 4 (whole derivatives). ``x_out`` may not alias ``x_in``;
+    ``P_out`` may alias ``P_in`` (``fp``, (d, d) scratch,
+    holds ``F P_in`` first). Scratch: ``coef`` (m,), ``dtp`` (2 m,).
     """
     d = AXES * m
-    fact[0] = 1.0
+    # Powers by products (libm's pow costs more than the rest of the step); the constant
+    # factors 1 / k! and 1 / ((m-1-i)! (m-1-j)! p) come with the params.
+    base = P_P0 + d
+    dtp[0] = 1.0
     for k in range(1, 2 * m):
-        fact[k] = fact[k - 1] * k
-    coef[0] = 1.0
-    for k in range(1, m):
-        coef[k] = dt**k * (1.0 / fact[k])
+        dtp[k] = dtp[k - 1] * dt
+    for k in range(m):
+        coef[k] = dtp[k] * params[base + k]
     for i in range(m):
         for a in range(AXES):
             s = 0.0
             for j in range(i, m):
                 s += coef[j - i] * x_in[a + AXES * j]
             x_out[a + AXES * i] = s
-    # F P on the rows needed, then (F P) F^T on the columns needed.
-    for i in range(m):
+    # F P on the rows needed, then (F P) F^T on the columns needed; the innermost loops run
+    # along rows (contiguous) and add the terms in the same order as a dot product would.
+    mr = rows // AXES
+    for i in range(mr):
         for a in range(AXES):
             r = a + AXES * i
-            if r >= rows:
-                continue
             for c in range(d):
-                s = 0.0
-                for j in range(i, m):
-                    s += coef[j - i] * P_in[a + AXES * j, c]
-                fp[r, c] = s
+                fp[r, c] = 0.0
+            for j in range(i, m):
+                w = coef[j - i]
+                src = a + AXES * j
+                for c in range(d):
+                    fp[r, c] += w * P_in[src, c]
     for r in range(rows):
-        for i in range(m):
+        for i in range(mr):
             for a in range(AXES):
-                c = a + AXES * i
-                if c >= rows:
-                    continue
-                s = 0.0
-                for j in range(i, m):
-                    s += fp[r, a + AXES * j] * coef[j - i]
-                P_out[r, c] = s
-    for i in range(m):
-        for j in range(m):
-            p = 2 * m - 1 - i - j
-            w = dt**p * (1.0 / (fact[m - 1 - i] * fact[m - 1 - j] * p))
+                P_out[r, a + AXES * i] = 0.0
+            for j in range(i, m):
+                w = coef[j - i]
+                for a in range(AXES):
+                    P_out[r, a + AXES * i] += fp[r, a + AXES * j] * w
+    for i in range(mr):
+        for j in range(mr):
+            w = dtp[2 * m - 1 - i - j] * params[base + m + m * i + j]
             for a in range(AXES):
-                r = a + AXES * i
-                c = a + AXES * j
-                if r < rows and c < rows:
-                    P_out[r, c] += params[P_Q + a] * w
+                P_out[a + AXES * i, a + AXES * j] += params[P_Q + a] * w
 
 
 @njit(cache=True)
@@ -375,7 +386,7 @@ def update_batch(
     y = np.empty(DIM_Z)
     xp = np.empty(d)
     coef = np.empty(m)
-    fact = np.empty(2 * m)
+    dtp = np.empty(2 * m)
     fp = np.empty((d, d))
     S = np.empty((DIM_Z, DIM_Z))
     SI = np.empty((DIM_Z, DIM_Z))
@@ -417,7 +428,7 @@ def update_batch(
             accepted_out[k] = True
             accepted += 1
             continue
-        _propagate(xb, Pb, t - clock[T_STATE, b], m, params, d, xp, Pb, fp, coef, fact)
+        _propagate(xb, Pb, t - clock[T_STATE, b], m, params, d, xp, Pb, fp, coef, dtp)
         xb[:] = xp
         clock[T_STATE, b] = t
         if count[IN_ROW, b] >= max_in_row:
@@ -469,7 +480,7 @@ def estimate_all(
     m = d // AXES
     fp = np.empty((d, d))
     coef = np.empty(m)
-    fact = np.empty(2 * m)
+    dtp = np.empty(2 * m)
     for b in range(n):
         for r in range(ESTIMATE_COUNTERS):
             counters_out[r, b] = count[r, b]
@@ -481,6 +492,6 @@ def estimate_all(
             continue
         valid_out[b] = True
         dt = max(t_now_s - clock[T_STATE, b], 0.0)
-        _propagate(x[b], P[b], dt, m, params, DIM_OUT, x_out[b], P_out[b], fp, coef, fact)
+        _propagate(x[b], P[b], dt, m, params, DIM_OUT, x_out[b], P_out[b], fp, coef, dtp)
         x_out[b, 3] = _wrap(x_out[b, 3])
         age_out[b] = t_now_s - clock[T_ACCEPTED, b]
