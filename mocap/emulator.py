@@ -428,8 +428,9 @@ class MocapEmulator:
             store, written once and never again.
         """
         n = len(self.bodies)
-        pos = np.asarray(positions_m, dtype=np.float64)
-        quat = np.asarray(quaternions_xyzw, dtype=np.float64)
+        # C order whatever the caller passes: one compiled variant of the kernel, not one per layout.
+        pos = np.ascontiguousarray(positions_m, dtype=np.float64)
+        quat = np.ascontiguousarray(quaternions_xyzw, dtype=np.float64)
         if pos.shape != (n, 3) or quat.shape != (n, 4):
             raise ValueError(
                 f"expected positions ({n}, 3) and quaternions ({n}, 4) for bodies "
