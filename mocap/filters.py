@@ -445,7 +445,11 @@ class _CompiledState:
         # Imported here: numba (and the kernels' cache) only when this backend is used.
         from mocap import filter_kernel
 
-        self._k = filter_kernel
+        # The kernels (numba dispatchers pickle by reference; a module would not pickle).
+        self._update_batch = filter_kernel.update_batch
+        self._estimate_all = filter_kernel.estimate_all
+        self._initialised_row = filter_kernel.INITIALISED
+        self._t_state_row = filter_kernel.T_STATE
         self.n = n
         self.d = model.dim_x
         self.x, self.P, self.clock, self.count = filter_kernel.new_state(n, self.d)
@@ -474,7 +478,7 @@ class _CompiledState:
         # Contiguous arrays (a no-op for the emulator's batches): a strided view, say columns
         # of a replayed bag's rows, would otherwise cost a second compilation of the kernel.
         c = np.ascontiguousarray
-        accepted = self._k.update_batch(
+        accepted = self._update_batch(
             self.x,
             self.P,
             self.clock,
@@ -505,10 +509,10 @@ class _CompiledState:
 
     def state(self, i: int) -> tuple[float, FloatArray, FloatArray]:
         """(state time, x (d,), P (d, d)) of body ``i``, copies (nan if not initialised)."""
-        if not self.count[self._k.INITIALISED, i]:
+        if not self.count[self._initialised_row, i]:
             d = self.d
             return float("nan"), np.full(d, np.nan), np.full((d, d), np.nan)
-        return float(self.clock[self._k.T_STATE, i]), self.x[i].copy(), self.P[i].copy()
+        return float(self.clock[self._t_state_row, i]), self.x[i].copy(), self.P[i].copy()
 
     def estimate(self, bodies: tuple[str, ...], t_now_s: float) -> Estimate:
         """Every body predicted to ``t_now_s`` in one kernel call (see FilterBank.estimate)."""
@@ -519,7 +523,7 @@ class _CompiledState:
         valid = np.empty(n, dtype=np.bool_)
         counters = np.empty((5, n), dtype=np.int64)
         t = float(t_now_s)
-        self._k.estimate_all(
+        self._estimate_all(
             t, self.x, self.P, self.clock, self.count, self.params, x, P, age, valid, counters
         )
         return _estimate_unchecked(

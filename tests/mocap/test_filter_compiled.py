@@ -10,6 +10,9 @@ counter must equal filterpy's within 1e-9, and every gating decision must be the
 
 from __future__ import annotations
 
+import dataclasses
+import pickle
+
 import numpy as np
 import pytest
 
@@ -202,6 +205,15 @@ def test_compiled_backend_before_any_frame_and_with_frame_lists() -> None:
     )
     with pytest.raises(ValueError, match="frame 1 of the batch: body index 2"):
         bank.update(bad)
+    assert bank.estimate(1.0).frames.tolist() == [0, 3]
+    # Estimates go to the bag writer's process pickled; the bank pickles as filterpy's does.
+    est = pickle.loads(pickle.dumps(bank.estimate(1.0)))
+    assert isinstance(est, Estimate) and est.frames.tolist() == [0, 3]
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        est.t_s = 2.0  # type: ignore[misc]
+    copy = pickle.loads(pickle.dumps(bank))
+    assert copy.update([Frame("ardrone1", 1.0, 1.0, np.zeros(3), q)]) == 1
+    assert copy.estimate(1.0).frames.tolist() == [1, 3]
     assert bank.estimate(1.0).frames.tolist() == [0, 3]
 
 
