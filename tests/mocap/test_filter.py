@@ -109,9 +109,10 @@ def rms(a: np.ndarray) -> float:
     return float(np.sqrt(np.mean(a**2)))
 
 
-@pytest.fixture(scope="module")
-def lab() -> Scenario:
-    return load_scenario("lab_2drone")
+@pytest.fixture(scope="module", params=["filterpy", "compiled"])
+def lab(request: pytest.FixtureRequest) -> Scenario:
+    """The lab scenario with each filter backend: every behaviour here holds for both."""
+    return with_overrides(load_scenario("lab_2drone"), {"filter.backend": request.param})
 
 
 def test_estimate_error_below_raw_error_in_the_default_setting(lab: Scenario) -> None:
