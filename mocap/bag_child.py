@@ -27,6 +27,7 @@ Only the standard library is imported at module level (see above), and the child
 from __future__ import annotations
 
 import contextlib
+import os
 import pickle
 import signal
 import sys
@@ -43,6 +44,18 @@ BOOTSTRAP = (
     "signal.signal(signal.SIGTERM, signal.SIG_IGN); "
     "import runpy, sys; runpy.run_path(sys.argv[1])['main'](int(sys.argv[2]))"
 )
+
+
+SWITCH_INTERVAL_S = 0.0002
+
+
+def _yield_to_the_recorder() -> None:
+    """Batch scheduling (Linux): this process, woken by each batch it is sent, does not
+    preempt the recording process on its core (it runs when a core is free), which would
+    otherwise wait in its send for the batch to be written."""
+    if hasattr(os, "SCHED_BATCH"):
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
 
 
 def _import_mocap_without_its_init() -> None:
@@ -86,6 +99,10 @@ def main(fd: int) -> None:
     """Serve one bag over the connection on file descriptor ``fd`` until close or end of file."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    _yield_to_the_recorder()
+    # The reader thread must get the GIL back soon after each message it waits for, or the
+    # parent's sends block on a full socket while this process writes (default 5 ms).
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
     conn = Connection(fd)
     inbox: SimpleQueue[bytes | None] = SimpleQueue()
     threading.Thread(target=_reader, args=(conn, inbox), daemon=True).start()

@@ -27,6 +27,7 @@ import errno
 import logging
 import os
 import pickle
+import socket
 import subprocess
 import sys
 import time
@@ -49,8 +50,22 @@ log = logging.getLogger(__name__)
 # second; 256 keep the per-message share of a batch's pickling and send below 0.1 us
 # (testbed bench bags) while a parent killed hard loses at most half a simulated second.
 BATCH_MESSAGES = 256
+# The connection's send buffer: the kernel holds this much for the writer process while it
+# starts (0.3 s of imports) or waits for a core, so that the recording process does not
+# block on a full socket (the default 208 kB is half a second of a 40x trial). Linux caps it
+# at net.core.wmem_max.
+SEND_BUFFER_BYTES = 4 << 20
 # How long close() waits for the child to write what it was sent and close the bag.
 CLOSE_TIMEOUT_S = 120.0
+
+
+def _grow_send_buffer(conn: Connection) -> None:
+    """Ask for a :data:`SEND_BUFFER_BYTES` send buffer on the socket under ``conn``."""
+    try:
+        with socket.fromfd(conn.fileno(), socket.AF_UNIX, socket.SOCK_STREAM) as sock:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SEND_BUFFER_BYTES)
+    except OSError as exc:  # a platform without it: the default buffer still works
+        log.debug("send buffer left as it is: %s", exc)
 
 
 class BagWriterProcessError(RuntimeError):
@@ -114,6 +129,7 @@ class ProcessBagWriter:
             raise PermissionError(errno.EACCES, os.strerror(errno.EACCES), str(self.path))
         ours, theirs = Pipe(duplex=True)
         try:
+            _grow_send_buffer(ours)
             fd = theirs.fileno()
             self._proc = subprocess.Popen(
                 [sys.executable, "-c", bag_child.BOOTSTRAP, bag_child.__file__, str(fd)],

@@ -100,3 +100,38 @@ def odometry(
     if encoding == "cdr":
         return lay.pack(_CDR_LE, sec, nsec, len(a) + 1, a, len(b) + 1, b, *values)
     return lay.pack(0, sec, nsec, len(a), a, len(b), b, *values)
+
+
+@cache
+def odometry_parts(
+    encoding: str, frame_id: str, child_frame_id: str
+) -> tuple[struct.Struct, bytes, bytes]:
+    """``(stamp, before, between)``: Odometry bytes are ``before + stamp.pack(sec, nsec) +
+    between`` followed by the 85 values as little-endian doubles (``row.tobytes()``).
+
+    The same bytes as :func:`odometry` (tested), cut where they vary: the stamp and values.
+    """
+    a, b = frame_id.encode(), child_frame_id.encode()
+    if encoding == "cdr":
+        na, nb = len(a) + 1, len(b) + 1
+        off = 12 + na
+        pad1 = _pad(off, 4)
+        off += pad1 + 4 + nb
+        between = struct.pack(f"<I{na}s{pad1}xI{nb}s{_pad(off, 8)}x", na, a, nb, b)
+        return struct.Struct("<iI"), _CDR_LE, between
+    between = struct.pack(f"<I{len(a)}sI{len(b)}s", len(a), a, len(b), b)
+    return struct.Struct("<II"), b"\0\0\0\0", between
+
+
+@cache
+def pose_stamped_parts(encoding: str, frame_id: str) -> tuple[struct.Struct, bytes, bytes]:
+    """``(stamp, before, between)``: PoseStamped bytes are ``before + stamp.pack(sec, nsec) +
+    between`` followed by position (3) and orientation (4) as little-endian doubles.
+
+    The same bytes as :func:`pose_stamped` (tested), cut where they vary.
+    """
+    fid = frame_id.encode()
+    if encoding == "cdr":
+        n = len(fid) + 1
+        return struct.Struct("<iI"), _CDR_LE, struct.pack(f"<I{n}s{_pad(12 + n, 8)}x", n, fid)
+    return struct.Struct("<II"), b"\0\0\0\0", struct.pack(f"<I{len(fid)}s", len(fid), fid)

@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import logging
+import math
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
@@ -30,11 +31,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mocap import messages as msgs
+from mocap import wire
 from mocap.bag_process import ProcessBagWriter
 from mocap.bags import BAG_FORMATS, BagFormat, BagWriter, bag_path, check_format
 from mocap.filters import Estimate
 from mocap.frames import FrameBatch
 from mocap.rosmsg import POSE_MSGTYPE
+from mocap.wire_kernels import estimate_values, odometry_values
 from scenarios import Scenario, to_toml
 from scenarios.run import Recording
 from testbed.drone.state import WorldState
@@ -66,6 +69,10 @@ def _to_ns(t_s: float) -> int:
     return round(float(t_s) * msgs.NS_PER_S)
 
 
+# Bytes of one Odometry row of 85 doubles (mocap.wire.odometry_parts).
+_ROW_BYTES = 8 * msgs.ODOM_VALUES
+
+
 class Recorder:
     """Writes a run's messages into an open bag writer (or nothing when None).
 
@@ -81,7 +88,11 @@ class Recorder:
         self.recording = recording
         self._gt_period_ns = msgs.NS_PER_S // recording.ground_truth_hz
         self._gt_next_ns: int | None = None
+        # Below this time (seconds) a ground-truth call certainly falls in the period of
+        # the last state written (the exact test in nanoseconds decides near it).
+        self._gt_skip_below_s = -math.inf
         self._topics: dict[tuple[str, str], str] = {}
+        self._odometry: dict[tuple[str, str], tuple[str, bytes]] = {}
 
     @property
     def enabled(self) -> bool:
@@ -107,6 +118,23 @@ class Recorder:
             }[kind](body)
             self._topics[key] = topic
         return topic
+
+    def _odometry_topic(self, kind: str, body: str) -> tuple[str, bytes]:
+        """(topic, the Odometry bytes between stamp and values) of ``kind`` est or gt."""
+        key = (kind, body)
+        entry = self._odometry.get(key)
+        if entry is None:
+            assert self.writer is not None
+            parts = wire.odometry_parts(self.writer.encoding, msgs.WORLD_FRAME, body)
+            entry = (self._topic(kind, body), parts[2])
+            self._odometry[key] = entry
+        return entry
+
+    def _odometry_head(self, stamp_ns: int) -> bytes:
+        """The Odometry bytes up to the stamp's end (the same for every body of a call)."""
+        assert self.writer is not None
+        stamp, before, _ = wire.odometry_parts(self.writer.encoding, msgs.WORLD_FRAME, "")
+        return before + stamp.pack(*divmod(stamp_ns, msgs.NS_PER_S))
 
     def record_scenario(self, scenario: Scenario, t_s: float = 0.0) -> None:
         """The resolved scenario as TOML text on ``/testbed/scenario``."""
@@ -160,17 +188,24 @@ class Recorder:
         w = self.writer
         if w is None:
             return
+        valid = estimate.valid.tolist()
+        if not any(valid):
+            return
         stamp = _to_ns(t_s)
-        enc = w.encoding
-        pos, vel = estimate.position_m.tolist(), estimate.velocity_m_s.tolist()
-        yaw, rate = estimate.yaw_rad.tolist(), estimate.yaw_rate_rad_s.tolist()
-        for i in np.flatnonzero(estimate.valid).tolist():
-            body = estimate.bodies[i]
-            row = msgs.estimate_row(
-                pos[i], yaw[i], vel[i], rate[i], estimate.covariance[i].tolist()
-            )
-            data = msgs.odometry_bytes(enc, body, stamp, row)
-            w.write_raw(self._topic("est", body), msgs.ODOMETRY, stamp, data)
+        # All bodies in one compiled call (the values of msgs.estimate_row, bit for bit).
+        raw = estimate_values(
+            estimate.position_m,
+            estimate.yaw_rad,
+            estimate.velocity_m_s,
+            estimate.yaw_rate_rad_s,
+            estimate.covariance,
+        ).tobytes()
+        head = self._odometry_head(stamp)
+        for i, ok in enumerate(valid):
+            if ok:
+                topic, between = self._odometry_topic("est", estimate.bodies[i])
+                row = raw[_ROW_BYTES * i : _ROW_BYTES * (i + 1)]
+                w.write_raw(topic, msgs.ODOMETRY, stamp, head + between + row)
 
     def record_ground_truth(self, t_s: float, state: WorldState) -> None:
         """The simulator's true state; written at ``recording.ground_truth_hz`` at most.
@@ -178,24 +213,24 @@ class Recorder:
         Call it every tick: the recorder keeps one state per ground-truth period.
         """
         w = self.writer
-        if w is None or not self.recording.ground_truth:
+        if w is None or t_s < self._gt_skip_below_s or not self.recording.ground_truth:
             return
         stamp = _to_ns(t_s)
         # 2 ms of slack: ticks at 240 Hz are not whole nanoseconds.
         if self._gt_next_ns is not None and stamp < self._gt_next_ns - 2_000_000:
             return
         self._gt_next_ns = stamp + self._gt_period_ns
-        enc = w.encoding
-        for body, p, q, v, r in zip(
-            state.names,
-            state.position_m.tolist(),
-            state.quaternion_xyzw.tolist(),
-            state.velocity_m_s.tolist(),
-            state.body_rates_rad_s.tolist(),
-            strict=True,
-        ):
-            data = msgs.odometry_bytes(enc, body, stamp, msgs.odometry_row(p, q, v, r))
-            w.write_raw(self._topic("gt", body), msgs.ODOMETRY, stamp, data)
+        # 1 us short of the threshold, far beyond the rounding of seconds to nanoseconds.
+        self._gt_skip_below_s = (self._gt_next_ns - 2_000_000) / msgs.NS_PER_S - 1e-6
+        # All bodies in one compiled call (the values of msgs.odometry_row, bit for bit).
+        raw = odometry_values(
+            state.position_m, state.quaternion_xyzw, state.velocity_m_s, state.body_rates_rad_s
+        ).tobytes()
+        head = self._odometry_head(stamp)
+        for i, body in enumerate(state.names):
+            topic, between = self._odometry_topic("gt", body)
+            row = raw[_ROW_BYTES * i : _ROW_BYTES * (i + 1)]
+            w.write_raw(topic, msgs.ODOMETRY, stamp, head + between + row)
 
     def record_decision(
         self,

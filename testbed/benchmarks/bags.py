@@ -14,16 +14,28 @@ on a no-op call, is taken out of both the recorder's and the loop's time.
 Times are the main thread's CPU time (``time.thread_time``; PyBullet DIRECT runs in it), which
 a machine shared with other work disturbs less than wall time (``*_wall`` figures beside).
 
-``recording_share_of_trial``: the trial loop does not exist yet, so a representative loop
-stands in for it: 2 drones in the LabWorld (physics 240 Hz, firmware, link), the mocap
-emulator and the filter bank at their rates, a P-D loop on the estimates flying a slow
-circle at the control rate. The
-recorder's own time inside that loop (summed around its calls) over the loop's wall time.
+``recording_share_of_trial``: a loop stands in for the trial's (``testbed bench trial`` has
+the real one): 2 drones in the LabWorld (physics 240 Hz, firmware, link), the mocap
+emulator at its rate, and at the control rate the frames arrived, the filter bank and a
+P-D loop on the estimates flying a slow circle; the recorder is called as the trial calls
+it (``testbed.trial_flight``: ground truth at its rate, frames, estimates and commands at
+the control rate). The recorder's own time inside that loop (summed around its calls) over
+the loop's time.
+
+Inline against process writer (``_inline_vs_process``, mcap, alternating runs in one
+invocation): ``us_per_msg_parent_<writer>`` and ``recording_ms_per_sim_s_<writer>`` (the
+recording process's CPU time in the recorder's calls, per message and per simulated
+second, medians with ``_range`` [min, max] and ``_by_call`` per recorder method),
+``open_ms_<writer>`` and ``close_ms_<writer>`` (wall time that opening and closing the
+recorder blocked), ``writer_process_cpu_ms_per_sim_s`` (the writer process's own CPU time,
+start-up included, spent on the other core).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import resource
 import shutil
 import tempfile
 import time
@@ -51,13 +63,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 class _Timed:
-    """Wraps a :class:`Recorder`, summing the time spent in its calls (wall and thread CPU)."""
+    """Wraps a :class:`Recorder`, summing the time spent in its calls (wall and thread CPU),
+    in all and per method (``by_method``: CPU seconds)."""
 
     def __init__(self, rec: Any) -> None:
         self.rec = rec
         self.seconds = 0.0
         self.cpu_seconds = 0.0
         self.calls = 0
+        self.by_method: dict[str, float] = {}
+        self.calls_by_method: dict[str, int] = {}
 
     def __getattr__(self, name: str) -> Any:
         fn = getattr(self.rec, name)
@@ -67,9 +82,12 @@ class _Timed:
             try:
                 return fn(*args, **kwargs)
             finally:
+                cpu = time.thread_time() - c0
                 self.seconds += time.perf_counter() - t0
-                self.cpu_seconds += time.thread_time() - c0
+                self.cpu_seconds += cpu
                 self.calls += 1
+                self.by_method[name] = self.by_method.get(name, 0.0) + cpu
+                self.calls_by_method[name] = self.calls_by_method.get(name, 0) + 1
 
         return timed
 
@@ -92,9 +110,19 @@ def _timing_overhead(n: int = 20000) -> tuple[float, float]:
     return max(timed.seconds - base_w, 0.0) / n, max(timed.cpu_seconds - base_c, 0.0) / n
 
 
-def _trial_loop(folder: Path, seconds: float, record: bool, fmt: str = "mcap") -> dict[str, float]:
-    """The stand-in trial loop; returns wall time, recorder time, ticks and messages."""
-    scenario = load_scenario("lab_2drone")
+def _trial_loop(
+    folder: Path, seconds: float, record: bool, fmt: str = "mcap", writer: str = "inline"
+) -> dict[str, Any]:
+    """The stand-in trial loop; returns wall time, recorder time, ticks and messages.
+
+    ``writer``: the scenario's ``recording.writer`` (``inline`` or ``process``). Besides the
+    loop's figures: how long opening the recorder blocked (``open_s``), closing it
+    (``close_s``: a writer process writes what it still holds, then exits) and the writer
+    process's CPU time (``child_cpu_s``, from the rusage of reaped children).
+    """
+    from scenarios import with_overrides
+
+    scenario = with_overrides(load_scenario("lab_2drone"), {"recording.writer": writer})
     names = tuple(u.name for u in scenario.uavs_by_rank())
     emu = MocapEmulator(
         scenario.mocap, names, scenario.world.capture_volume, mocap_rng(scenario.seed)
@@ -102,13 +130,20 @@ def _trial_loop(folder: Path, seconds: float, record: bool, fmt: str = "mcap") -
     bank = FilterBank.from_scenario(scenario, names)
     pads = np.array([[-0.6, 0.0, 0.9], [0.6, 0.0, 0.9]])
     cmd = np.zeros((2, 4))
+    children0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     with (
         LabWorld.create(
             scenario, names, initial_positions=pads, airborne=True, geofence=False
         ) as w,
-        open_recorder(folder, scenario if record else _disabled(scenario), fmt=fmt) as raw_rec,
+        contextlib.ExitStack() as stack,
     ):
+        t_open = time.perf_counter()
+        raw_rec = stack.enter_context(
+            open_recorder(folder, scenario if record else _disabled(scenario), fmt=fmt)
+        )
+        open_s = time.perf_counter() - t_open
         rec = _Timed(raw_rec)
+        gt_every = scenario.physics.rate_hz // scenario.recording.ground_truth_hz
         ticks = 0
         t0, c0 = time.perf_counter(), time.thread_time()
         while w.t_s < seconds:
@@ -116,12 +151,13 @@ def _trial_loop(folder: Path, seconds: float, record: bool, fmt: str = "mcap") -
             st = w.state()
             if w.is_tick("mocap"):
                 emu.capture(t, st.position_m, st.quaternion_xyzw)
-            frames = emu.arrived(t)
-            if len(frames):
-                bank.update(frames)
-                rec.record_frames(frames)
-            rec.record_ground_truth(t, st)
+            if ticks % gt_every == 0:  # the trial's pattern (testbed.trial_flight)
+                rec.record_ground_truth(t, st)
             if w.is_tick("control"):
+                frames = emu.arrived(t)
+                if len(frames):
+                    bank.update(frames)
+                    rec.record_frames(frames)
                 est = bank.estimate(t)
                 # A P-D loop on the estimates around a slow circle keeps both drones flying
                 # inside the capture volume (yaw held near 0, so world = body axes).
@@ -138,9 +174,21 @@ def _trial_loop(folder: Path, seconds: float, record: bool, fmt: str = "mcap") -
             ticks += 1
         wall, cpu = time.perf_counter() - t0, time.thread_time() - c0
         messages = sum(raw_rec.counts.values())
+        t_close = time.perf_counter()
+        stack.close()
+        close_s = time.perf_counter() - t_close
+    children1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    child_cpu = (children1.ru_utime + children1.ru_stime) - (
+        children0.ru_utime + children0.ru_stime
+    )
     # The wrapper's own clock reads are not the recorder's: take them out (calibrated).
     over_w, over_c = _timing_overhead()
+    by_method = {k: max(v - over_c * rec.calls_by_method[k], 0.0) for k, v in rec.by_method.items()}
     return {
+        "open_s": open_s,
+        "close_s": close_s,
+        "child_cpu_s": child_cpu,
+        "by_method_cpu_s": by_method,
         "wall_s": wall - over_w * rec.calls,
         "cpu_s": cpu - over_c * rec.calls,
         "recorder_s": max(rec.seconds - over_w * rec.calls, 0.0),
@@ -169,6 +217,40 @@ def _read_rates(path: Path) -> tuple[float, float, int]:
     return n / t_dec, n_raw / t_raw, n
 
 
+def _inline_vs_process(tmp: Path, seconds: float, rounds: int) -> dict[str, Any]:
+    """The recorder's cost to the recording process, bag written inline against by a writer
+    process, in alternating runs of the stand-in loop (mcap): medians and [min, max]."""
+    runs: dict[str, list[dict[str, Any]]] = {"inline": [], "process": []}
+    _trial_loop(tmp / "warm_process", 0.5, True, "mcap", "process")
+    for k in range(rounds):
+        for writer in ("inline", "process") if k % 2 == 0 else ("process", "inline"):
+            runs[writer].append(_trial_loop(tmp / f"{writer}_{k}", seconds, True, "mcap", writer))
+    out: dict[str, Any] = {}
+    for writer, rs in runs.items():
+        us_msg = [1e6 * r["recorder_cpu_s"] / r["messages"] for r in rs]
+        ms_sim = [1e3 * r["recorder_cpu_s"] / seconds for r in rs]
+        out[f"us_per_msg_parent_{writer}"] = float(np.median(us_msg))
+        out[f"us_per_msg_parent_{writer}_range"] = [min(us_msg), max(us_msg)]
+        out[f"recording_ms_per_sim_s_{writer}"] = float(np.median(ms_sim))
+        out[f"recording_ms_per_sim_s_{writer}_range"] = [min(ms_sim), max(ms_sim)]
+        out[f"open_ms_{writer}"] = float(np.median([1e3 * r["open_s"] for r in rs]))
+        out[f"close_ms_{writer}"] = float(np.median([1e3 * r["close_s"] for r in rs]))
+        methods = rs[0]["by_method_cpu_s"].keys()
+        out[f"recording_ms_per_sim_s_{writer}_by_call"] = {
+            m: float(np.median([1e3 * r["by_method_cpu_s"][m] / seconds for r in rs]))
+            for m in methods
+        }
+    out["writer_process_cpu_ms_per_sim_s"] = float(
+        np.median([1e3 * r["child_cpu_s"] / seconds for r in runs["process"]])
+    )
+    out["inline_vs_process_note"] = (
+        "recording process's main-thread CPU in the recorder's calls (the process writer packs "
+        "and hands over; the writer process's own CPU is writer_process_cpu_ms_per_sim_s, on "
+        "the other core); open/close: wall ms, close includes the writer process finishing"
+    )
+    return out
+
+
 def run(args: argparse.Namespace) -> dict[str, Any]:
     quick = bool(getattr(args, "quick", False))
     seconds = getattr(args, "bags_seconds", None) or (3.0 if quick else 20.0)
@@ -195,6 +277,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                     t0 = time.thread_time()
                     read_recorded(b)
                     out["replay_read_msgs_per_s"] = n / (time.thread_time() - t0)
+        out.update(_inline_vs_process(tmp, seconds, rounds=2 if quick else 3))
         base = _trial_loop(tmp / "none", seconds, False)
         out["trial_loop_unrecorded_us_per_tick"] = 1e6 * base["cpu_s"] / base["ticks"]
         # The same share seen from outside: the loop with recording against without (noisier).
