@@ -1,5 +1,9 @@
 """Kalman filters that turn mocap frames into state estimates: one filterpy filter per body.
 
+``[filter] backend`` picks who does the arithmetic, with the same results and API: filterpy's
+``KalmanFilter`` per body (the reference), the same steps written out in numpy, or numba
+kernels over all bodies at once (``"compiled"``, :mod:`mocap.filter_kernel`).
+
 State per body, ENU world frame, yaw about +z: ``[x, y, z, yaw, vx, vy, vz, yaw_rate]`` for
 the constant-velocity model (``cv``), followed by ``[ax, ay, az, yaw_acc]`` for the
 constant-acceleration model (``ca``). Measured: position and yaw (from the frame's
@@ -545,7 +549,7 @@ class _CompiledState:
 
 
 class FilterBank:
-    """One Kalman filter per body (filterpy), fed with frames, asked for estimates.
+    """One Kalman filter per body (filterpy, or the compiled kernels), fed frames, asked for estimates.
 
     Args:
         bodies: body names (the order of every output array).
