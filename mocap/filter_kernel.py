@@ -19,8 +19,11 @@ white-noise F(dt) and Q(dt) over the actual interval, ``KalmanFilter.update`` in
 S inverted explicitly), with two exact shortcuts: products with F skip its structural zeros
 (F is block upper triangular: each derivative is a Taylor sum of the higher ones of the same
 axis), and the update is computed after the gate, so a rejected frame never changes the
-state (filterpy's path updates, then undoes). Only the rounding of the sums differs from
-filterpy's BLAS products (``tests/mocap/test_filter_compiled.py``: equal within 1e-9).
+state (filterpy's path updates, then undoes). What differs from the filterpy path: the
+rounding (sums in index order rather than BLAS's, ``dt^k`` by products; equal within 1e-9,
+``tests/mocap/test_filter_compiled.py``), F(dt) and Q(dt) of the exact dt (the filterpy path
+reuses those of a dt within 0.5 ns), a singular S rejects the frame (filterpy raises), and
+re-initialisations are counted (``reinits``) but not logged.
 
 ``cache=True``: the machine code is kept next to this file and reused by later processes.
 """
@@ -143,8 +146,8 @@ def _propagate(
     ``F[a + 4 i, a + 4 j] = dt^(j-i) / (j-i)!`` for ``j >= i`` (zero elsewhere) and
     ``Q[a + 4 i, a + 4 j] = q_a dt^p / ((m-1-i)! (m-1-j)! p)`` with ``p = 2 m - 1 - i - j``.
     ``rows`` is a multiple of 4 (whole derivatives). ``x_out`` may not alias ``x_in``;
-    ``P_out`` may alias ``P_in`` (``fp``, (d, d) scratch,
-    holds ``F P_in`` first). Scratch: ``coef`` (m,), ``dtp`` (2 m,).
+    ``P_out`` may alias ``P_in`` (``F P_in`` goes to ``fp`` first). Scratch: ``fp`` (d, d),
+    ``coef`` (m,), ``dtp`` (2 m,).
     """
     d = AXES * m
     # Powers by products (libm's pow costs more than the rest of the step); the constant
