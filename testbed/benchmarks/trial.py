@@ -6,8 +6,9 @@ policy, seed and episodes, so the same flight):
 - ``rtf_trial_full``: physics 240 Hz, firmware, link, control 48 Hz, mocap 120 Hz, filters,
   learner and the bag (simulated seconds per wall second of the flight, training excluded);
 - ``rtf_trial_no_recording``: the same trial with ``recording.enabled = false``;
-- ``rtf_trial_numpy_filters``: the full trial with ``filter.backend = "numpy"`` (filterpy's
-  predict and update written out in numpy; the default, and ``rtf_trial_full``, is filterpy);
+- ``rtf_trial_filterpy_filters``: the full trial with ``filter.backend = "filterpy"``, one
+  filterpy ``KalmanFilter`` per body, the reference path of the filters that ``lab_2drone``
+  runs compiled (``backend = "compiled"``, equal to filterpy's within 1e-9, ``mocap/filter_kernel.py``);
 - ``rtf_bare_physics``: the AR.Drone issue's bare PyBullet loop (two bodies, same force and
   state calls; :func:`testbed.benchmarks.physics.time_bare`), and ``ratio_to_bare_physics``
   = ``rtf_trial_full / rtf_bare_physics``; ``rtf_world_only``: the lab world alone (firmware,
@@ -124,7 +125,7 @@ def run(args: argparse.Namespace) -> dict[str, float]:
         cases = (
             ("full", s),
             ("no_recording", with_overrides(s, {"recording.enabled": False})),
-            ("numpy_filters", with_overrides(s, {"filter.backend": "numpy"})),
+            ("filterpy_filters", with_overrides(s, {"filter.backend": "filterpy"})),
         )
         # A first trial warms caches (imports, typestores, PyBullet); then the cases take turns
         # and each keeps its best, since the machine is shared.
