@@ -11,8 +11,9 @@ Protocol (pickled tuples, one per ``send_bytes``), parent to child:
 
 - ``("open", path, fmt)``: create the bag (first message);
 - ``("batch", new_topics, items)``: ``new_topics`` ``[(tid, topic, msgtype)]`` defined since
-  the last batch, ``items`` ``[(tid, stamp_ns, data)]`` in call order, ``data`` the bytes in
-  the bag's encoding;
+  the last batch, ``items`` in call order, each one message ``(tid, stamp_ns, data)``
+  (``data`` the bytes in the bag's encoding) or a group ``(kind, tids, payload)`` expanded
+  here by :func:`mocap.messages.expand_group` (its topic indices point into ``tids``);
 - ``("close",)``: close the bag and reply.
 
 Child to parent: ``("error", exc)`` as soon as a call fails (the child then closes the bag,
@@ -135,10 +136,16 @@ def main(fd: int) -> None:
                     assert writer is not None
                     for tid, topic, msgtype in msg[1]:
                         topics[tid] = (topic, msgtype)
-                    write_raw = writer.write_raw
-                    for tid, stamp, data in msg[2]:
-                        topic, msgtype = topics[tid]
-                        write_raw(topic, msgtype, stamp, data)
+                    write_raw, encoding = writer.write_raw, writer.encoding
+                    for item in msg[2]:
+                        if type(item[0]) is int:  # one message: (tid, stamp_ns, data)
+                            topic, msgtype = topics[item[0]]
+                            write_raw(topic, msgtype, item[1], item[2])
+                            continue
+                        kind, tids, payload = item  # a group (mocap.messages.expand_group)
+                        for i, stamp, data in messages.expand_group(encoding, kind, payload):
+                            topic, msgtype = topics[tids[i]]
+                            write_raw(topic, msgtype, stamp, data)
                 else:
                     raise ValueError(f"bag writer process: unknown request {kind!r}")
             except Exception as exc:

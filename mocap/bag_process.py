@@ -27,10 +27,12 @@ import errno
 import logging
 import os
 import pickle
+import select
 import socket
 import subprocess
 import sys
 import time
+from collections.abc import Sequence
 from multiprocessing import Pipe
 from multiprocessing.connection import Connection
 from pathlib import Path
@@ -47,9 +49,10 @@ from scenarios import InputError
 log = logging.getLogger(__name__)
 
 # Messages per batch handed to the child. A trial records ~530 messages per simulated
-# second; 256 keep the per-message share of a batch's pickling and send below 0.1 us
-# (testbed bench bags) while a parent killed hard loses at most half a simulated second.
-BATCH_MESSAGES = 256
+# second (~170 kB); in the lab_2drone trial 1024 spend 0.08 ms per simulated second in
+# sends against 0.2 to 0.8 for 256 (each send wakes the child), and a parent killed hard
+# loses at most the last two simulated seconds (~50 ms of wall time at 40x).
+BATCH_MESSAGES = 1024
 # The connection's send buffer: the kernel holds this much for the writer process while it
 # starts (0.3 s of imports) or waits for a core, so that the recording process does not
 # block on a full socket (the default 208 kB is half a second of a 40x trial). Linux caps it
@@ -107,8 +110,12 @@ class ProcessBagWriter:
         self._names: list[str] = []
         self._counts: list[int] = []
         self._new: list[tuple[int, str, str]] = []
-        self._buf: list[tuple[int, int, bytes]] = []
+        # Items: (tid, stamp_ns, bytes) or a group (kind, tids, payload); _pending messages.
+        self._buf: list[tuple[Any, ...]] = []
+        self._pending = 0
+        self._groups: dict[tuple[tuple[str, ...], str], tuple[int, ...]] = {}
         self._conn: Connection | None = None
+        self._readable: select.poll | None = None
         self._proc: subprocess.Popen[bytes] | None = None
         self._error: BaseException | None = None  # the child's, until raised
         self._raised = False
@@ -202,7 +209,7 @@ class ProcessBagWriter:
             self._error = exc
         finally:
             self._closing = False
-            self._conn = None
+            self._conn, self._readable = None, None
             conn.close()  # the child, if still reading, sees end of file and closes the bag
         try:
             proc.wait(timeout=CLOSE_TIMEOUT_S)
@@ -253,8 +260,43 @@ class ProcessBagWriter:
         tid = entry[0]
         self._buf.append((tid, int(stamp_ns), data))
         self._counts[tid] += 1
-        if len(self._buf) >= self.batch_messages:
+        self._pending += 1
+        if self._pending >= self.batch_messages:
             self._flush()
+
+    def write_group(
+        self,
+        kind: str,
+        msgtype: str,
+        topics: tuple[str, ...],
+        which: Sequence[int],
+        payload: tuple[Any, ...],
+    ) -> None:
+        """Hand over a group of messages as its payload; the child expands it
+        (:func:`mocap.messages.expand_group`, as :meth:`BagWriter.write_group` does).
+
+        ``which``: the topic index of each message, in order (counted here).
+        """
+        ids = self._groups.get((topics, msgtype))
+        if ids is None:
+            ids = self._group_ids(topics, msgtype)
+        counts = self._counts
+        for i in which:
+            counts[ids[i]] += 1
+        self._buf.append((kind, ids, payload))
+        self._pending += len(which)
+        if self._pending >= self.batch_messages:
+            self._flush()
+
+    def _group_ids(self, topics: tuple[str, ...], msgtype: str) -> tuple[int, ...]:
+        ids = []
+        for topic in topics:
+            entry = self._topics.get(topic) or self._add(topic, msgtype)
+            if entry[1] != msgtype:
+                raise ValueError(f"topic {topic} carries {entry[1]}, not {msgtype}")
+            ids.append(entry[0])
+        self._groups[(topics, msgtype)] = out = tuple(ids)
+        return out
 
     def write(self, topic: str, msgtype: str, stamp_ns: int, message: object) -> None:
         """Serialise one message (a ROS 2 typestore object) here and hand it over."""
@@ -279,6 +321,7 @@ class ProcessBagWriter:
             return
         buf, self._buf = self._buf, []
         new, self._new = self._new, []
+        self._pending = 0
         self._send(("batch", new, buf))
 
     def _send(self, message: tuple[Any, ...]) -> None:
@@ -301,7 +344,11 @@ class ProcessBagWriter:
         if conn is None or self._error is not None:
             return
         try:
-            if not conn.poll(wait_s):
+            # A poll object made once: Connection.poll builds a selector per call (~40 us).
+            if self._readable is None:
+                self._readable = select.poll()
+                self._readable.register(conn.fileno(), select.POLLIN)
+            if not self._readable.poll(1e3 * wait_s):
                 return
             kind, payload = pickle.loads(conn.recv_bytes())
         except (EOFError, OSError):

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal, cast, get_args
@@ -41,6 +41,7 @@ from rosbags.rosbag2 import Writer as Ros2Writer
 from rosbags.typesys import Stores, get_typestore
 from rosbags.typesys.store import Typestore
 
+from mocap.messages import expand_group
 from mocap.salvage import salvage_counts
 from scenarios import InputError
 
@@ -189,6 +190,23 @@ class BagWriter:
         assert self._writer is not None
         self._writer.write(entry.connection, int(stamp_ns), data)
         self.counts[topic] += 1
+
+    def write_group(
+        self,
+        kind: str,
+        msgtype: str,
+        topics: tuple[str, ...],
+        which: Sequence[int],
+        payload: tuple[Any, ...],
+    ) -> None:
+        """Write a group of ``msgtype`` messages (:func:`mocap.messages.expand_group`).
+
+        ``topics``: the group's topics, which the expansion's topic indices point into;
+        ``which``: the topic index of each message, in order (as the expansion gives them;
+        the writer process counts from it without expanding).
+        """
+        for i, stamp, data in expand_group(self.encoding, kind, payload):
+            self.write_raw(topics[i], msgtype, stamp, data)
 
     def write(self, topic: str, msgtype: str, stamp_ns: int, message: object) -> None:
         """Write one message (a ROS 2 typestore object) at ``stamp_ns`` (integer nanoseconds)."""

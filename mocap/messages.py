@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cache
 from typing import Any
 
 import numpy as np
@@ -102,23 +103,101 @@ def pose_records_bytes(encoding: str, batch: FrameBatch) -> list[tuple[str, int,
     gives them but already serialised (``cdr`` or ``ros1``): capture time in the header,
     frame ``world``, arrival time as the log time.
     """
-    # round() on the same doubles is np.rint (half to even): mocap.frames.to_ns, without
-    # numpy's per-call cost on a handful of frames.
-    capture = [round(t * NS_PER_S) for t in batch.capture_time_s.tolist()]
-    arrival = [round(t * NS_PER_S) for t in batch.arrival_time_s.tolist()]
-    topics = [rosmsg.pose_topic(b) for b in batch.bodies]
-    fid = rosmsg.FRAME_ID
+    topics = pose_topics(batch.bodies)
     return [
-        (topics[i], a, wire.pose_stamped(encoding, c, fid, p, q))
-        for i, c, a, p, q in zip(
-            batch.body_index.tolist(),
-            capture,
-            arrival,
-            batch.position_m.tolist(),
-            batch.quaternion_xyzw.tolist(),
-            strict=True,
-        )
+        (topics[i], stamp, data)
+        for i, stamp, data in expand_group(encoding, "pose", pose_group_payload(batch))
     ]
+
+
+@cache
+def pose_topics(bodies: tuple[str, ...]) -> tuple[str, ...]:
+    """The pose topic of each body."""
+    return tuple(rosmsg.pose_topic(b) for b in bodies)
+
+
+# -- message groups ---------------------------------------------------------------------------
+# A group is the messages of one recorder call (a tick's frames, estimates, states or
+# commands) as plain data, ``payload``; :func:`expand_group` turns it into the messages'
+# bytes. The recording process hands groups to a writer process (mocap.bag_process), which
+# expands them: the per-message work leaves the recording process, and both writers write
+# the bytes of the same function.
+GroupMessages = list[tuple[int, int, bytes]]
+_ROW_BYTES = 8 * 85  # one Odometry row of 85 doubles (ODOM_VALUES)
+
+
+def pose_group_payload(batch: FrameBatch) -> tuple[Any, ...]:
+    """The ``pose`` group of ``batch``: (body index list, capture and arrival times in
+    seconds, (m, 3) positions and (m, 4) quaternions as float64 bytes)."""
+    return (
+        batch.body_index.tolist(),
+        batch.capture_time_s.tolist(),
+        batch.arrival_time_s.tolist(),
+        np.asarray(batch.position_m, dtype=np.float64).tobytes(),
+        np.asarray(batch.quaternion_xyzw, dtype=np.float64).tobytes(),
+    )
+
+
+def _pose_group(
+    encoding: str, index: list[int], capture_s: list[float], arrival_s: list[float],
+    position: bytes, quaternion: bytes,
+) -> GroupMessages:  # fmt: skip
+    stamp, before, between = wire.pose_stamped_parts(encoding, rosmsg.FRAME_ID)
+    pack = stamp.pack
+    out = []
+    for k, (i, c, a) in enumerate(zip(index, capture_s, arrival_s, strict=True)):
+        # round() on the same doubles is np.rint (half to even): mocap.frames.to_ns,
+        # without numpy's per-call cost on a handful of frames.
+        sec_nsec = divmod(round(c * NS_PER_S), NS_PER_S)
+        p, q = position[24 * k : 24 * k + 24], quaternion[32 * k : 32 * k + 32]
+        out.append((i, round(a * NS_PER_S), b"".join((before, pack(*sec_nsec), between, p, q))))
+    return out
+
+
+def _odometry_group(
+    encoding: str, stamp_ns: int, bodies: tuple[str, ...], rows: list[int], values: bytes
+) -> GroupMessages:
+    """Odometry of ``bodies[i]`` (child frame) for ``i`` in ``rows``; ``values`` (n, 85)
+    float64 bytes (:func:`odometry_values` / :func:`estimate_values` rows, all bodies)."""
+    stamp, before, _ = wire.odometry_parts(encoding, WORLD_FRAME, "")
+    head = before + stamp.pack(*divmod(stamp_ns, NS_PER_S))
+    return [
+        (
+            i,
+            stamp_ns,
+            b"".join(
+                (
+                    head,
+                    wire.odometry_parts(encoding, WORLD_FRAME, bodies[i])[2],
+                    values[_ROW_BYTES * i : _ROW_BYTES * (i + 1)],
+                )
+            ),
+        )
+        for i in rows
+    ]
+
+
+def _twist_group(encoding: str, stamp_ns: int, commands: bytes) -> GroupMessages:
+    """One Twist per row of ``commands``, (n, 4) float64 bytes in the drone's order."""
+    c = memoryview(commands).cast("d").tolist()
+    return [(i, stamp_ns, twist_bytes(encoding, c[4 * i : 4 * i + 4])) for i in range(len(c) // 4)]
+
+
+_GROUPS = {"pose": _pose_group, "odometry": _odometry_group, "twist": _twist_group}
+
+
+def expand_group(encoding: str, kind: str, payload: tuple[Any, ...]) -> GroupMessages:
+    """The messages of a group: ``(topic index, log time ns, bytes)`` in order.
+
+    ``kind`` ``pose`` (:func:`pose_group_payload`; topic index = body index, log time =
+    arrival), ``odometry`` ``(stamp_ns, bodies, rows, values)`` (index = row) or ``twist``
+    ``(stamp_ns, commands)`` (index = row); bytes in ``encoding`` ``cdr`` or ``ros1``.
+    """
+    try:
+        fn = _GROUPS[kind]
+    except KeyError:
+        raise ValueError(f"message group {kind!r}; expected one of {', '.join(_GROUPS)}") from None
+    return fn(encoding, *payload)
 
 
 def cmd_topic(body: str) -> str:

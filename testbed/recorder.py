@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import functools
 import logging
 import math
 from collections.abc import Iterator, Sequence
@@ -31,7 +32,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mocap import messages as msgs
-from mocap import wire
 from mocap.bag_process import ProcessBagWriter
 from mocap.bags import BAG_FORMATS, BagFormat, BagWriter, bag_path, check_format
 from mocap.filters import Estimate
@@ -69,8 +69,10 @@ def _to_ns(t_s: float) -> int:
     return round(float(t_s) * msgs.NS_PER_S)
 
 
-# Bytes of one Odometry row of 85 doubles (mocap.wire.odometry_parts).
-_ROW_BYTES = 8 * msgs.ODOM_VALUES
+@functools.cache
+def _rows(n: int) -> list[int]:
+    """``[0, 1, ..., n - 1]``: every row of a group (shared, never changed)."""
+    return list(range(n))
 
 
 class Recorder:
@@ -92,7 +94,7 @@ class Recorder:
         # the last state written (the exact test in nanoseconds decides near it).
         self._gt_skip_below_s = -math.inf
         self._topics: dict[tuple[str, str], str] = {}
-        self._odometry: dict[tuple[str, str], tuple[str, bytes]] = {}
+        self._groups: dict[tuple[str, tuple[str, ...]], tuple[str, ...]] = {}
 
     @property
     def enabled(self) -> bool:
@@ -119,22 +121,13 @@ class Recorder:
             self._topics[key] = topic
         return topic
 
-    def _odometry_topic(self, kind: str, body: str) -> tuple[str, bytes]:
-        """(topic, the Odometry bytes between stamp and values) of ``kind`` est or gt."""
-        key = (kind, body)
-        entry = self._odometry.get(key)
-        if entry is None:
-            assert self.writer is not None
-            parts = wire.odometry_parts(self.writer.encoding, msgs.WORLD_FRAME, body)
-            entry = (self._topic(kind, body), parts[2])
-            self._odometry[key] = entry
-        return entry
-
-    def _odometry_head(self, stamp_ns: int) -> bytes:
-        """The Odometry bytes up to the stamp's end (the same for every body of a call)."""
-        assert self.writer is not None
-        stamp, before, _ = wire.odometry_parts(self.writer.encoding, msgs.WORLD_FRAME, "")
-        return before + stamp.pack(*divmod(stamp_ns, msgs.NS_PER_S))
+    def _group_topics(self, kind: str, bodies: Sequence[str]) -> tuple[str, ...]:
+        """The topics of ``kind`` (cmd, est, gt) of ``bodies``, in their order (cached)."""
+        key = (kind, tuple(bodies))
+        topics = self._groups.get(key)
+        if topics is None:
+            topics = self._groups[key] = tuple(self._topic(kind, b) for b in key[1])
+        return topics
 
     def record_scenario(self, scenario: Scenario, t_s: float = 0.0) -> None:
         """The resolved scenario as TOML text on ``/testbed/scenario``."""
@@ -148,8 +141,8 @@ class Recorder:
         w = self.writer
         if w is None or not len(frames):
             return
-        for topic, stamp, data in msgs.pose_records_bytes(w.encoding, frames):
-            w.write_raw(topic, POSE_MSGTYPE, stamp, data)
+        payload = msgs.pose_group_payload(frames)
+        w.write_group("pose", POSE_MSGTYPE, msgs.pose_topics(frames.bodies), payload[0], payload)
 
     def record_commands(self, t_s: float, names: Sequence[str], cmd: FloatArray) -> None:
         """Commands sent at ``t_s``: ``cmd`` (n, 4) rows in the drone's order, each in [-1, 1].
@@ -160,11 +153,10 @@ class Recorder:
         w = self.writer
         if w is None:
             return
-        stamp = _to_ns(t_s)
-        c = np.asarray(cmd, dtype=np.float64).reshape(len(names), 4).tolist()
-        enc = w.encoding
-        for name, row in zip(names, c, strict=True):
-            w.write_raw(self._topic("cmd", name), msgs.TWIST, stamp, msgs.twist_bytes(enc, row))
+        n = len(names)
+        raw = np.asarray(cmd, dtype=np.float64).reshape(n, 4).tobytes()
+        topics = self._group_topics("cmd", names)
+        w.write_group("twist", msgs.TWIST, topics, _rows(n), (_to_ns(t_s), raw))
 
     def record_request(self, t_s: float, names: Sequence[str], kind: str) -> None:
         """Requests sent at ``t_s`` to the drones ``names``: ``kind`` ``takeoff``, ``land`` or
@@ -189,9 +181,12 @@ class Recorder:
         if w is None:
             return
         valid = estimate.valid.tolist()
-        if not any(valid):
-            return
-        stamp = _to_ns(t_s)
+        if all(valid):
+            rows = _rows(len(valid))
+        else:
+            rows = [i for i, ok in enumerate(valid) if ok]
+            if not rows:
+                return
         # All bodies in one compiled call (the values of msgs.estimate_row, bit for bit).
         raw = estimate_values(
             estimate.position_m,
@@ -200,12 +195,9 @@ class Recorder:
             estimate.yaw_rate_rad_s,
             estimate.covariance,
         ).tobytes()
-        head = self._odometry_head(stamp)
-        for i, ok in enumerate(valid):
-            if ok:
-                topic, between = self._odometry_topic("est", estimate.bodies[i])
-                row = raw[_ROW_BYTES * i : _ROW_BYTES * (i + 1)]
-                w.write_raw(topic, msgs.ODOMETRY, stamp, head + between + row)
+        bodies = estimate.bodies
+        payload = (_to_ns(t_s), bodies, rows, raw)
+        w.write_group("odometry", msgs.ODOMETRY, self._group_topics("est", bodies), rows, payload)
 
     def record_ground_truth(self, t_s: float, state: WorldState) -> None:
         """The simulator's true state; written at ``recording.ground_truth_hz`` at most.
@@ -226,11 +218,10 @@ class Recorder:
         raw = odometry_values(
             state.position_m, state.quaternion_xyzw, state.velocity_m_s, state.body_rates_rad_s
         ).tobytes()
-        head = self._odometry_head(stamp)
-        for i, body in enumerate(state.names):
-            topic, between = self._odometry_topic("gt", body)
-            row = raw[_ROW_BYTES * i : _ROW_BYTES * (i + 1)]
-            w.write_raw(topic, msgs.ODOMETRY, stamp, head + between + row)
+        bodies = state.names
+        rows = _rows(len(bodies))
+        topics = self._group_topics("gt", bodies)
+        w.write_group("odometry", msgs.ODOMETRY, topics, rows, (stamp, bodies, rows, raw))
 
     def record_decision(
         self,

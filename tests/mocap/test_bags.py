@@ -407,3 +407,39 @@ def test_killed_recording_reports_what_it_holds(tmp_path, fmt):
     with pytest.raises(CorruptBagError) as err, open_bag(bag_path(tmp_path, fmt)):
         pass
     assert err.value.read.get(msgs.cmd_topic("ardrone1"), 0) > 5000
+
+
+@pytest.mark.parametrize("encoding", ["cdr", "ros1"])
+def test_group_encoders_match_the_per_message_bytes(encoding):
+    """The recorder's groups (compiled values, bytes cut in parts) give exactly the bytes of
+    the per-message functions, which the test above checks against rosbags."""
+    from mocap import wire_kernels
+
+    rng = np.random.default_rng(8)
+    n = 64
+    p, v, w = rng.normal(size=(3, n, 3))
+    q = rng.normal(size=(n, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    yaw, rate = rng.uniform(-4, 4, n), rng.normal(size=n)
+    a = rng.normal(size=(n, 8, 8))
+    cov = a @ a.transpose(0, 2, 1)
+    bodies = tuple(f"b{k % 7}" + "x" * (k % 5) for k in range(n))  # names of all lengths
+    stamp = 123_456_789_012
+    rows = [k for k in range(n) if k % 3]
+    for values, reference in (
+        (wire_kernels.odometry_values(p, q, v, w), msgs.odometry_values(p, q, v, w)),
+        (
+            wire_kernels.estimate_values(p, yaw, v, rate, cov),
+            msgs.estimate_values(p, yaw, v, rate, cov),
+        ),
+    ):
+        assert values.tobytes() == reference.tobytes()  # bit for bit
+        got = msgs.expand_group(encoding, "odometry", (stamp, bodies, rows, values.tobytes()))
+        assert got == [
+            (k, stamp, msgs.odometry_bytes(encoding, bodies[k], stamp, reference[k])) for k in rows
+        ]
+    cmd = rng.uniform(-1, 1, size=(5, 4))
+    got = msgs.expand_group(encoding, "twist", (stamp, cmd.tobytes()))
+    assert got == [(k, stamp, msgs.twist_bytes(encoding, c)) for k, c in enumerate(cmd)]
+    with pytest.raises(ValueError, match="message group 'nope'"):
+        msgs.expand_group(encoding, "nope", ())
