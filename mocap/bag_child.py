@@ -43,7 +43,7 @@ from typing import Any
 BOOTSTRAP = (
     "import signal; signal.signal(signal.SIGINT, signal.SIG_IGN); "
     "signal.signal(signal.SIGTERM, signal.SIG_IGN); "
-    "import runpy, sys; runpy.run_path(sys.argv[1])['main'](int(sys.argv[2]))"
+    "import runpy, sys; runpy.run_path(sys.argv[1])['main'](int(sys.argv[2]), sys.argv[3])"
 )
 
 
@@ -96,8 +96,12 @@ def _reply(conn: Connection, message: tuple[Any, ...]) -> None:
         conn.send_bytes(data)
 
 
-def main(fd: int) -> None:
-    """Serve one bag over the connection on file descriptor ``fd`` until close or end of file."""
+def main(fd: int, search_path: str = "") -> None:
+    """Serve one bag over the connection on file descriptor ``fd`` until close or end of file.
+
+    ``search_path``: the parent's ``sys.path`` (``os.pathsep``-joined), so that this process
+    imports the same ``scenarios``, numpy and rosbags as the parent.
+    """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     _yield_to_the_recorder()
@@ -108,6 +112,8 @@ def main(fd: int) -> None:
     inbox: SimpleQueue[bytes | None] = SimpleQueue()
     threading.Thread(target=_reader, args=(conn, inbox), daemon=True).start()
 
+    if search_path:
+        sys.path[:] = search_path.split(os.pathsep)
     _import_mocap_without_its_init()
     from mocap import messages
     from mocap.bags import BagWriter
@@ -172,4 +178,4 @@ def main(fd: int) -> None:
 
 
 if __name__ == "__main__":
-    main(int(sys.argv[1]))
+    main(int(sys.argv[1]), sys.argv[2] if len(sys.argv) > 2 else "")

@@ -139,7 +139,14 @@ class ProcessBagWriter:
             _grow_send_buffer(ours)
             fd = theirs.fileno()
             self._proc = subprocess.Popen(
-                [sys.executable, "-c", bag_child.BOOTSTRAP, bag_child.__file__, str(fd)],
+                [
+                    sys.executable,
+                    "-c",
+                    bag_child.BOOTSTRAP,
+                    bag_child.__file__,
+                    str(fd),
+                    os.pathsep.join(sys.path),
+                ],
                 pass_fds=(fd,),
                 stdin=subprocess.DEVNULL,
                 stdout=subprocess.DEVNULL,

@@ -246,7 +246,8 @@ def _inline_vs_process(tmp: Path, seconds: float, rounds: int) -> dict[str, Any]
     out["inline_vs_process_note"] = (
         "recording process's main-thread CPU in the recorder's calls (the process writer packs "
         "and hands over; the writer process's own CPU is writer_process_cpu_ms_per_sim_s, on "
-        "the other core); open/close: wall ms, close includes the writer process finishing"
+        "the other core, its start-up included); open/close: wall ms, close includes the "
+        "writer process finishing"
     )
     return out
 
@@ -286,7 +287,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         )
         out["simulated_s"] = seconds
         out["recording_share_note"] = (
-            "no trial yet: a 2-drone LabWorld + mocap + filter loop stands in (see module doc)"
+            "inline writer, in a 2-drone LabWorld + mocap + filter loop calling the recorder "
+            "as the trial does (see module doc; testbed bench trial has the trial itself)"
         )
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
