@@ -2,8 +2,9 @@
 
 Side by side in one run, per format (mcap, sqlite3, ros1):
 
-- ``write_msgs_per_s_<fmt>``: the recorder's path (message objects built from frames,
-  commands, estimates and ground truth, serialised, written), a trial's mix of messages;
+- ``write_msgs_per_s_<fmt>``: the recorder's path with the inline writer (frames,
+  commands, estimates and ground truth packed to bytes and written by rosbags in this
+  process), a trial's mix of messages;
 - ``read_msgs_per_s_<fmt>``: reading that bag back with deserialising (what replay does);
   ``read_raw_msgs_per_s_<fmt>``: without deserialising;
 - ``replay_read_msgs_per_s``: the replay's whole reading pass (``read_recorded``: decoding
@@ -233,6 +234,9 @@ def _inline_vs_process(tmp: Path, seconds: float, rounds: int) -> dict[str, Any]
         out[f"us_per_msg_parent_{writer}_range"] = [min(us_msg), max(us_msg)]
         out[f"recording_ms_per_sim_s_{writer}"] = float(np.median(ms_sim))
         out[f"recording_ms_per_sim_s_{writer}_range"] = [min(ms_sim), max(ms_sim)]
+        out[f"recording_share_of_trial_loop_{writer}"] = float(
+            np.median([r["recorder_cpu_s"] / r["cpu_s"] for r in rs])
+        )
         out[f"open_ms_{writer}"] = float(np.median([1e3 * r["open_s"] for r in rs]))
         out[f"close_ms_{writer}"] = float(np.median([1e3 * r["close_s"] for r in rs]))
         methods = rs[0]["by_method_cpu_s"].keys()
@@ -268,8 +272,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             out[f"read_msgs_per_s_{fmt}"] = dec
             out[f"read_raw_msgs_per_s_{fmt}"] = raw
             if fmt == "mcap":
-                out["recording_share_of_trial"] = r["recorder_cpu_s"] / r["cpu_s"]
-                out["recording_share_of_trial_wall"] = r["recorder_s"] / r["wall_s"]
+                out["recording_share_of_trial_inline"] = r["recorder_cpu_s"] / r["cpu_s"]
+                out["recording_share_of_trial_inline_wall"] = r["recorder_s"] / r["wall_s"]
                 out["trial_loop_us_per_tick"] = 1e6 * r["cpu_s"] / r["ticks"]
                 out["recorder_us_per_tick"] = 1e6 * r["recorder_cpu_s"] / r["ticks"]
                 out["timing_overhead_us_per_call"] = r["timing_overhead_us_per_call"]
@@ -286,9 +290,11 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             out["trial_loop_unrecorded_us_per_tick"] / out["trial_loop_us_per_tick"]
         )
         out["simulated_s"] = seconds
+        out["recording_share_of_trial"] = out["recording_share_of_trial_loop_process"]
         out["recording_share_note"] = (
-            "inline writer, in a 2-drone LabWorld + mocap + filter loop calling the recorder "
-            "as the trial does (see module doc; testbed bench trial has the trial itself)"
+            "the default (process) writer's share; _inline: the inline writer's; in a 2-drone "
+            "LabWorld + mocap + filter loop calling the recorder as the trial does (module doc; "
+            "testbed bench trial has the trial itself)"
         )
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
