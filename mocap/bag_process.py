@@ -23,16 +23,19 @@ holding everything handed over up to the last batch sent.
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import logging
 import os
 import pickle
 import select
+import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from multiprocessing import Pipe
 from multiprocessing.connection import Connection
 from pathlib import Path
@@ -69,6 +72,53 @@ def _grow_send_buffer(conn: Connection) -> None:
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SEND_BUFFER_BYTES)
     except OSError as exc:  # a platform without it: the default buffer still works
         log.debug("send buffer left as it is: %s", exc)
+
+
+_DEFERRED_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+_deferring = False  # signals_deferred() is active (nested use is a no-op)
+
+
+@contextlib.contextmanager
+def signals_deferred() -> Iterator[None]:
+    """SIGINT and SIGTERM arriving inside take effect at its end (in the main thread).
+
+    Python runs a signal's handler between bytecodes, so the trial's handlers (which raise
+    to stop the run) could end a send halfway through a message and leave the connection
+    unreadable. Inside, the handlers are replaced by ones that only note the signal; at the
+    end the real handlers are back and a noted signal is raised again. Outside the main
+    thread, where no Python handler runs, this does nothing.
+    """
+    global _deferring
+    if _deferring or threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list[int] = []
+    previous: list[tuple[int, Any]] = []
+    _deferring = True
+    try:
+        for sig in _DEFERRED_SIGNALS:
+            handler = signal.getsignal(sig)
+            if handler is None:  # installed outside Python: it could not be put back
+                continue
+            previous.append((sig, handler))  # first, so that it is put back whatever comes
+            signal.signal(sig, lambda signum, _frame: caught.append(signum))
+        yield
+    finally:
+        # A real handler put back may fire (and raise) at once: put them all back again
+        # until one pass completes, then raise what fired.
+        fired: BaseException | None = None
+        while True:
+            try:
+                for sig, handler in previous:
+                    signal.signal(sig, handler)
+                break
+            except BaseException as exc:
+                fired = fired or exc
+        _deferring = False
+        if fired is not None:
+            raise fired
+        if caught:
+            signal.raise_signal(caught[0])
 
 
 class BagWriterProcessError(RuntimeError):
@@ -326,10 +376,13 @@ class ProcessBagWriter:
     def _flush(self) -> None:
         if not self._buf and not self._new:
             return
-        buf, self._buf = self._buf, []
-        new, self._new = self._new, []
-        self._pending = 0
-        self._send(("batch", new, buf))
+        # A signal between taking the buffer and the end of its send would lose the batch,
+        # or cut a message in half on the wire: the hand-over finishes first.
+        with signals_deferred():
+            buf, self._buf = self._buf, []
+            new, self._new = self._new, []
+            self._pending = 0
+            self._send(("batch", new, buf))
 
     def _send(self, message: tuple[Any, ...]) -> None:
         conn = self._conn
@@ -337,7 +390,8 @@ class ProcessBagWriter:
             raise RuntimeError(f"bag {self.path} is not open")
         self._poll_child()
         try:
-            conn.send_bytes(pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL))
+            with signals_deferred():
+                conn.send_bytes(pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL))
         except OSError:
             # The child is gone: its own error if it sent one, else how it ended.
             self._poll_child(wait_s=1.0)
@@ -357,7 +411,8 @@ class ProcessBagWriter:
                 self._readable.register(conn.fileno(), select.POLLIN)
             if not self._readable.poll(1e3 * wait_s):
                 return
-            kind, payload = pickle.loads(conn.recv_bytes())
+            with signals_deferred():  # a message read whole, or not at all
+                kind, payload = pickle.loads(conn.recv_bytes())
         except (EOFError, OSError):
             return
         if kind == "error":
@@ -375,7 +430,8 @@ class ProcessBagWriter:
                     if self._proc is not None and self._proc.poll() is not None:
                         raise self._died()
                     continue
-                kind, payload = pickle.loads(conn.recv_bytes())
+                with signals_deferred():
+                    kind, payload = pickle.loads(conn.recv_bytes())
             except (EOFError, OSError):
                 raise self._died() from None
             if kind == "error":

@@ -323,3 +323,33 @@ def test_the_writer_is_chosen_in_the_scenario_and_validated(tmp_path):
         (s,) = list(bag.messages([msgs.SCENARIO_TOPIC]))
     assert 'writer = "inline"' in s.message.data
     assert POSE_MSGTYPE not in {i.msgtype for i in bag.topics.values()}
+
+
+def test_a_signal_during_a_hand_over_takes_effect_after_it():
+    """A signal inside ``signals_deferred`` (as during a batch's send) raises at its end,
+    through the handler in place before, which is back afterwards."""
+    import signal
+
+    from mocap.bag_process import signals_deferred
+
+    seen = []
+
+    def handler(signum, _frame):
+        seen.append(signum)
+        raise KeyboardInterrupt
+
+    before = signal.signal(signal.SIGINT, handler)
+    try:
+        with pytest.raises(KeyboardInterrupt), signals_deferred():
+            signal.raise_signal(signal.SIGINT)
+            signal.raise_signal(signal.SIGINT)  # the same interruption, noted once
+            with signals_deferred():  # nested: no-op
+                pass
+            seen.append("finished")
+        assert seen == ["finished", signal.SIGINT]
+        assert signal.getsignal(signal.SIGINT) is handler
+        assert signal.getsignal(signal.SIGTERM) is not None
+        with signals_deferred():
+            pass  # nothing noted: nothing raised
+    finally:
+        signal.signal(signal.SIGINT, before)
