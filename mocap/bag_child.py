@@ -36,7 +36,7 @@ import threading
 import types
 from multiprocessing.connection import Connection
 from pathlib import Path
-from queue import SimpleQueue
+from queue import Queue
 from typing import Any
 
 # What the parent runs with ``python -c``: ignore the signals first, then run this file.
@@ -48,6 +48,8 @@ BOOTSTRAP = (
 
 
 SWITCH_INTERVAL_S = 0.0002
+# Batches read ahead of the writing (~0.35 MB each in a trial: ~20 MB at most).
+MAX_QUEUED_BATCHES = 64
 
 
 def _yield_to_the_recorder() -> None:
@@ -72,7 +74,7 @@ def _import_mocap_without_its_init() -> None:
         sys.modules["mocap"] = package
 
 
-def _reader(conn: Connection, inbox: SimpleQueue[bytes | None]) -> None:
+def _reader(conn: Connection, inbox: Queue[bytes | None]) -> None:
     """Move every message from the connection to ``inbox``; None at end of file."""
     try:
         while True:
@@ -109,7 +111,9 @@ def main(fd: int, search_path: str = "") -> None:
     # parent's sends block on a full socket while this process writes (default 5 ms).
     sys.setswitchinterval(SWITCH_INTERVAL_S)
     conn = Connection(fd)
-    inbox: SimpleQueue[bytes | None] = SimpleQueue()
+    # Bounded: a writer slower than the recording process (a slow disk) holds the parent
+    # back through the socket instead of growing without end here.
+    inbox: Queue[bytes | None] = Queue(maxsize=MAX_QUEUED_BATCHES)
     threading.Thread(target=_reader, args=(conn, inbox), daemon=True).start()
 
     if search_path:
