@@ -16,6 +16,12 @@ Topics (``mocap.messages``): ``/vrpn_client_node/<body>/pose``, ``/<body>/cmd_ve
 (``std_msgs/Empty``, as ardrone_autonomy receives them), ``/testbed/decision`` and the resolved
 scenario on ``/testbed/scenario`` at stamp 0. Stamps are simulation time in integer
 nanoseconds; a mocap frame is logged at its arrival time with its capture time in the header.
+
+Who writes the bag: by default a writer process (``[recording] writer = "process"``,
+:class:`mocap.bag_process.ProcessBagWriter`), as a lab records with ``rosbag record``; each
+call here packs its arrays into one message group (:func:`mocap.messages.expand_group`) and
+hands it over. ``writer = "inline"`` writes the same bag in this process
+(:class:`mocap.bags.BagWriter`).
 """
 
 from __future__ import annotations
@@ -181,6 +187,8 @@ class Recorder:
         if w is None:
             return
         valid = estimate.valid.tolist()
+        if not valid:
+            return
         if all(valid):
             rows = _rows(len(valid))
         else:
