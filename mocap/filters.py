@@ -426,18 +426,6 @@ class BodyFilter:
         return nis, True
 
 
-def _estimate_unchecked(**fields: object) -> Estimate:
-    """An :class:`Estimate` of these fields, built without the frozen dataclass's ``__init__``.
-
-    Its ``object.__setattr__`` per field costs about 2 us of a 7 us compiled estimate; the
-    instance is the same (same ``__dict__``, still frozen against later assignment). Every
-    field must be given (the callers pass all of them by name).
-    """
-    est = object.__new__(Estimate)
-    est.__dict__.update(fields)
-    return est
-
-
 class _CompiledState:
     """The bank's state as arrays for the numba kernels of :mod:`mocap.filter_kernel`.
 
@@ -530,7 +518,7 @@ class _CompiledState:
         self._estimate_all(
             t, self.x, self.P, self.clock, self.count, self.params, x, P, age, valid, counters
         )
-        return _estimate_unchecked(
+        return Estimate(
             bodies=bodies,
             t_s=t,
             valid=valid,

@@ -218,8 +218,10 @@ def test_compiled_backend_before_any_frame_and_with_frame_lists() -> None:
 
 
 def test_compiled_is_an_accepted_backend_name() -> None:
-    s = with_overrides(load_scenario("lab_2drone"), {"filter.backend": "compiled"})
+    s = with_overrides(load_scenario("paper_sim_3uav"), {"filter.backend": "compiled"})
     assert s.filter.backend == "compiled"
-    assert load_scenario("lab_2drone").filter.backend == "filterpy"
+    # filterpy is the section's default; the lab scenarios fly the compiled bank.
+    assert load_scenario("paper_sim_3uav").filter.backend == "filterpy"
+    assert load_scenario("lab_2drone").filter.backend == "compiled"
     with pytest.raises(ScenarioError, match="backend"):
         with_overrides(s, {"filter.backend": "numba"})
