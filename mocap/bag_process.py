@@ -109,8 +109,8 @@ def signals_deferred() -> Iterator[None]:
         fired: BaseException | None = None
         while True:
             try:
-                for sig, handler in previous:
-                    signal.signal(sig, handler)
+                for signum, handler in previous:
+                    signal.signal(signum, handler)
                 break
             except BaseException as exc:
                 fired = fired or exc

@@ -26,6 +26,7 @@ is in the drone's order ``(linear.y, linear.x, linear.z, angular.z)``.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cache
 from typing import Any
@@ -179,11 +180,15 @@ def _odometry_group(
 
 def _twist_group(encoding: str, stamp_ns: int, commands: bytes) -> GroupMessages:
     """One Twist per row of ``commands``, (n, 4) float64 bytes in the drone's order."""
-    c = memoryview(commands).cast("d").tolist()
+    c: list[float] = np.frombuffer(commands, dtype=np.float64).tolist()
     return [(i, stamp_ns, twist_bytes(encoding, c[4 * i : 4 * i + 4])) for i in range(len(c) // 4)]
 
 
-_GROUPS = {"pose": _pose_group, "odometry": _odometry_group, "twist": _twist_group}
+_GROUPS: dict[str, Callable[..., GroupMessages]] = {
+    "pose": _pose_group,
+    "odometry": _odometry_group,
+    "twist": _twist_group,
+}
 
 
 def expand_group(encoding: str, kind: str, payload: tuple[Any, ...]) -> GroupMessages:
