@@ -26,6 +26,7 @@ from __future__ import annotations
 import contextlib
 import errno
 import logging
+import math
 import os
 import pickle
 import select
@@ -56,6 +57,10 @@ log = logging.getLogger(__name__)
 # sends against 0.2 to 0.8 for 256 (each send wakes the child), and a parent killed hard
 # loses at most the last two simulated seconds (~50 ms of wall time at 40x).
 BATCH_MESSAGES = 1024
+# ... or after this long (wall time) since the last hand-over, whichever comes first: a slow
+# run (a GUI trial in real time records ~530 messages a second) still hands over twice a
+# second, so a parent killed hard loses at most about this much.
+FLUSH_AFTER_S = 0.5
 # The connection's send buffer: the kernel holds this much for the writer process while it
 # starts (0.3 s of imports) or waits for a core, so that the recording process does not
 # block on a full socket (the default 208 kB is half a second of a 40x trial). Linux caps it
@@ -163,6 +168,7 @@ class ProcessBagWriter:
         # Items: (tid, stamp_ns, bytes) or a group (kind, tids, payload); _pending messages.
         self._buf: list[tuple[Any, ...]] = []
         self._pending = 0
+        self._flush_at = math.inf  # set at open, then at every hand-over
         self._groups: dict[tuple[tuple[str, ...], str], tuple[int, ...]] = {}
         self._conn: Connection | None = None
         self._readable: select.poll | None = None
@@ -209,6 +215,7 @@ class ProcessBagWriter:
             theirs.close()
         self._conn = ours
         self._send(("open", str(self.path), self.format))
+        self._flush_at = time.monotonic() + FLUSH_AFTER_S
         self.open_s = time.perf_counter() - t0
         log.debug(
             "bag %s: writer process %d started (%s), open blocked %.1f ms",
@@ -318,7 +325,7 @@ class ProcessBagWriter:
         self._buf.append((tid, int(stamp_ns), data))
         self._counts[tid] += 1
         self._pending += 1
-        if self._pending >= self.batch_messages:
+        if self._pending >= self.batch_messages or time.monotonic() >= self._flush_at:
             self._flush()
 
     def write_group(
@@ -342,7 +349,7 @@ class ProcessBagWriter:
             counts[ids[i]] += 1
         self._buf.append((kind, ids, payload))
         self._pending += len(which)
-        if self._pending >= self.batch_messages:
+        if self._pending >= self.batch_messages or time.monotonic() >= self._flush_at:
             self._flush()
 
     def _group_ids(self, topics: tuple[str, ...], msgtype: str) -> tuple[int, ...]:
@@ -382,6 +389,7 @@ class ProcessBagWriter:
             buf, self._buf = self._buf, []
             new, self._new = self._new, []
             self._pending = 0
+            self._flush_at = time.monotonic() + FLUSH_AFTER_S
             self._send(("batch", new, buf))
 
     def _send(self, message: tuple[Any, ...]) -> None:

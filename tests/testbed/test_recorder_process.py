@@ -261,6 +261,7 @@ import json, sys, time
 from pathlib import Path
 import numpy as np
 from scenarios import load_scenario
+from mocap.bag_process import FLUSH_AFTER_S
 from testbed.recorder import open_recorder
 
 with open_recorder(Path(sys.argv[1]), load_scenario("lab_2drone"), fmt=sys.argv[2]) as rec:
@@ -269,7 +270,10 @@ with open_recorder(Path(sys.argv[1]), load_scenario("lab_2drone"), fmt=sys.argv[
         rec.record_commands(k / 48, ("ardrone1", "ardrone2"), np.full((2, 4), 0.1))
         k += 1
         if k == 3000:
-            rec.writer.flush()
+            # Fewer than a batch since the last hand-over: the next call after
+            # FLUSH_AFTER_S hands them over anyway.
+            time.sleep(FLUSH_AFTER_S + 0.1)
+        if k == 3001:
             print(json.dumps(rec.counts), flush=True)
         if k > 3000:
             time.sleep(0.0005)
@@ -279,7 +283,8 @@ with open_recorder(Path(sys.argv[1]), load_scenario("lab_2drone"), fmt=sys.argv[
 @pytest.mark.parametrize("fmt", ["mcap", "ros1"])
 def test_a_killed_recorder_leaves_a_readable_bag(tmp_path, fmt):
     """SIGKILL to the recording process: the writer process sees the end of the connection
-    and closes the bag, which holds everything handed over before the kill."""
+    and closes the bag, which holds everything handed over before the kill, the messages of
+    a batch not yet full included once FLUSH_AFTER_S has passed."""
     proc = subprocess.Popen(
         [sys.executable, "-c", KILLED_SCRIPT, str(tmp_path), fmt],
         stdout=subprocess.PIPE,
@@ -293,7 +298,7 @@ def test_a_killed_recorder_leaves_a_readable_bag(tmp_path, fmt):
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert handed[msgs.cmd_topic("ardrone1")] == 3000
+    assert handed[msgs.cmd_topic("ardrone1")] == 3001
     path = bag_path(tmp_path, fmt)
     deadline = time.monotonic() + 60
     while True:  # the orphaned writer process closes the bag shortly after the kill
@@ -306,8 +311,8 @@ def test_a_killed_recorder_leaves_a_readable_bag(tmp_path, fmt):
             if time.monotonic() > deadline:
                 raise
             time.sleep(0.2)
-    assert counts[msgs.cmd_topic("ardrone1")] >= 3000
-    assert counts[msgs.cmd_topic("ardrone2")] >= 3000
+    assert counts[msgs.cmd_topic("ardrone1")] >= 3001
+    assert counts[msgs.cmd_topic("ardrone2")] >= 3001
     assert n == sum(counts.values())
 
 
