@@ -19,7 +19,8 @@ policy, seed and episodes, so the same flight):
   and ``ms_per_sim_s_*``: the same parts in wall milliseconds per simulated second (the
   target, 40x, leaves 25 ms per simulated second for all of them together).
 
-``cpu_*`` divide by the process's CPU time instead of wall time, steadier on a shared machine.
+``cpu_*`` divide by the trial process's CPU time instead of wall time, steadier on a shared
+machine; the bag writer process's CPU (on the other core) is ``writer_cpu_ms_per_sim_s``.
 A warm-up trial runs first; the two cases then take turns, best of two (one with ``--quick``).
 Target (issue 7): ``rtf_trial_full`` >= 40 on 2 cores.
 """
@@ -29,6 +30,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import functools
+import resource
 import tempfile
 import time
 from collections import defaultdict
@@ -101,16 +103,26 @@ def timed_parts(acc: dict[str, float]) -> Iterator[None]:
             setattr(cls, name, original)
 
 
-def fly(s: Scenario, policy: Path, folder: Path, episodes: int) -> tuple[float, float, float]:
-    """One trial flown with ``policy``: (simulated s, flight wall s, flight CPU s)."""
+def _children_cpu_s() -> float:
+    """CPU seconds of the child processes that have ended (the bag writer, once closed)."""
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def fly(
+    s: Scenario, policy: Path, folder: Path, episodes: int
+) -> tuple[float, float, float, float]:
+    """One trial flown with ``policy``: (simulated s, flight wall s, flight CPU s, CPU s of the
+    bag writer process from its start to its end, 0 without one)."""
     team, game, info = prepare_team(s, policy, folder)
     options = TrialOptions(episodes, learn=True, first_episode=int(info["episodes_done"]))
     result = TrialResult()
+    child0 = _children_cpu_s()
     with open_recorder(folder, s) as rec, FlightLoop.create(s, rec) as loop:
         cpu0 = time.process_time()
         run_trial(loop, game, team, options, result)
         cpu = time.process_time() - cpu0
-        return loop.t_s, result.flight_wall_s, cpu
+    return loop.t_s, result.flight_wall_s, cpu, _children_cpu_s() - child0
 
 
 def run(args: argparse.Namespace) -> dict[str, float]:
@@ -131,18 +143,20 @@ def run(args: argparse.Namespace) -> dict[str, float]:
         # and each keeps its best, since the machine is shared.
         (root / "warm").mkdir()
         fly(s, policy, root / "warm", 1)
-        best: dict[str, tuple[float, float, float]] = {}
+        best: dict[str, tuple[float, float, float, float]] = {}
         for rep in range(1 if args.quick else REPEATS):
             for label, scenario in cases:
                 folder = root / f"{label}{rep}"
                 folder.mkdir()
-                sim, wall, cpu = fly(scenario, policy, folder, episodes)
-                if label not in best or wall < best[label][1]:
-                    best[label] = (sim, wall, cpu)
-        for label, (sim, wall, cpu) in best.items():
+                flown = fly(scenario, policy, folder, episodes)
+                if label not in best or flown[1] < best[label][1]:
+                    best[label] = flown
+        for label, (sim, wall, cpu, _) in best.items():
             out[f"rtf_trial_{label}"] = sim / wall
             out[f"cpu_rtf_trial_{label}"] = sim / max(cpu, 1e-9)
             out[f"sim_s_trial_{label}"] = sim
+        # The bag writer's own CPU, on the other core (start-up and imports included).
+        out["writer_cpu_ms_per_sim_s"] = 1e3 * best["full"][3] / best["full"][0]
         bare_s = 2.0 if args.quick else 20.0
         bare, bare_cpu = time_bare(s, len(s.uavs), bare_s)
         out["rtf_bare_physics"] = bare
@@ -156,7 +170,7 @@ def run(args: argparse.Namespace) -> dict[str, float]:
         folder = root / "instrumented"
         folder.mkdir()
         with timed_parts(acc):
-            sim, wall, _ = fly(s, policy, folder, episodes)
+            sim, wall, _, _ = fly(s, policy, folder, episodes)
         for part in dict.fromkeys(p for _, _, p in PARTS):
             out[f"share_{part}"] = acc[part] / wall
             out[f"ms_per_sim_s_{part}"] = 1e3 * acc[part] / sim

@@ -20,6 +20,7 @@ def test_bench_trial_quick_writes_the_figures(tmp_path, capsys) -> None:
         f["sim_s_trial_full"] == f["sim_s_trial_no_recording"] == f["sim_s_trial_filterpy_filters"]
     )
     assert f["ratio_to_bare_physics"] == f["rtf_trial_full"] / f["rtf_bare_physics"]
+    assert f["writer_cpu_ms_per_sim_s"] > 0  # the bag was written by its own process
     parts = [k for k in f if k.startswith("ms_per_sim_s_") and k != "ms_per_sim_s_instrumented"]
     assert {"ms_per_sim_s_world", "ms_per_sim_s_filters", "ms_per_sim_s_recorder"} <= set(parts)
     # The parts and the rest add up to the instrumented run's whole (the rest is clamped at 0).
