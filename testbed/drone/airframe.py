@@ -38,41 +38,6 @@ AIR_DENSITY_KG_M3 = 1.204  # dry air at 20 C, sea level
 _ONES_3 = np.ones((3, 1))
 
 
-def _quadratic_form_table() -> FloatArray:
-    """C (16, 9) with R.flat = (q outer q).flat @ C for unit quaternions q = (x, y, z, w)."""
-    c = np.zeros((4, 4, 9))
-    x, y, z, w = range(4)
-
-    def add(entry: int, terms: list[tuple[float, int, int]]) -> None:
-        for coef, a, b in terms:
-            c[a, b, entry] += coef
-
-    add(0, [(1, w, w), (1, x, x), (-1, y, y), (-1, z, z)])
-    add(1, [(2, x, y), (-2, w, z)])
-    add(2, [(2, x, z), (2, w, y)])
-    add(3, [(2, x, y), (2, w, z)])
-    add(4, [(1, w, w), (-1, x, x), (1, y, y), (-1, z, z)])
-    add(5, [(2, y, z), (-2, w, x)])
-    add(6, [(2, x, z), (-2, w, y)])
-    add(7, [(2, y, z), (2, w, x)])
-    add(8, [(1, w, w), (-1, x, x), (-1, y, y), (1, z, z)])
-    return c.reshape(16, 9)
-
-
-_QUAT_TO_R = _quadratic_form_table()
-
-
-def rotation_matrices(q_xyzw: FloatArray) -> FloatArray:
-    """Body-to-world rotation matrices (n, 3, 3) from unit quaternions (n, 4) in xyzw order.
-
-    Every entry of R is a quadratic form in q, so one outer product and one matrix product
-    give them all (three numpy calls for any number of drones).
-    """
-    n = len(q_xyzw)
-    outer = (q_xyzw[:, :, None] * q_xyzw[:, None, :]).reshape(n, 16)
-    return (outer @ _QUAT_TO_R).reshape(n, 3, 3)
-
-
 def euler_zyx(r: FloatArray, out: FloatArray | None = None) -> FloatArray:
     """ZYX (roll, pitch, yaw) in radians, (n, 3), from rotation matrices (n, 3, 3) (into ``out``)."""
     if out is None:

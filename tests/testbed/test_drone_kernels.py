@@ -5,9 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from mocap.messages import rotation_matrices
 from scenarios import load_scenario
 from testbed.drone import kernels
-from testbed.drone.airframe import Airframe, euler_zyx, rotation_matrices
+from testbed.drone.airframe import Airframe, euler_zyx
 from testbed.drone.safety import SafetyLimits, check
 
 
@@ -26,7 +27,7 @@ def _rot(rows: np.ndarray) -> np.ndarray:
     return rot
 
 
-def test_rotations_match_the_quadratic_form_table(rows: np.ndarray) -> None:
+def test_rotations_match_the_numpy_formula(rows: np.ndarray) -> None:
     rot = _rot(rows)
     np.testing.assert_allclose(rot, rotation_matrices(rows[:, 3:7]), atol=1e-14)
     # and they are rotations
