@@ -173,6 +173,7 @@ class LabWorld:
         self._drive = np.zeros((self.n, 4))  # (1 - decay) * motor command, per firmware tick
         self._force = np.zeros((self.n, 3))  # world-frame loads of the tick (kernel outputs)
         self._torque = np.zeros((self.n, 3))
+        self._rot = np.empty((self.n, 3, 3))  # body-to-world rotations of the last state read
         self._read_state()
 
     # -- construction ----------------------------------------------------------------------
@@ -459,9 +460,7 @@ class LabWorld:
         self._quat = rows[:, 3:7]
         self._vel = rows[:, 7:10]
         self._omega = rows[:, 10:13]
-        # A fresh array each tick: the previous one is the impact velocity's rotation.
-        self._rot = np.empty((self.n, 3, 3))
-        rotations_from_rows(rows, self._rot)
+        rotations_from_rows(rows, self._rot)  # in place: nothing keeps the previous tick's
         # Euler angles and body rates only on the ticks that read them (firmware ticks,
         # state()): the forces and the safety checks need only the rotation matrices.
         self._derived_fresh = False
