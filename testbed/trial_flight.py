@@ -80,6 +80,18 @@ class FlightLog:
             np.stack(self.waypoint_m),
         )
 
+    def estimate_rmse_m(self) -> float:
+        """RMS of the estimated positions' error against the truth (m), over the ticks where
+        every drone has an estimate; NaN without one."""
+        _, true, est, _ = self.arrays()
+        if not len(est):
+            return math.nan
+        err = (est - true).reshape(len(est), -1)
+        whole = ~np.isnan(err).any(axis=1)
+        if not whole.any():
+            return math.nan
+        return float(np.sqrt(np.mean(np.square(err[whole]).reshape(-1, 3).sum(axis=1))))
+
 
 @dataclass(frozen=True)
 class Leg:
@@ -424,14 +436,8 @@ class FlightLoop:
         return float(np.sqrt(np.mean(e**2)))
 
     def estimate_rmse_m(self) -> float:
-        """RMS of the filter estimate's position error against the truth at control ticks (m),
-        over the ticks where every drone has an estimate."""
-        _, true, est, _ = self.log.arrays()
-        err = (est - true).reshape(len(est), -1)
-        whole = ~np.isnan(err).any(axis=1)
-        if not whole.any():
-            return math.nan
-        return float(np.sqrt(np.mean(np.square(err[whole]).reshape(-1, 3).sum(axis=1))))
+        """RMS of the filter estimate's position error against the truth at control ticks (m)."""
+        return self.log.estimate_rmse_m()
 
     def mocap_counts(self) -> dict[str, int]:
         """Frames captured, delivered to the filters, lost, outside the volume, rejected by the gate."""

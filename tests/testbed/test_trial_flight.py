@@ -17,7 +17,7 @@ from testbed.trial import (
     land_safely,
     rewards_from_counts,
 )
-from testbed.trial_flight import FlightLoop
+from testbed.trial_flight import FlightLog, FlightLoop
 from testbed.trial_plots import footprint_steps
 
 
@@ -94,3 +94,17 @@ def test_drones_over_each_other_return_over_their_pads_before_landing(tmp_path) 
         assert not loop.world.crashed.any()
         np.testing.assert_allclose(final[:, :2], loop.home_m[:, :2], atol=0.1)
         assert (final[:, 2] < 0.1).all()
+
+
+def test_estimate_rmse_needs_ticks_with_every_estimate() -> None:
+    """NaN before any control tick and while a drone has no estimate; else the RMS of the
+    position errors over the ticks where every drone has one."""
+    log = FlightLog()
+    assert np.isnan(log.estimate_rmse_m())
+    truth = np.zeros((2, 3))
+    log.t_s += [0.0, 0.1]
+    log.true_m += [truth, truth]
+    log.estimate_m += [np.array([[np.nan] * 3, [1.0, 0, 0]]), np.array([[3.0, 4, 0], [0, 0, 0]])]
+    log.waypoint_m += [truth, truth]
+    # Only the second tick counts: errors 5 m and 0 m.
+    assert log.estimate_rmse_m() == pytest.approx(np.sqrt(12.5))
