@@ -129,7 +129,6 @@ class PositionController:
         # Constants of the integral, once (command runs at every control tick).
         self._any_ki = bool(self._ki.any())
         self._int_limit = np.where(self._ki > 0, self._ilimit / np.maximum(self._ki, 1e-300), 0.0)
-        self._neg_int_limit = -self._int_limit
         self.reset()
 
     @classmethod
