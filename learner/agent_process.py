@@ -14,7 +14,8 @@ builds exactly the agent object the in-process :class:`learner.agents.Team` buil
              the joint action this agent agreed (-1 when a peer's message did not arrive in the
              round's time: the driver then makes every UAV stay).
 ``observe``  the reward of the round (no reply); ``fallback`` drops the transition.
-``finish``   the bootstrap phase of an episode cut at the step limit.
+``finish``   the bootstrap phase of an episode cut at the step limit; reply whether it worked
+             (the driver waits, so no agent runs ahead while a peer still asks again).
 ``learning`` learning on or off. ``theta`` / ``counts``: reply the parameters / CE path counts.
 ``bye``      exit.
 
@@ -205,8 +206,7 @@ class AgentServer:
                 a.observe(int(p["k"]), float(p["reward"]), bool(p["done"]))
             return None
         if op == "finish":
-            self.finish(int(p["k"]), np.asarray(p["cell"]))
-            return None
+            return self.finish(int(p["k"]), np.asarray(p["cell"]))
         if op == "learning":
             a.learning = bool(p["on"])
             a.drop_pending()
@@ -254,7 +254,13 @@ class AgentServer:
         finally:
             self.t.round_deadline = None
 
-    def finish(self, k: int, cell: np.ndarray) -> None:
+    def finish(self, k: int, cell: np.ndarray) -> dict[str, Any]:
+        """The bootstrap round of an episode cut at the step limit; never raises for a
+        missing or late peer message (the update is then dropped).
+
+        It replies, like ``act``: the driver waits for every agent, so none moves on to the
+        next round (forgetting what it sent in this one) while a peer still asks for a
+        lost message of this one."""
         a = self.agent
         self._discard_before(k)
         before = self._draws()
@@ -263,10 +269,12 @@ class AgentServer:
             a.share_state(k, cell)
             a.share_q(k)
             a.decide(k, 0.0, act=False)
+            return {"ok": True}
         except (MessageTimeout, PeerDead) as exc:
             self._resync(before)
             a.drop_pending()
             log.info("%s: finish %d failed: %s", self.t.name, k, exc)
+            return {"ok": False, "error": str(exc)}
         finally:
             self.t.round_deadline = None
 
@@ -317,7 +325,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     level = [logging.WARNING, logging.INFO, logging.DEBUG][min(args.verbose, 2)]
     logging.basicConfig(
-        level=level, format=f"%(levelname)s agent {args.name}: %(message)s", stream=sys.stderr
+        level=level,
+        format=f"%(relativeCreated)d ms %(levelname)s agent {args.name}: %(message)s",
+        stream=sys.stderr,
     )
     return run_agent(args.name, args.driver, args.bind, args.advertise)
 

@@ -70,6 +70,8 @@ class RoundStats:
     fallbacks: int = 0
     last_reason: str = ""
     reasons: dict[str, int] = field(default_factory=dict)
+    #: Bootstrap rounds (``finish``) in which an agent missed a message and dropped its update.
+    bootstrap_failures: int = 0
 
 
 @dataclass(frozen=True)
@@ -252,6 +254,10 @@ class ProcessTeam:
             self._logs.append(err)
             cmd = [sys.executable, "-m", "learner.agent_process", name, "--driver", self.t.address]
             cmd += ["--bind", bind]
+            if log.isEnabledFor(logging.DEBUG):
+                cmd.append("-vv")
+            elif log.isEnabledFor(logging.INFO):
+                cmd.append("-v")
             self._procs[name] = subprocess.Popen(
                 cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=err
             )
@@ -434,10 +440,17 @@ class ProcessTeam:
         if not self._pending:
             return
         k = self.step
-        self._command_each(
+        c = self._command_each(
             "finish",
             [{"k": k, "cell": np.asarray(state[i], np.int64)} for i in range(len(self.names))],
         )
+        # Wait for every agent: one that ran ahead into the next round would forget what it
+        # sent in this one, and a peer asking again for a lost message would wait in vain.
+        replies = self._replies(c, self._reply_timeout())
+        errors = [str(replies[n].payload.get("error", "")) for n in self.names]
+        if any(errors):
+            self.stats.bootstrap_failures += 1
+            log.info("bootstrap %d lost its update: %s", k, next(e for e in errors if e))
         self._pending = False
         self.step += 1
 
@@ -576,6 +589,7 @@ def team_summary(team: Any) -> dict[str, Any]:
         "agent_rounds": team.stats.rounds,
         "agent_fallbacks": team.stats.fallbacks,
         "agent_fallback_reasons": dict(team.stats.reasons),
+        "agent_bootstrap_failures": team.stats.bootstrap_failures,
     }
 
 

@@ -180,6 +180,7 @@ class ZmqTransport:
             and self._rng.random() < self.faults.loss_prob
         ):
             self.lost += 1
+            log.debug("%s: lost to %s: %r", self._name, to, frames[0][:60])
             return
         try:
             self._push[to].send_multipart(frames, flags=zmq.NOBLOCK)
@@ -188,12 +189,21 @@ class ZmqTransport:
             log.warning("%s: send to %s dropped (queue full)", self._name, to)
 
     def _ask_again(self, kind: str, sender: str, step: int) -> None:
+        log.debug("%s: NACK %s %s step %d", self._name, sender, kind, step)
         self._push_frames(sender, [NACK + f"{self._name}\0{kind}\0{step}".encode()])
 
     def _repeat(self, frames: list[bytes]) -> None:
         """A peer asks again for (kind, step): repeat what was sent to it under that key."""
         to, kind, step_text = frames[0][1:].decode().split("\0")
         step = int(step_text)
+        log.debug(
+            "%s: NACK from %s for %s step %d: %d cached",
+            self._name,
+            to,
+            kind,
+            step,
+            len(self._cache.get((to, kind, step), ())),
+        )
         for tag, sent in self._cache.get((to, kind, step), ()):
             self.resent += 1
             self._push_frames(to, [DATA + tag + sent[0], *sent[1:]])

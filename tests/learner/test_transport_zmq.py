@@ -293,7 +293,13 @@ def test_learn_command_with_agent_processes(tmp_path: Path) -> None:
     assert learn("--out", tmp_path / "inprocess") == 0
     a = json.loads((tmp_path / "inprocess" / "summary.json").read_text())
     varying = {"wall_s", "train_wall_s", "steps_per_s", "started_utc", "argv"}
-    agents = {"agents_mode", "agent_rounds", "agent_fallbacks", "agent_fallback_reasons"}
+    agents = {
+        "agents_mode",
+        "agent_rounds",
+        "agent_fallbacks",
+        "agent_fallback_reasons",
+        "agent_bootstrap_failures",
+    }
     assert {k: v for k, v in a.items() if k not in varying | agents} == {
         k: v for k, v in b.items() if k not in varying | agents
     }

@@ -15,7 +15,13 @@ from scenarios import load_scenario, to_toml, with_overrides
 from testbed.cli import build_parser
 
 VARYING = {"wall_s", "train_wall_s", "flight_wall_s", "real_time_factor", "started_utc", "argv"}
-AGENTS = {"agents_mode", "agent_rounds", "agent_fallbacks", "agent_fallback_reasons"}
+AGENTS = {
+    "agents_mode",
+    "agent_rounds",
+    "agent_fallbacks",
+    "agent_fallback_reasons",
+    "agent_bootstrap_failures",
+}
 
 
 def trial(scenario: Path, out: Path, *flags: str) -> tuple[int, dict[str, Any]]:
