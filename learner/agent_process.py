@@ -39,7 +39,7 @@ import numpy as np
 from learner.agents import BaselineAgent, CeqAgent, Team
 from learner.game import CoverageGame
 from learner.messaging import Message, MessageError, MessageTimeout
-from learner.transport_zmq import LinkFaults, Liveness, PeerDead, ZmqTransport, loss_rng
+from learner.transport_zmq import LinkFaults, Liveness, PeerDead, ZmqTransport
 from scenarios import Scenario, scenario_from_dict
 
 log = logging.getLogger(__name__)
@@ -289,7 +289,6 @@ def run_agent(name: str, driver: str, bind: str, advertise: str | None = None) -
         cmd = transport.receive("hello", DRIVER, 0, timeout=120.0)
         setup = decode_setup(cmd.payload)
         agents = setup.scenario.agents
-        index = [u.name for u in setup.scenario.uavs].index(name)
         transport.configure(
             Liveness(agents.heartbeat_s, agents.dead_after_s),
             LinkFaults(
@@ -298,7 +297,7 @@ def run_agent(name: str, driver: str, bind: str, advertise: str | None = None) -
                 exempt=frozenset({DRIVER}),
                 resend_after_s=agents.resend_after_s,
             ),
-            loss_rng(setup.seed, index),
+            setup.seed,
         )
         transport.connect(setup.addresses)
         agent = build_agent(setup, name, transport)

@@ -44,7 +44,6 @@ from learner.transport_zmq import (
     PeerDead,
     ZmqTransport,
     endpoint_address,
-    loss_rng,
 )
 from scenarios import InputError, ScenarioError, to_toml
 
@@ -169,7 +168,7 @@ class ProcessTeam:
                 bind,
                 liveness=Liveness(self.cfg.heartbeat_s, self.cfg.dead_after_s),
                 faults=LinkFaults(exempt=frozenset(self.names)),
-                rng=loss_rng(self.seed, -1),
+                loss_seed=self.seed,
             )
         except zmq.ZMQError as exc:
             self._tmp.cleanup()

@@ -12,20 +12,27 @@ as a sign of life; a receive that waits on a peer silent for ``dead_after_s`` ra
 :class:`PeerDead`, so a killed agent process is detected whichever message it owed.
 
 Fault injection (scenario ``[agents]``) applies only to links between agents, never to the
-driver's link: each message sent to an agent is lost with probability ``loss_prob`` (drawn
-from a ``numpy.random.Generator`` derived from the scenario seed), and every message received
-from an agent becomes visible ``delay_s`` after it arrived. Heartbeats are not subject to loss.
+driver's link: each message sent to an agent is lost with probability ``loss_prob``, and every
+message received from an agent becomes visible ``delay_s`` after it arrived. Heartbeats are
+not subject to loss. Whether a message is lost is a pure function (:func:`loss_draw`) of the
+loss seed and the message's identity: sender, receiver, data or request (NACK), kind, step,
+its index among the sender's messages of that kind and step to that receiver, and the attempt
+(0 the original, n the n-th repeat or request). So the n-th attempt of a given message is
+lost or not whatever the timing, and how many requests a slow peer causes changes nothing
+else: unless a round really times out, the same seed loses the same messages.
 """
 
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import logging
 import threading
 import time
 from collections import deque
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import zmq
@@ -88,7 +95,7 @@ class ZmqTransport:
         bind: ``tcp://HOST:PORT`` (port ``*`` for an ephemeral one) or ``ipc://PATH``.
         liveness: heartbeat settings.
         faults: injected delay and loss on links to and from agents.
-        rng: the generator for message loss (derive it from the scenario seed).
+        loss_seed: the seed of the loss draws (the scenario seed; see :func:`loss_draw`).
         context: a ZeroMQ context to share (default: the process's global instance).
     """
 
@@ -99,14 +106,14 @@ class ZmqTransport:
         *,
         liveness: Liveness = Liveness(),
         faults: LinkFaults = LinkFaults(),
-        rng: np.random.Generator | None = None,
+        loss_seed: int = 0,
         context: zmq.Context | None = None,
     ) -> None:
         self._name = name
         self._ctx = context if context is not None else zmq.Context.instance()
         self.liveness = liveness
         self.faults = faults
-        self._rng = rng if rng is not None else np.random.default_rng(0)
+        self.loss_seed = int(loss_seed)
         self._pull = self._ctx.socket(zmq.PULL)
         self._pull.setsockopt(zmq.LINGER, 0)
         self._pull.bind(bind)
@@ -119,8 +126,13 @@ class ZmqTransport:
         self.lost = 0
         self.resent = 0
         self._seq: dict[str, int] = {}
-        # What was sent on faulty links, for repeats: (to, kind, step) -> [(seq, frames)].
-        self._cache: dict[tuple[str, str, int], list[tuple[bytes, list[bytes]]]] = {}
+        # What was sent on faulty links, for repeats: (to, kind, step) -> [[seq, frames,
+        # repeats so far]], in the order sent (the index is the message's nth).
+        self._cache: dict[tuple[str, str, int], list[list[Any]]] = {}
+        # Messages sent per (to, kind, step): the next one's index (its identity for loss).
+        self._nth: dict[tuple[str, str, int], int] = {}
+        # Requests (NACKs) sent per (sender, kind, step): the next one's attempt number.
+        self._asked: dict[tuple[str, str, int], int] = {}
         # Sequence numbers received per sender, with their step (to drop repeats).
         self._seen: dict[str, dict[bytes, int]] = {}
         self._beats = _Heartbeats(self._ctx, name, liveness.heartbeat_s)
@@ -133,11 +145,11 @@ class ZmqTransport:
     def name(self) -> str:
         return self._name
 
-    def configure(self, liveness: Liveness, faults: LinkFaults, rng: np.random.Generator) -> None:
-        """New heartbeat settings, faults and loss stream (an agent learns them at set-up)."""
+    def configure(self, liveness: Liveness, faults: LinkFaults, loss_seed: int) -> None:
+        """New heartbeat settings, faults and loss seed (an agent learns them at set-up)."""
         self.liveness = liveness
         self.faults = faults
-        self._rng = rng
+        self.loss_seed = int(loss_seed)
         self._beats.period_s = liveness.heartbeat_s
 
     @property
@@ -168,20 +180,30 @@ class ZmqTransport:
         self._seq[to] = seq + 1
         tag = seq.to_bytes(8, "little")
         frames = to_frames(msg)
-        if to not in self.faults.exempt and self.faults.resend_after_s > 0:
-            self._cache.setdefault((to, msg.kind, msg.step), []).append((tag, frames))
-        self._push_frames(to, [DATA + tag + frames[0], *frames[1:]])
-
-    def _push_frames(self, to: str, frames: list[bytes]) -> None:
-        """Send on the link to ``to``, through its injected loss."""
-        if (
-            to not in self.faults.exempt
-            and self.faults.loss_prob > 0
-            and self._rng.random() < self.faults.loss_prob
-        ):
-            self.lost += 1
-            log.debug("%s: lost to %s: %r", self._name, to, frames[0][:60])
+        if to in self.faults.exempt:
+            self._push_frames(to, [DATA + tag + frames[0], *frames[1:]])
             return
+        key = (to, msg.kind, msg.step)
+        nth = self._nth.get(key, 0)
+        self._nth[key] = nth + 1
+        if self.faults.resend_after_s > 0:
+            self._cache.setdefault(key, []).append([tag, frames, 0])
+        self._push_frames(
+            to, [DATA + tag + frames[0], *frames[1:]], (False, msg.kind, msg.step, nth, 0)
+        )
+
+    def _push_frames(
+        self, to: str, frames: list[bytes], ident: tuple[bool, str, int, int, int] | None = None
+    ) -> None:
+        """Send on the link to ``to``; ``ident`` (nack, kind, step, nth, attempt) identifies
+        the message for its injected loss (None: a link without faults)."""
+        p = self.faults.loss_prob
+        if ident is not None and p > 0:
+            nack, kind, step, nth, attempt = ident
+            if loss_draw(self.loss_seed, self._name, to, kind, step, nth, attempt, nack=nack) < p:
+                self.lost += 1
+                log.debug("%s: lost to %s: %s", self._name, to, ident)
+                return
         try:
             self._push[to].send_multipart(frames, flags=zmq.NOBLOCK)
         except zmq.Again:
@@ -189,24 +211,26 @@ class ZmqTransport:
             log.warning("%s: send to %s dropped (queue full)", self._name, to)
 
     def _ask_again(self, kind: str, sender: str, step: int) -> None:
-        log.debug("%s: NACK %s %s step %d", self._name, sender, kind, step)
-        self._push_frames(sender, [NACK + f"{self._name}\0{kind}\0{step}".encode()])
+        key = (sender, kind, step)
+        attempt = self._asked.get(key, 0)
+        self._asked[key] = attempt + 1
+        log.debug("%s: NACK %d to %s for %s step %d", self._name, attempt, sender, kind, step)
+        frames = [NACK + f"{self._name}\0{kind}\0{step}".encode()]
+        self._push_frames(sender, frames, (True, kind, step, 0, attempt))
 
     def _repeat(self, frames: list[bytes]) -> None:
         """A peer asks again for (kind, step): repeat what was sent to it under that key."""
         to, kind, step_text = frames[0][1:].decode().split("\0")
         step = int(step_text)
-        log.debug(
-            "%s: NACK from %s for %s step %d: %d cached",
-            self._name,
-            to,
-            kind,
-            step,
-            len(self._cache.get((to, kind, step), ())),
-        )
-        for tag, sent in self._cache.get((to, kind, step), ()):
+        cached = self._cache.get((to, kind, step), ())
+        log.debug("%s: NACK from %s for %s step %d: %d cached", self._name, to, kind, step,
+                  len(cached))  # fmt: skip
+        for nth, entry in enumerate(cached):
+            tag, sent, repeats = entry
+            entry[2] = repeats + 1
             self.resent += 1
-            self._push_frames(to, [DATA + tag + sent[0], *sent[1:]])
+            ident = (False, kind, step, nth, repeats + 1)
+            self._push_frames(to, [DATA + tag + sent[0], *sent[1:]], ident)
 
     def broadcast(self, msg: Message) -> None:
         for peer in self._push:
@@ -330,8 +354,9 @@ class ZmqTransport:
         n = sum(len(self._inbox[k]) for k in stale)
         for k in stale:
             del self._inbox[k]
-        for k in [k for k in self._cache if k[2] < step and (keep is None or k[0] in keep)]:
-            del self._cache[k]
+        for kept in (self._cache, self._nth, self._asked):
+            for k in [k for k in kept if k[2] < step and (keep is None or k[0] in keep)]:
+                del kept[k]
         for sender, seen in self._seen.items():
             if keep is None or sender in keep:
                 for tag in [t for t, st in seen.items() if st < step]:
@@ -398,9 +423,34 @@ class _Heartbeats:
         self._thread.join(timeout=5.0)
 
 
-def loss_rng(seed: int, index: int) -> np.random.Generator:
-    """The loss stream of endpoint ``index`` (team order; the driver is -1 -> m) for ``seed``."""
-    return np.random.default_rng([seed, 8, index + 1])
+def loss_draw(
+    seed: int,
+    sender: str,
+    receiver: str,
+    kind: str,
+    step: int,
+    nth: int,
+    attempt: int,
+    *,
+    nack: bool = False,
+) -> float:
+    """The uniform draw in [0, 1) that decides whether one attempt of a message is lost.
+
+    A counter-based draw: a hash (BLAKE2b, 64 bits) of the seed and the message's identity,
+    so it depends on nothing else (not on timing, nor on how many other messages were sent).
+
+    Args:
+        seed: the loss seed (the scenario seed).
+        sender, receiver: the link's endpoints (for a request: the one asking, the one asked).
+        kind, step: the message's kind and discrete step.
+        nth: its index among the sender's messages of ``kind`` and ``step`` to ``receiver``.
+        attempt: 0 the original, n the n-th repeat (for a request: the n-th request, from 0).
+        nack: a request to send again (NACK), not the data.
+    """
+    frame = "R" if nack else "M"
+    ident = f"{seed}\0{sender}\0{receiver}\0{frame}\0{kind}\0{step}\0{nth}\0{attempt}"
+    digest = hashlib.blake2b(ident.encode(), digest_size=8, person=b"testbed-loss").digest()
+    return (int.from_bytes(digest, "little") >> 11) * 2.0**-53
 
 
 def endpoint_address(transport: str, host: str, port: int, ipc_dir: str, name: str) -> str:
@@ -416,5 +466,5 @@ __all__ = [
     "PeerDead",
     "ZmqTransport",
     "endpoint_address",
-    "loss_rng",
+    "loss_draw",
 ]

@@ -11,13 +11,19 @@
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 
 from learner.agents import Team
 from learner.game import CoverageGame
 from learner.process_team import ProcessTeam
 from learner.train import evaluate_greedy, train
-from scenarios import Scenario, load_scenario, with_overrides
+from learner.transport_zmq import loss_draw
+from scenarios import Scenario, load_scenario, to_toml, with_overrides
 
 
 def faulty(**overrides: object) -> Scenario:
@@ -55,3 +61,54 @@ def test_lost_messages_of_cut_episodes_are_repeated_so_processes_learn_as_in_pro
     assert got_eval == ref_eval
     for mine, theirs in zip(thetas, team.thetas, strict=True):
         assert np.array_equal(mine, theirs)
+
+
+def test_two_learn_runs_with_loss_and_delay_give_the_same_summary(tmp_path: Path) -> None:
+    s = with_overrides(
+        load_scenario("lab_2drone"),
+        {
+            "learner.max_steps": 30,
+            "learner.eval_starts": 3,
+            "learner.eval_max_steps": 10,
+            "agents.message_loss_prob": 0.1,
+            "agents.message_delay_s": 0.002,
+        },
+    )
+    path = tmp_path / "s.toml"
+    path.write_text(to_toml(s))
+    # Messages of the first rounds are lost (their first attempt), so repeats are exercised.
+    firsts = [
+        loss_draw(s.seed, a, b, kind, k, 0, 0)
+        for a, b in (("ardrone1", "ardrone2"), ("ardrone2", "ardrone1"))
+        for kind in ("state", "q", "action")
+        for k in range(10)
+    ]
+    assert sum(d < 0.1 for d in firsts) >= 2
+    cmd = [sys.executable, "-m", "testbed", "learn", str(path), "--episodes", "5", "--quiet"]
+    # Both at once, on a shared machine: their timing differs, their results must not.
+    procs = [
+        subprocess.Popen(
+            [*cmd, "--agents", "processes", "--out", str(tmp_path / name)],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for name in ("one", "two")
+    ]
+    for proc in procs:
+        _, err = proc.communicate(timeout=300)
+        assert proc.returncode == 0, err[-2000:]
+    one, two = (json.loads((tmp_path / n / "summary.json").read_text()) for n in ("one", "two"))
+    varying = {"wall_s", "train_wall_s", "steps_per_s", "started_utc", "argv"}
+    assert {k: v for k, v in one.items() if k not in varying} == {
+        k: v for k, v in two.items() if k not in varying
+    }
+    assert one["agent_fallbacks"] == 0 and one["agent_bootstrap_failures"] == 0
+    assert one["agent_rounds"] > 50
+    with (
+        np.load(tmp_path / "one" / "policy.npz") as a,
+        np.load(tmp_path / "two" / "policy.npz") as b,
+    ):
+        assert sorted(a.files) == sorted(b.files)
+        for key in a.files:
+            assert np.array_equal(a[key], b[key]), key

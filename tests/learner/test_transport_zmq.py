@@ -2,7 +2,8 @@
 
 - messages cross real TCP and IPC sockets intact and in order, time out, and a closed peer is
   found dead by its missing heartbeats;
-- injected delay holds a message back, injected loss drops exactly the draws of its stream;
+- injected delay holds a message back, injected loss drops exactly the messages whose draw
+  (a function of the seed and the message's identity) says so;
 - one process per agent reaches exactly the in-process team's decisions (same seed), also
   with delayed messages, over IPC, for the baseline, and with an agent started by hand;
 - with loss and delay, every round either agrees or makes every UAV stay, never two UAVs in
@@ -11,10 +12,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -25,7 +28,7 @@ from learner.game import CoverageGame
 from learner.messaging import MessageTimeout, make_message
 from learner.process_team import AgentDead, ProcessTeam, fallback_rules, team_for
 from learner.train import evaluate_greedy, random_start, train
-from learner.transport_zmq import LinkFaults, Liveness, PeerDead, ZmqTransport, loss_rng
+from learner.transport_zmq import LinkFaults, Liveness, PeerDead, ZmqTransport, loss_draw
 from scenarios import Scenario, load_scenario, to_toml, with_overrides
 
 FAST = Liveness(heartbeat_s=0.05, dead_after_s=0.6)
@@ -98,14 +101,13 @@ def test_injected_delay_holds_a_message_back() -> None:
         b.close()
 
 
-def test_injected_loss_drops_exactly_the_draws_of_its_seeded_stream() -> None:
-    a = ZmqTransport(
-        "a", "tcp://127.0.0.1:*", faults=LinkFaults(loss_prob=0.4), rng=loss_rng(11, 0)
-    )
+def test_injected_loss_drops_exactly_the_messages_whose_draw_says_so() -> None:
+    a = ZmqTransport("a", "tcp://127.0.0.1:*", faults=LinkFaults(loss_prob=0.4), loss_seed=11)
     b = ZmqTransport("b", "tcp://127.0.0.1:*")
     try:
         a.connect({"b": b.address})
-        draws = loss_rng(11, 0).random(60)
+        # The draw is a function of the message's identity alone: asked in any order first.
+        draws = [loss_draw(11, "a", "b", "state", k, 0, 0) for k in reversed(range(60))][::-1]
         for k in range(60):
             a.send("b", make_message("state", "a", k, cell=np.array([k, 0, 0])))
         expected = [k for k in range(60) if draws[k] >= 0.4]
@@ -120,6 +122,36 @@ def test_injected_loss_drops_exactly_the_draws_of_its_seeded_stream() -> None:
     finally:
         a.close()
         b.close()
+
+
+def test_the_loss_of_a_message_does_not_depend_on_the_requests_sent_before() -> None:
+    def arrived(requests_s: float) -> list[int]:
+        faults = LinkFaults(loss_prob=0.3, resend_after_s=0.01)
+        a = ZmqTransport("a", "tcp://127.0.0.1:*", faults=faults, loss_seed=3)
+        b = ZmqTransport("b", "tcp://127.0.0.1:*", loss_seed=3)
+        try:
+            a.connect({"b": b.address})
+            b.connect({"a": a.address})
+            if requests_s:
+                # a asks b again and again for a message b never sends (lossy requests too).
+                with pytest.raises(MessageTimeout):
+                    a.receive("q", "b", 999, timeout=requests_s)
+            for k in range(40):
+                a.send("b", make_message("state", "a", k, cell=np.array([k, 0, 0])))
+            time.sleep(0.3)
+            got = []
+            for k in range(40):
+                with contextlib.suppress(MessageTimeout):
+                    got.append(int(b.receive("state", "a", k, timeout=0).payload["cell"][0]))
+            return got
+        finally:
+            a.close()
+            b.close()
+
+    expected = [k for k in range(40) if loss_draw(3, "a", "b", "state", k, 0, 0) >= 0.3]
+    assert 10 < len(expected) < 38
+    assert arrived(0.0) == expected
+    assert arrived(0.055) == expected  # after about five requests
 
 
 # ---------------------------------------------------------------------- agents as processes
