@@ -74,8 +74,9 @@ class Agents(Section):
     An agent waits at most ``round_timeout_s`` for its peers' messages of one decision round,
     then the round falls back to every UAV staying; meanwhile it asks a silent peer again every
     ``resend_after_s`` (0 = never), so a lost message costs a repeat, not the round. Faults:
-    ``message_delay_s`` and ``message_loss_prob`` on every agent-to-agent message;
-    ``kill_agent`` is killed (SIGKILL) before decision round ``kill_at_step``.
+    ``message_delay_s`` and ``message_loss_prob`` on every agent-to-agent message (whether an
+    attempt is lost is a function of the seed and the message alone, so faulted runs repeat:
+    :func:`learner.transport_zmq.loss_draw`); ``kill_agent`` is killed (SIGKILL) before decision round ``kill_at_step``.
     """
 
     mode: Literal["inprocess", "processes"] = "inprocess"

@@ -1,12 +1,13 @@
 """Agents as OS processes under injected message loss and delay: real processes, real sockets.
 
-- a message lost in the bootstrap round of an episode cut at the step limit (``finish``, a
-  command without a reply) is still repeated on request: the driver waits for every agent to
-  finish it, so no agent has moved on and forgotten what it sent. With loss and delay (and
+- a message lost in the bootstrap round of an episode cut at the step limit (``finish``) is
+  still repeated on request: the driver waits for every agent's reply to it, so no agent has
+  moved on to the next round and forgotten what it sent (before, it had no reply). With loss and delay (and
   no real timeout), the process team then learns exactly what the in-process team learns;
 - the loss of a message is a pure function of the seed and the message's identity (sender,
   receiver, kind, step, attempt), not of the timing: two ``testbed learn`` runs with loss and
-  delay give the same summary and policy apart from wall times.
+  delay give the same summary and policy apart from wall times; without repeats, the same
+  rounds fall back.
 """
 
 from __future__ import annotations
@@ -112,3 +113,32 @@ def test_two_learn_runs_with_loss_and_delay_give_the_same_summary(tmp_path: Path
         assert sorted(a.files) == sorted(b.files)
         for key in a.files:
             assert np.array_equal(a[key], b[key]), key
+
+
+def test_without_repeats_the_same_messages_are_lost_and_the_same_rounds_fall_back() -> None:
+    s = faulty(
+        **{
+            "learner.max_steps": 20,
+            "agents.message_loss_prob": 0.05,
+            "agents.resend_after_s": 0.0,
+            "agents.round_timeout_s": 0.15,
+        }
+    )
+    runs = []
+    for _ in range(2):
+        game = CoverageGame(s)
+        with ProcessTeam(game) as pt:
+            got = train(game, pt, 6, seed=s.seed)
+            runs.append((got.steps_per_episode, pt.stats, [t.copy() for t in pt.thetas]))
+    (steps_a, stats_a, thetas_a), (steps_b, stats_b, thetas_b) = runs
+    # A lost message costs its round: a good share of rounds fall back, the same ones.
+    assert stats_a.fallbacks > 5
+    assert steps_a == steps_b
+    assert (stats_a.rounds, stats_a.fallbacks, stats_a.reasons) == (
+        stats_b.rounds,
+        stats_b.fallbacks,
+        stats_b.reasons,
+    )
+    assert stats_a.bootstrap_failures == stats_b.bootstrap_failures
+    for a, b in zip(thetas_a, thetas_b, strict=True):
+        assert np.array_equal(a, b)
