@@ -76,7 +76,8 @@ class Agents(Section):
     ``resend_after_s`` (0 = never), so a lost message costs a repeat, not the round. Faults:
     ``message_delay_s`` and ``message_loss_prob`` on every agent-to-agent message (whether an
     attempt is lost is a function of the seed and the message alone, so faulted runs repeat:
-    :func:`learner.transport_zmq.loss_draw`); ``kill_agent`` is killed (SIGKILL) before decision round ``kill_at_step``.
+    :func:`learner.transport_zmq.loss_draw`); ``kill_agent`` is killed (SIGKILL) before
+    decision round ``kill_at_step``.
     """
 
     mode: Literal["inprocess", "processes"] = "inprocess"
