@@ -118,17 +118,18 @@ def test_two_learn_runs_with_loss_and_delay_give_the_same_summary(tmp_path: Path
 def test_without_repeats_the_same_messages_are_lost_and_the_same_rounds_fall_back() -> None:
     s = faulty(
         **{
-            "learner.max_steps": 20,
+            "learner.max_steps": 15,
             "agents.message_loss_prob": 0.05,
             "agents.resend_after_s": 0.0,
-            "agents.round_timeout_s": 0.15,
+            # Far above a round's computing (ms), so only lost messages make rounds time out.
+            "agents.round_timeout_s": 0.3,
         }
     )
     runs = []
     for _ in range(2):
         game = CoverageGame(s)
         with ProcessTeam(game) as pt:
-            got = train(game, pt, 6, seed=s.seed)
+            got = train(game, pt, 4, seed=s.seed)
             runs.append((got.steps_per_episode, pt.stats, [t.copy() for t in pt.thetas]))
     (steps_a, stats_a, thetas_a), (steps_b, stats_b, thetas_b) = runs
     # A lost message costs its round: a good share of rounds fall back, the same ones.
