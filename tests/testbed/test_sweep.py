@@ -117,8 +117,12 @@ def test_rerun_skips_completed_runs(first_sweep: Path) -> None:
 
 
 def test_interrupted_sweep_resumes_to_the_same_table(first_sweep: Path, tmp_path: Path) -> None:
-    # The first point of the module's sweep: the same runs, so the same rows.
-    spec = write_spec(tmp_path, SPEC.replace("[0.1, 0.3]", "[0.1]"))
+    # The first point of the module's sweep with more seeds: its first rows are the same runs,
+    # and with five runs on one worker the signal after the first always cuts the sweep short.
+    seeds = "seeds = [1, 2, 3, 4, 5]"
+    spec = write_spec(
+        tmp_path, SPEC.replace("[0.1, 0.3]", "[0.1]").replace("seeds = [1, 2]", seeds)
+    )
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "testbed", "sweep", str(spec), "--out", str(out)]
     proc = subprocess.Popen(
@@ -145,7 +149,7 @@ def test_interrupted_sweep_resumes_to_the_same_table(first_sweep: Path, tmp_path
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "interrupted"
     completed = summary["runs_completed"]
-    assert completed == 1
+    assert 1 <= completed < 5
     # The run cut short ended as interrupted (or never started): nothing half-written counts.
     statuses = [r[4] for r in read_table(out)[1:]]
     assert statuses.count("completed") == completed
@@ -153,7 +157,9 @@ def test_interrupted_sweep_resumes_to_the_same_table(first_sweep: Path, tmp_path
     assert resumed.returncode == 0, resumed.stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["runs_skipped"] == completed
-    assert read_table(out) == read_table(first_sweep)[:3]
+    table = read_table(out)
+    assert len(table) == 1 + 5 and {r[4] for r in table[1:]} == {"completed"}
+    assert table[:3] == read_table(first_sweep)[:3]
 
 
 BAD_SPECS = {
