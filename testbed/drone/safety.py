@@ -51,7 +51,10 @@ def check(
     drone_contact: NDArray[np.bool_],
     geometry: bool = True,
 ) -> list[str]:
-    """Reasons (one per drone, "" if safe) for crashing now.
+    """Reasons (one per drone, "" if safe) for crashing now, worded for people.
+
+    The world calls this only when something may be up: a contact, or a geometric check that
+    :func:`testbed.drone.kernels.geometry_screen` did not pass.
 
     Args:
         position_m: (n, 3) positions after the tick.
@@ -66,69 +69,17 @@ def check(
     n = len(names)
     reasons = [""] * n
     lo, hi = limits.volume_min_m, limits.volume_max_m
-    if not geometry:
-        if not (floor_contact.any() or drone_contact.any()):
-            return reasons
-        return _reasons(
-            limits,
-            names,
-            position_m,
-            rot,
-            impact_velocity_m_s,
-            floor_contact,
-            drone_contact,
-            np.full((n, n), np.inf),
-            geometry=False,
-        )
-    # A cheap test of everything first: the common case is "all safe".
-    corners_ok = not limits.geofence or (
-        (position_m.min(axis=0) >= lo).all() and (position_m.max(axis=0) <= hi).all()
-    )
-    upright = rot[:, 2, 2].min() >= limits.min_cos_tilt
-    if n > 1:
-        diff = position_m[:, None, :] - position_m[None, :, :]
-        dist = np.sqrt((diff * diff).sum(axis=2))
-        dist[np.diag_indices(n)] = np.inf
-        apart = dist.min() >= limits.min_separation_m and not drone_contact.any()
-    else:
-        dist = np.full((1, 1), np.inf)
-        apart = True
-    if corners_ok and upright and apart and not floor_contact.any():
-        return reasons
-    return _reasons(
-        limits,
-        names,
-        position_m,
-        rot,
-        impact_velocity_m_s,
-        floor_contact,
-        drone_contact,
-        dist,
-        geometry=True,
-    )
-
-
-def _reasons(
-    limits: SafetyLimits,
-    names: tuple[str, ...],
-    position_m: FloatArray,
-    rot: FloatArray,
-    impact_velocity_m_s: FloatArray,
-    floor_contact: BoolArray,
-    drone_contact: NDArray[np.bool_],
-    dist: FloatArray,
-    geometry: bool,
-) -> list[str]:
-    """The slow path: one reason per drone, worded for people."""
-    n = len(names)
-    reasons = [""] * n
-    lo, hi = limits.volume_min_m, limits.volume_max_m
     outside: BoolArray = np.zeros(n, dtype=bool)
     if limits.geofence and geometry:
         outside = np.asarray(((position_m < lo) | (position_m > hi)).any(axis=1))
     flipped: BoolArray = np.logical_and(rot[:, 2, 2] < limits.min_cos_tilt, geometry)
     speed = np.sqrt((impact_velocity_m_s * impact_velocity_m_s).sum(axis=1))
     hard: BoolArray = np.logical_and(floor_contact, speed > limits.max_landing_speed_m_s)
+    if geometry:
+        diff = position_m[:, None, :] - position_m[None, :, :]
+        dist = np.sqrt((diff * diff).sum(axis=2))
+    else:
+        dist = np.full((n, n), np.inf)
     close: BoolArray = np.logical_or(dist < limits.min_separation_m, drone_contact)
     np.fill_diagonal(close, False)
     collided: BoolArray = np.asarray(close.any(axis=1))
