@@ -102,6 +102,14 @@ def odometry(
     return lay.pack(0, sec, nsec, len(a), a, len(b), b, *values)
 
 
+def _parts(encoding: str, message: bytes, values: int) -> tuple[struct.Struct, bytes, bytes]:
+    """``(stamp, before, between)`` of a message packed with a zero stamp and ``values``
+    zero doubles at its end: in both encodings the stamp (sec, nsec) is bytes 4 to 12, after
+    the CDR header or ROS 1's Header.seq."""
+    stamp = struct.Struct("<iI" if encoding == "cdr" else "<II")
+    return stamp, message[:4], message[12 : len(message) - 8 * values]
+
+
 @cache
 def odometry_parts(
     encoding: str, frame_id: str, child_frame_id: str
@@ -109,18 +117,9 @@ def odometry_parts(
     """``(stamp, before, between)``: Odometry bytes are ``before + stamp.pack(sec, nsec) +
     between`` followed by the 85 values as little-endian doubles (``row.tobytes()``).
 
-    The same bytes as :func:`odometry` (tested), cut where they vary: the stamp and values.
+    Cut from :func:`odometry`'s own bytes, where they vary: the stamp and values.
     """
-    a, b = frame_id.encode(), child_frame_id.encode()
-    if encoding == "cdr":
-        na, nb = len(a) + 1, len(b) + 1
-        off = 12 + na
-        pad1 = _pad(off, 4)
-        off += pad1 + 4 + nb
-        between = struct.pack(f"<I{na}s{pad1}xI{nb}s{_pad(off, 8)}x", na, a, nb, b)
-        return struct.Struct("<iI"), _CDR_LE, between
-    between = struct.pack(f"<I{len(a)}sI{len(b)}s", len(a), a, len(b), b)
-    return struct.Struct("<II"), b"\0\0\0\0", between
+    return _parts(encoding, odometry(encoding, 0, frame_id, child_frame_id, [0.0] * 85), 85)
 
 
 @cache
@@ -128,10 +127,6 @@ def pose_stamped_parts(encoding: str, frame_id: str) -> tuple[struct.Struct, byt
     """``(stamp, before, between)``: PoseStamped bytes are ``before + stamp.pack(sec, nsec) +
     between`` followed by position (3) and orientation (4) as little-endian doubles.
 
-    The same bytes as :func:`pose_stamped` (tested), cut where they vary.
+    Cut from :func:`pose_stamped`'s own bytes, where they vary.
     """
-    fid = frame_id.encode()
-    if encoding == "cdr":
-        n = len(fid) + 1
-        return struct.Struct("<iI"), _CDR_LE, struct.pack(f"<I{n}s{_pad(12 + n, 8)}x", n, fid)
-    return struct.Struct("<II"), b"\0\0\0\0", struct.pack(f"<I{len(fid)}s", len(fid), fid)
+    return _parts(encoding, pose_stamped(encoding, 0, frame_id, [0.0] * 3, [0.0] * 4), 7)
