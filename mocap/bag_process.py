@@ -299,6 +299,13 @@ class ProcessBagWriter:
         """Messages handed over per topic (buffered ones included)."""
         return dict(zip(self._names, self._counts, strict=True))
 
+    def _entry(self, topic: str, msgtype: str) -> tuple[int, str, bool]:
+        """The topic's entry, added on first use; a second type on it is a ValueError."""
+        entry = self._topics.get(topic) or self._add(topic, msgtype)
+        if entry[1] != msgtype:
+            raise ValueError(f"topic {topic} carries {entry[1]}, not {msgtype}")
+        return entry
+
     def _add(self, topic: str, msgtype: str) -> tuple[int, str, bool]:
         """A new topic, checked as the in-process writer checks it (same errors)."""
         if self._conn is None:
@@ -318,9 +325,7 @@ class ProcessBagWriter:
 
     def write_raw(self, topic: str, msgtype: str, stamp_ns: int, data: bytes) -> None:
         """Hand over one message already serialised in this bag's :attr:`encoding`."""
-        entry = self._topics.get(topic) or self._add(topic, msgtype)
-        if entry[1] != msgtype:
-            raise ValueError(f"topic {topic} carries {entry[1]}, not {msgtype}")
+        entry = self._entry(topic, msgtype)
         tid = entry[0]
         self._buf.append((tid, int(stamp_ns), data))
         self._counts[tid] += 1
@@ -353,20 +358,13 @@ class ProcessBagWriter:
             self._flush()
 
     def _group_ids(self, topics: tuple[str, ...], msgtype: str) -> tuple[int, ...]:
-        ids = []
-        for topic in topics:
-            entry = self._topics.get(topic) or self._add(topic, msgtype)
-            if entry[1] != msgtype:
-                raise ValueError(f"topic {topic} carries {entry[1]}, not {msgtype}")
-            ids.append(entry[0])
-        self._groups[(topics, msgtype)] = out = tuple(ids)
-        return out
+        ids = tuple(self._entry(topic, msgtype)[0] for topic in topics)
+        self._groups[(topics, msgtype)] = ids
+        return ids
 
     def write(self, topic: str, msgtype: str, stamp_ns: int, message: object) -> None:
         """Serialise one message (a ROS 2 typestore object) here and hand it over."""
-        entry = self._topics.get(topic) or self._add(topic, msgtype)
-        if entry[1] != msgtype:
-            raise ValueError(f"topic {topic} carries {entry[1]}, not {msgtype}")
+        entry = self._entry(topic, msgtype)
         data = serialize_message(self.typestore, self.format, message, msgtype, entry[2])
         self.write_raw(topic, msgtype, stamp_ns, data)
 

@@ -148,6 +148,13 @@ class BagWriter:
             self._ros1_store = get_typestore(Stores.ROS1_NOETIC)
         return self._ros1_store
 
+    def _entry(self, topic: str, msgtype: str) -> _Topic:
+        """The topic's connection, added on first use; a second type on it is a ValueError."""
+        entry = self._topics.get(topic) or self._add(topic, msgtype)
+        if entry.msgtype != msgtype:
+            raise ValueError(f"topic {topic} carries {entry.msgtype}, not {msgtype}")
+        return entry
+
     def _add(self, topic: str, msgtype: str) -> _Topic:
         writer = self._writer
         if writer is None:
@@ -184,9 +191,7 @@ class BagWriter:
 
         For ROS 1 the bytes are those of the ROS 1 definition (Header with ``seq``).
         """
-        entry = self._topics.get(topic) or self._add(topic, msgtype)
-        if entry.msgtype != msgtype:
-            raise ValueError(f"topic {topic} carries {entry.msgtype}, not {msgtype}")
+        entry = self._entry(topic, msgtype)
         assert self._writer is not None
         self._writer.write(entry.connection, int(stamp_ns), data)
         self.counts[topic] += 1
@@ -210,9 +215,7 @@ class BagWriter:
 
     def write(self, topic: str, msgtype: str, stamp_ns: int, message: object) -> None:
         """Write one message (a ROS 2 typestore object) at ``stamp_ns`` (integer nanoseconds)."""
-        entry = self._topics.get(topic) or self._add(topic, msgtype)
-        if entry.msgtype != msgtype:
-            raise ValueError(f"topic {topic} carries {entry.msgtype}, not {msgtype}")
+        entry = self._entry(topic, msgtype)
         data = self.serialize(message, msgtype, seq_prefix=entry.seq_prefix)
         assert self._writer is not None
         self._writer.write(entry.connection, int(stamp_ns), data)
