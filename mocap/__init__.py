@@ -9,7 +9,7 @@ Imports only :mod:`scenarios` (never PyBullet or the testbed)::
     bank.update(emu.arrived(t_now))                      # frames that have arrived by t_now
     est = bank.estimate(t_now)                           # est.position_m (n, 3), est.yaw_rad (n,)
 
-Frame <-> ``geometry_msgs/PoseStamped``: :mod:`mocap.rosmsg`.
+Frame <-> ``geometry_msgs/PoseStamped``: :mod:`mocap.bags.rosmsg`.
 """
 
 from mocap.emulator import EmulatorCounts, MocapEmulator, mocap_rng

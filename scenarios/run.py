@@ -13,7 +13,7 @@ class Recording(Section):
     """What a run records into its bag, and how.
 
     ``writer`` ``process`` writes the bag in a separate writer process (as a lab records with
-    ``rosbag record``; ``mocap.bag_process``): the run only packs each message's bytes and
+    ``rosbag record``; ``mocap.bags.writer_process``): the run only packs each message's bytes and
     hands them over in batches. ``inline`` writes it in the run's own process.
     """
 
@@ -46,7 +46,7 @@ class Trial(Section):
     train_episodes: int = Field(1000, ge=0)
     learn_online: bool = True
     explore_epsilon: float = Field(0.1, ge=0, le=1)
-    # The moving reference each move follows (testbed.trial_flight.FlightLoop.fly): slow
+    # The moving reference each move follows (testbed.trial.flight.FlightLoop.fly): slow
     # enough that the PD lag stays a few centimetres off the planned straight path.
     reference_speed_xy_m_s: float = Field(0.5, gt=0)
     reference_speed_z_m_s: float = Field(0.4, gt=0)

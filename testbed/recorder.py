@@ -11,17 +11,17 @@ Usage (a trial, a tuning run, a replay's re-simulation)::
         rec.record_request(t_s, names, "takeoff")          # ardrone_autonomy take-off/land/reset
     rec.path, rec.counts
 
-Topics (``mocap.messages``): ``/vrpn_client_node/<body>/pose``, ``/<body>/cmd_vel``,
+Topics (``mocap.bags.messages``): ``/vrpn_client_node/<body>/pose``, ``/<body>/cmd_vel``,
 ``/<body>/estimate``, ``/<body>/ground_truth``, ``/<body>/ardrone/{takeoff,land,reset}``
 (``std_msgs/Empty``, as ardrone_autonomy receives them), ``/testbed/decision`` and the resolved
 scenario on ``/testbed/scenario`` at stamp 0. Stamps are simulation time in integer
 nanoseconds; a mocap frame is logged at its arrival time with its capture time in the header.
 
 Who writes the bag: by default a writer process (``[recording] writer = "process"``,
-:class:`mocap.bag_process.ProcessBagWriter`), as a lab records with ``rosbag record``; each
-call here packs its arrays into one message group (:func:`mocap.messages.expand_group`) and
+:class:`mocap.bags.writer_process.ProcessBagWriter`), as a lab records with ``rosbag record``; each
+call here packs its arrays into one message group (:func:`mocap.bags.messages.expand_group`) and
 hands it over. ``writer = "inline"`` writes the same bag in this process
-(:class:`mocap.bags.BagWriter`).
+(:class:`mocap.bags.bagfile.BagWriter`).
 """
 
 from __future__ import annotations
@@ -37,13 +37,12 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from mocap import messages as msgs
-from mocap.bag_process import ProcessBagWriter
-from mocap.bags import BAG_FORMATS, BagFormat, BagWriter, bag_path, check_format
+from mocap.bags import BAG_FORMATS, BagFormat, BagWriter, ProcessBagWriter, bag_path, check_format
+from mocap.bags import messages as msgs
+from mocap.bags.rosmsg import POSE_MSGTYPE
+from mocap.bags.wire_kernels import estimate_values, odometry_values
 from mocap.filters import Estimate
 from mocap.frames import FrameBatch
-from mocap.rosmsg import POSE_MSGTYPE
-from mocap.wire_kernels import estimate_values, odometry_values
 from scenarios import Scenario, to_toml
 from scenarios.run import Recording
 from testbed.drone.state import WorldState
@@ -52,7 +51,7 @@ log = logging.getLogger(__name__)
 
 FloatArray = NDArray[np.float64]
 BAG_STEM = "trial"
-# Either writer: the same calls, the same bag (mocap.bag_process).
+# Either writer: the same calls, the same bag (mocap.bags.writer_process).
 AnyBagWriter = BagWriter | ProcessBagWriter
 
 
@@ -85,8 +84,8 @@ class Recorder:
     """Writes a run's messages into an open bag writer (or nothing when None).
 
     Args:
-        writer: the open :class:`mocap.bags.BagWriter` or
-            :class:`mocap.bag_process.ProcessBagWriter`, or None when recording is disabled
+        writer: the open :class:`mocap.bags.bagfile.BagWriter` or
+            :class:`mocap.bags.writer_process.ProcessBagWriter`, or None when recording is disabled
             (every call is then a no-op).
         recording: the scenario's ``[recording]`` section (ground truth on/off and its rate).
     """

@@ -19,7 +19,7 @@ a machine shared with other work disturbs less than wall time (``*_wall`` figure
 the real one): 2 drones in the LabWorld (physics 240 Hz, firmware, link), the mocap
 emulator at its rate, and at the control rate the frames arrived, the filter bank and a
 P-D loop on the estimates flying a slow circle; the recorder is called as the trial calls
-it (``testbed.trial_flight``: ground truth at its rate, frames, estimates and commands at
+it (``testbed.trial.flight``: ground truth at its rate, frames, estimates and commands at
 the control rate). The recorder's own time inside that loop (summed around its calls) over
 the loop's time.
 
@@ -45,10 +45,9 @@ from typing import Any
 
 import numpy as np
 
-from mocap.bags import BAG_FORMATS, open_bag
+from mocap.bags import BAG_FORMATS, open_bag, read_recorded
 from mocap.emulator import MocapEmulator, mocap_rng
 from mocap.filters import FilterBank
-from mocap.recorded import read_recorded
 from scenarios import load_scenario
 from testbed.drone import LabWorld
 from testbed.recorder import open_recorder
@@ -152,7 +151,7 @@ def _trial_loop(
             st = w.state()
             if w.is_tick("mocap"):
                 emu.capture(t, st.position_m, st.quaternion_xyzw)
-            if ticks % gt_every == 0:  # the trial's pattern (testbed.trial_flight)
+            if ticks % gt_every == 0:  # the trial's pattern (testbed.trial.flight)
                 rec.record_ground_truth(t, st)
             if w.is_tick("control"):
                 frames = emu.arrived(t)

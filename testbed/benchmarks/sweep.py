@@ -21,8 +21,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from testbed.sweep import load_spec, plan
-from testbed.sweep_backends import (
+from testbed.commands.sweep import cli_launcher
+from testbed.sweep.backends import (
     RunResult,
     import_ray,
     ray_session,
@@ -30,7 +30,8 @@ from testbed.sweep_backends import (
     run_ray,
     warm_up,
 )
-from testbed.sweep_table import columns, rows, to_csv
+from testbed.sweep.spec import load_spec, plan
+from testbed.sweep.table import columns, rows, to_csv
 
 NAME = "sweep"
 HELP = "sweep runs/min: local pool with 1 and 2 workers, and Ray with 2 CPUs"
@@ -61,9 +62,9 @@ def _sweep(spec_path: Path, out: Path, runner: str, workers: int) -> tuple[float
 
     t0 = time.perf_counter()
     if runner == "local":
-        run_local(tasks, workers, keep)
+        run_local(tasks, workers, keep, cli_launcher())
     else:
-        run_ray(tasks, workers, None, keep)
+        run_ray(tasks, workers, None, keep, cli_launcher())
     wall = time.perf_counter() - t0
     return len(tasks) * 60.0 / wall, to_csv(columns(spec), rows(spec, tasks, got))
 
@@ -75,7 +76,7 @@ def run(args: argparse.Namespace) -> dict[str, float | None]:
         root = Path(tmp)
         spec = root / "spec.toml"
         spec.write_text(SPEC.format(episodes=5 if quick else 30, seeds=list(range(1, n + 1))))
-        warm_up()
+        warm_up(cli_launcher())
         local_1, table_1 = _sweep(spec, root / "local1", "local", 1)
         local_2, table_2 = _sweep(spec, root / "local2", "local", 2)
         out: dict[str, float | None] = {

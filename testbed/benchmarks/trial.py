@@ -45,8 +45,8 @@ from scenarios import Scenario, load_scenario, with_overrides
 from testbed.benchmarks.physics import time_bare, time_world
 from testbed.drone import LabWorld
 from testbed.recorder import Recorder, open_recorder
-from testbed.trial import TrialOptions, TrialResult, prepare_team, run_trial
-from testbed.trial_flight import FlightLoop
+from testbed.trial.flight import FlightLoop
+from testbed.trial.run import TrialOptions, TrialResult, prepare_team, run_trial
 
 NAME = "trial"
 HELP = "real-time factor of the full two-drone HIL trial, without recording, and vs bare physics"

@@ -25,7 +25,7 @@ import numpy as np
 from controllers import Gains, closed_loop, design_scenario
 from controllers.design import evaluate, spec_step
 from scenarios import Scenario, load_scenario
-from testbed.tuning import Flight, fly_many, make_pool, sweep_flights
+from testbed.tuning.flights import Flight, fly_many, make_pool, sweep_flights
 
 NAME = "tune"
 HELP = "tuning sweep: candidates per second (PyBullet flights, batched numpy) and 2-worker speed-up"

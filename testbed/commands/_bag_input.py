@@ -5,8 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from mocap.bags import CorruptBagError, open_bag
-from mocap.recorded import Recorded, load_topic_map, read_recorded
+from mocap.bags import CorruptBagError, Recorded, load_topic_map, open_bag, read_recorded
 from testbed.runs import RunFolder
 
 

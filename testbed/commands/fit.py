@@ -10,7 +10,7 @@ import tomli_w
 from scenarios import InputError, ScenarioError, to_toml, with_overrides
 from testbed.commands._bag_input import add_bag_input, read_bag
 from testbed.commands._common import add_out
-from testbed.fit import (
+from testbed.identification.fit import (
     drone_fragment,
     excitation,
     fit_series,
@@ -22,7 +22,7 @@ from testbed.fit import (
     plot_fit,
     series_from_record,
 )
-from testbed.replay import resolve_scenario
+from testbed.replay.pipeline import resolve_scenario
 from testbed.runs import open_run
 
 NAME = "fit"

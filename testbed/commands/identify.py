@@ -1,7 +1,7 @@
 """``testbed identify [--scenario S] [--out DIR]``: identify the simulated AR.Drone's response.
 
 Flies a full-command doublet on each axis of one simulated drone, fits a first-order model
-with dead time per axis (:mod:`testbed.identification`, the same fit ``testbed fit`` runs on
+with dead time per axis (:mod:`testbed.identification.model`, the same fit ``testbed fit`` runs on
 lab bags), and writes ``summary.json`` (``axes.<axis>.tau_s``, ``.gain``, ``.delay_s``,
 ``.reference`` = tum_ardrone's values, ``.tau_ratio``, ``.gain_ratio``, ``.target`` = what the
 scenario asks for, ``.tau_ratio_target``, ``.gain_ratio_target``, ``.within_25pct``),
@@ -17,8 +17,7 @@ import numpy as np
 
 from scenarios import InputError, Scenario, load_scenario
 from testbed.commands._common import add_out, add_quiet
-from testbed.drone.stepflight import DOUBLETS, AxisFlight, fly_axis
-from testbed.identification import (
+from testbed.identification.model import (
     REFERENCE,
     TUM_CONTROL_LATENCY_S,
     FirstOrderFit,
@@ -28,6 +27,7 @@ from testbed.identification import (
     responses_from_state,
     simulate_first_order,
 )
+from testbed.identification.stepflight import DOUBLETS, AxisFlight, fly_axis
 from testbed.progress import progress
 from testbed.runs import open_run
 

@@ -18,10 +18,12 @@ from typing import Any
 
 import numpy as np
 
+from learner.coverability import cover_check
 from learner.game import CoverageGame
 from scenarios import InputError, load_scenario, with_overrides
 from testbed.commands._common import add_out, add_quiet
-from testbed.commands.learn import cover_check, learn_run, plot_steps
+from testbed.learning.plots import plot_steps
+from testbed.learning.run import learn_run
 from testbed.progress import bar
 from testbed.runs import default_out, open_run
 

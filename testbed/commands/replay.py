@@ -10,7 +10,7 @@ import numpy as np
 from scenarios import to_toml
 from testbed.commands._bag_input import add_bag_input, read_bag
 from testbed.commands._common import add_out, add_quiet
-from testbed.replay import (
+from testbed.replay.pipeline import (
     check_decisions,
     plot_resim,
     plot_tracks,

@@ -1,7 +1,7 @@
 """``testbed sweep SPEC.toml [--backend local|ray] [--address ADDR] [--workers N] [--out DIR]``.
 
 Runs a testbed command (learn, trial, tune) for every point and seed of a sweep spec (see
-:mod:`testbed.sweep`), each in its own run folder under ``DIR/runs/``, then writes
+:mod:`testbed.sweep.spec`), each in its own run folder under ``DIR/runs/``, then writes
 ``DIR/table.csv`` and ``DIR/plot_<figure>_vs_<key>.png``. Re-running with the same ``--out``
 skips the runs already completed.
 """
@@ -15,20 +15,21 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from testbed.cli import command_infos
+from testbed.cli import command_infos, main
 from testbed.commands._common import add_out, add_quiet
 from testbed.progress import bar
 from testbed.runs import default_out, open_run
-from testbed.sweep import load_spec, plan
-from testbed.sweep_backends import (
+from testbed.sweep.backends import (
     BACKENDS,
+    Launcher,
     RunResult,
     check_backend,
     completed_summary,
     read_summary,
     run_tasks,
 )
-from testbed.sweep_table import columns, plot_figures, rows, to_csv
+from testbed.sweep.spec import load_spec, plan
+from testbed.sweep.table import columns, plot_figures, rows, to_csv
 
 NAME = "sweep"
 HELP = "run a command over a grid or list of scenario parameters and seeds, locally or on Ray"
@@ -49,6 +50,12 @@ def register(parser: argparse.ArgumentParser) -> None:
     )
     add_out(parser)
     add_quiet(parser)
+
+
+def cli_launcher() -> Launcher:
+    """The ``testbed`` command line as a sweep's runs start it: its ``main``, with the CLI and
+    every command module preloaded (its parser imports them all)."""
+    return Launcher(main, ("testbed.cli", *(c.module for c in command_infos())))
 
 
 def installed_commands() -> tuple[str, ...]:
@@ -91,7 +98,7 @@ def run(args: argparse.Namespace) -> int:
             progress.update(1)
 
         try:
-            run_tasks(todo, args.backend, workers, on_result, address=args.address)
+            run_tasks(todo, args.backend, workers, on_result, cli_launcher(), address=args.address)
         finally:
             progress.close()
             for task in tasks:

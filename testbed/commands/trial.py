@@ -3,7 +3,7 @@
 
 Two (or more) emulated AR.Drones take off from their pads, fly each episode from random
 cells, and cover the field as the CE-Q team decides, through the PD controllers, the mocap
-emulator and the Kalman filters (:mod:`testbed.trial`). Without ``--policy`` the team is
+emulator and the Kalman filters (:mod:`testbed.trial.run`). Without ``--policy`` the team is
 first trained on the discrete game (``trial.train_episodes``) and saved as ``policy.npz``.
 
 Writes into DIR: ``summary.json``, the bag (``trial.mcap`` folder, or ``trial.bag`` /
@@ -38,7 +38,10 @@ from testbed.commands._common import add_agents, add_out, add_quiet, add_seed
 from testbed.progress import bar
 from testbed.recorder import add_bag_format, open_recorder
 from testbed.runs import Interrupted, RunFolder, open_run
-from testbed.trial import (
+from testbed.trial.flight import DroneCrashError, FlightLoop
+from testbed.trial.paths import NoSafePathError
+from testbed.trial.plots import plot_all
+from testbed.trial.run import (
     EpisodeRecord,
     StepRecord,
     TrialOptions,
@@ -49,9 +52,6 @@ from testbed.trial import (
     run_trial,
     trial_figures,
 )
-from testbed.trial_flight import DroneCrashError, FlightLoop
-from testbed.trial_paths import NoSafePathError
-from testbed.trial_plots import plot_all
 
 NAME = "trial"
 HELP = (

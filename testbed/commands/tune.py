@@ -17,7 +17,7 @@ from scenarios import InputError, load_scenario, to_toml, with_overrides
 from testbed.commands._common import add_out, add_quiet, parse_kv
 from testbed.progress import bar
 from testbed.runs import open_run
-from testbed.tuning import (
+from testbed.tuning.flights import (
     FLOWN_AXES,
     MAX_PER_WORLD,
     acceptance,
@@ -27,7 +27,7 @@ from testbed.tuning import (
     predict_flights,
     sweep_flights,
 )
-from testbed.tuning_plots import plot_bode, plot_steps, plot_sweep
+from testbed.tuning.plots import plot_bode, plot_steps, plot_sweep
 
 NAME = "tune"
 HELP = "design PD gains from specs, fly step responses in the simulator, sweep gains around them"

@@ -6,7 +6,7 @@ it took about 70 us a tick, several times PyBullet's own step. These kernels do 
 arithmetic in one compiled call each (the world's rate went from about 60 to 125 times real
 time: ``testbed bench physics``, ``rtf_world_only`` of ``testbed bench trial``). The readable
 numpy formulas are the reference: :mod:`testbed.drone.airframe` (``euler_zyx``,
-``body_wrench``, ``drag_force``) and :func:`mocap.messages.rotation_matrices`;
+``body_wrench``, ``drag_force``) and :func:`mocap.bags.messages.rotation_matrices`;
 ``tests/testbed/test_drone_kernels.py`` checks the kernels against them on random states.
 
 Every kernel writes into arrays the caller owns (no allocation per tick). Shapes use ``n``

@@ -12,7 +12,7 @@ from learner.game import CoverageGame
 from learner.policy import TeamPolicy
 from learner.train import evaluate_greedy, load_policy, save_policy, train
 from scenarios import InputError, load_scenario, with_overrides
-from testbed.commands.learn import learn_run
+from testbed.learning.run import learn_run
 
 TIMING_KEYS = {"wall_s", "train_wall_s", "steps_per_s", "started_utc", "argv"}
 

@@ -9,8 +9,8 @@ import sys
 import numpy as np
 import pytest
 
-from mocap import messages as msgs
-from mocap.bags import (
+from mocap.bags import messages as msgs
+from mocap.bags.bagfile import (
     BAG_FORMATS,
     BagError,
     BagNotFoundError,
@@ -21,8 +21,8 @@ from mocap.bags import (
     bag_writer,
     open_bag,
 )
+from mocap.bags.rosmsg import POSE_MSGTYPE, frame_to_record, record_to_frame
 from mocap.frames import Frame, quantize_time
-from mocap.rosmsg import POSE_MSGTYPE, frame_to_record, record_to_frame
 
 
 def _frames(n: int) -> list[Frame]:
@@ -319,7 +319,7 @@ def test_fast_encoders_match_rosbags_bytes(encoding):
     """The recorder's struct encoders write exactly the bytes rosbags writes for the objects."""
     from rosbags.typesys import Stores
 
-    from mocap import rosmsg
+    from mocap.bags import rosmsg
     from mocap.frames import FrameBatch
 
     frames = _frames(6)
@@ -413,7 +413,7 @@ def test_killed_recording_reports_what_it_holds(tmp_path, fmt):
 def test_group_encoders_match_the_per_message_bytes(encoding):
     """The recorder's groups (compiled values, bytes cut in parts) give exactly the bytes of
     the per-message functions, which the test above checks against rosbags."""
-    from mocap import wire_kernels
+    from mocap.bags import wire_kernels
 
     rng = np.random.default_rng(8)
     n = 64

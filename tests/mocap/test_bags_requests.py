@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mocap import messages as msgs
-from mocap.bags import BAG_FORMATS, bag_path, bag_writer, open_bag
+from mocap.bags import messages as msgs
+from mocap.bags.bagfile import BAG_FORMATS, bag_path, bag_writer, open_bag
+from mocap.bags.recorded import read_recorded
+from mocap.bags.rosmsg import POSE_MSGTYPE, frame_to_record
 from mocap.frames import Frame
-from mocap.recorded import read_recorded
-from mocap.rosmsg import POSE_MSGTYPE, frame_to_record
 from scenarios import load_scenario
 from testbed.recorder import open_recorder
 

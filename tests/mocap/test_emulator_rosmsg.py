@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from rosbags.typesys import Stores
 
-from mocap import Frame, FrameBatch, MocapEmulator, mocap_rng, quaternion_from_yaw, rosmsg
+from mocap import Frame, FrameBatch, MocapEmulator, mocap_rng, quaternion_from_yaw
+from mocap.bags import rosmsg
 from scenarios.sensing import Mocap
 from scenarios.vehicle import Box
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mocap.messages import rotation_matrices
+from mocap.bags.messages import rotation_matrices
 from scenarios import load_scenario
 from testbed.drone import kernels
 from testbed.drone.airframe import Airframe, euler_zyx

@@ -58,10 +58,10 @@ def test_fit_writes_fragment_and_fitted_scenario(fitted):
 def test_fit_without_commands_is_one_line(tmp_path, capsys):
     import numpy as np
 
-    from mocap import messages as msgs
-    from mocap.bags import bag_writer
+    from mocap.bags import messages as msgs
+    from mocap.bags.bagfile import bag_writer
+    from mocap.bags.rosmsg import POSE_MSGTYPE, frame_to_record
     from mocap.frames import Frame
-    from mocap.rosmsg import POSE_MSGTYPE, frame_to_record
 
     bag = tmp_path / "poses_only"
     with bag_writer(bag, "mcap", msgs.typestore()) as w:

@@ -11,18 +11,18 @@ from test_replay import COMMANDS, main
 from test_replay_flight import fly_and_record
 from test_replay_requests import LAND_S, fly_trial_like
 
-from mocap.bags import open_bag
-from mocap.recorded import read_recorded
+from mocap.bags.bagfile import open_bag
+from mocap.bags.recorded import read_recorded
 from scenarios import load_scenario, with_overrides
 from testbed.commands import fit as fit_cmd
-from testbed.fit import (
+from testbed.identification.fit import (
     MIN_R2,
     AxisFit,
     Excitation,
     flying_span,
     judge_axes,
 )
-from testbed.identification import fit_first_order
+from testbed.identification.model import fit_first_order
 
 COMMANDS["fit"] = fit_cmd
 
@@ -131,7 +131,7 @@ def test_flying_span_from_recorded_requests(tmp_path):
 
 
 def read_recorded_without_requests(folder):
-    from mocap.recorded import TopicMap
+    from mocap.bags.recorded import TopicMap
 
     with open_bag(folder / "trial") as bag:
         rec = read_recorded(bag, TopicMap(takeoff="/x/{body}/t", land="/x/{body}/l"))

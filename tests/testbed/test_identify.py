@@ -13,8 +13,7 @@ import pytest
 from scenarios import load_scenario, with_overrides
 from testbed.cli import main
 from testbed.commands.identify import scenario_targets
-from testbed.drone.stepflight import DOUBLETS, fly_axis
-from testbed.identification import (
+from testbed.identification.model import (
     REFERENCE,
     FitError,
     fit_axes,
@@ -23,6 +22,7 @@ from testbed.identification import (
     responses_from_state,
     simulate_first_order,
 )
+from testbed.identification.stepflight import DOUBLETS, fly_axis
 
 
 def _fit(flight):

@@ -1,4 +1,4 @@
-"""The bag written by a writer process (mocap.bag_process): the same bag as the in-process
+"""The bag written by a writer process (mocap.bags.writer_process): the same bag as the in-process
 writer, its errors raised in the parent as the in-process writer raises them, and a bag that
 stays readable when the recording process is interrupted or killed. Real processes, real bags."""
 
@@ -13,12 +13,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mocap import messages as msgs
-from mocap.bag_process import ProcessBagWriter
-from mocap.bags import BAG_FORMATS, BagError, BagWriter, bag_path, open_bag
+from mocap.bags import messages as msgs
+from mocap.bags.bagfile import BAG_FORMATS, BagError, BagWriter, bag_path, open_bag
+from mocap.bags.rosmsg import POSE_MSGTYPE
+from mocap.bags.writer_process import ProcessBagWriter
 from mocap.emulator import MocapEmulator, mocap_rng
 from mocap.filters import FilterBank
-from mocap.rosmsg import POSE_MSGTYPE
 from scenarios import InputError, ScenarioError, load_scenario, with_overrides
 from testbed.drone import LabWorld
 from testbed.recorder import Recorder, open_recorder
@@ -177,9 +177,9 @@ def test_bad_paths_and_types_fail_as_the_inline_writer_fails(tmp_path):
 FULL_DISK_SCRIPT = """
 import resource, sys
 from pathlib import Path
-from mocap import messages as msgs
-from mocap.bag_process import ProcessBagWriter
-from mocap.bags import BagWriter, bag_path
+from mocap.bags import messages as msgs
+from mocap.bags.writer_process import ProcessBagWriter
+from mocap.bags.bagfile import BagWriter, bag_path
 
 # Files larger than 64 kB fail (EFBIG), like a full disk; the writer process inherits it.
 resource.setrlimit(resource.RLIMIT_FSIZE, (64_000, resource.RLIM_INFINITY))
@@ -214,8 +214,8 @@ def test_a_full_disk_in_the_child_is_raised_in_the_parent(tmp_path, fmt):
 CHILD_SIGNALS_SCRIPT = """
 import os, signal, sys, time
 from pathlib import Path
-from mocap import messages as msgs
-from mocap.bag_process import ProcessBagWriter
+from mocap.bags import messages as msgs
+from mocap.bags.writer_process import ProcessBagWriter
 
 def ignored(pid):  # the signals the process ignores, from /proc (bit n - 1 for signal n)
     for line in Path(f"/proc/{pid}/status").read_text().splitlines():
@@ -261,7 +261,7 @@ import json, sys, time
 from pathlib import Path
 import numpy as np
 from scenarios import load_scenario
-from mocap.bag_process import FLUSH_AFTER_S
+from mocap.bags.writer_process import FLUSH_AFTER_S
 from testbed.recorder import open_recorder
 
 with open_recorder(Path(sys.argv[1]), load_scenario("lab_2drone"), fmt=sys.argv[2]) as rec:
@@ -335,7 +335,7 @@ def test_a_signal_during_a_hand_over_takes_effect_after_it():
     through the handler in place before, which is back afterwards."""
     import signal
 
-    from mocap.bag_process import signals_deferred
+    from mocap.bags.writer_process import signals_deferred
 
     seen = []
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from test_replay_flight import fly_and_record
 
-from mocap.bags import open_bag
+from mocap.bags.bagfile import open_bag
 from scenarios import load_scenario
 from testbed.commands import replay as replay_cmd
 from testbed.runs import install_signal_handlers
@@ -217,10 +217,10 @@ def test_bad_input_topic_map_names_absent_topics(tmp_path, capsys):
 def test_bad_input_type_without_definition(tmp_path, capsys):
     import sqlite3
 
-    from mocap import messages as msgs
-    from mocap.bags import bag_writer
+    from mocap.bags import messages as msgs
+    from mocap.bags.bagfile import bag_writer
+    from mocap.bags.rosmsg import POSE_MSGTYPE, frame_to_record
     from mocap.frames import Frame
-    from mocap.rosmsg import POSE_MSGTYPE, frame_to_record
 
     path = tmp_path / "nodefs"
     with bag_writer(path, "sqlite3", msgs.typestore()) as w:
@@ -264,10 +264,10 @@ def test_bad_input_type_without_definition(tmp_path, capsys):
 
 
 def test_replay_reading_matches_rosmsg_definition(sim_bag):
-    """read_recorded's batched pose decoding gives the frames mocap.rosmsg defines."""
+    """read_recorded's batched pose decoding gives the frames mocap.bags.rosmsg defines."""
+    from mocap.bags.recorded import read_recorded
+    from mocap.bags.rosmsg import is_pose_topic, record_to_frame
     from mocap.frames import FrameBatch
-    from mocap.recorded import read_recorded
-    from mocap.rosmsg import is_pose_topic, record_to_frame
 
     with open_bag(sim_bag) as bag:
         rec = read_recorded(bag)

@@ -8,14 +8,14 @@ import numpy as np
 import pytest
 from test_replay_flight import sense_and_record
 
-from mocap.bags import open_bag
+from mocap.bags.bagfile import open_bag
+from mocap.bags.recorded import read_recorded
 from mocap.emulator import MocapEmulator, mocap_rng
 from mocap.filters import FilterBank
-from mocap.recorded import read_recorded
 from scenarios import load_scenario
 from testbed.drone import LabWorld, Mode
 from testbed.recorder import open_recorder
-from testbed.replay import resimulate, starts_landed
+from testbed.replay.pipeline import resimulate, starts_landed
 
 SCENARIO = load_scenario("lab_2drone")
 NAMES = ("ardrone1", "ardrone2")
@@ -97,7 +97,7 @@ def test_trial_like_flight_replays_below_a_centimetre(trial_bag):
 def test_without_requests_a_trial_like_bag_is_flown_from_the_air(trial_bag):
     """The same bag read with the request topics mapped away: today's behaviour (starts
     hovering at the first command), which cannot follow the landing."""
-    from mocap.recorded import TopicMap
+    from mocap.bags.recorded import TopicMap
 
     with open_bag(trial_bag) as bag:
         rec = read_recorded(

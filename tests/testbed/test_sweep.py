@@ -21,7 +21,7 @@ import pytest
 
 from scenarios import InputError
 from testbed.cli import build_parser
-from testbed.sweep import load_spec, plan
+from testbed.sweep.spec import load_spec, plan
 
 SPEC = """\
 command = "learn"

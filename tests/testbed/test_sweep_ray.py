@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-# Read by ray at import: a local instance then binds loopback only (see testbed.sweep_backends).
+# Read by ray at import: a local instance then binds loopback only (see testbed.sweep.backends).
 os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
 ray = pytest.importorskip(
     "ray", reason="the optional Ray extra is not installed (pip install .[ray])"

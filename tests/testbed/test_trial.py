@@ -16,11 +16,11 @@ import pytest
 import tomli_w
 
 from learner.game import CoverageGame
-from mocap.bags import open_bag
-from mocap.messages import DECISION_TOPIC, decision_from_msg
+from mocap.bags.bagfile import open_bag
+from mocap.bags.messages import DECISION_TOPIC, decision_from_msg
 from scenarios import ScenarioError, load_scenario, to_toml, with_overrides
 from testbed.cli import main
-from testbed.trial import check_flyable, prepare_team
+from testbed.trial.run import check_flyable, prepare_team
 
 HULL_M = 0.515
 # Keys that hold wall-clock times (or the argv with its --out): the rest must repeat exactly.

@@ -10,15 +10,15 @@ from learner.agents import Team
 from learner.game import CoverageGame
 from scenarios import load_scenario, with_overrides
 from testbed.recorder import open_recorder
-from testbed.trial import (
+from testbed.trial.flight import FlightLog, FlightLoop
+from testbed.trial.plots import footprint_steps
+from testbed.trial.run import (
     counts_from_estimates,
     fly_moves,
     fly_to_cells,
     land_safely,
     rewards_from_counts,
 )
-from testbed.trial_flight import FlightLog, FlightLoop
-from testbed.trial_plots import footprint_steps
 
 
 def test_two_drones_swapping_neighbouring_cells_never_come_close(tmp_path) -> None:

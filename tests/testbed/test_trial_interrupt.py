@@ -13,10 +13,10 @@ from pathlib import Path
 
 import pytest
 
-from mocap.bags import open_bag
-from mocap.messages import DECISION_TOPIC
+from mocap.bags.bagfile import open_bag
+from mocap.bags.messages import DECISION_TOPIC
 from scenarios import load_scenario
-from testbed.trial import prepare_team
+from testbed.trial.run import prepare_team
 
 EXIT_INTERRUPTED = 130
 

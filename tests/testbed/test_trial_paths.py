@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from testbed.trial_paths import NoSafePathError, schedule_moves, segment_distance
+from testbed.trial.paths import NoSafePathError, schedule_moves, segment_distance
 
 HULL = 0.515
 CLEAR = 0.815  # world.min_separation_m 0.3 + hull 0.515 (lab_2drone)

@@ -81,7 +81,7 @@ def test_a_malformed_spec_key_is_refused(tmp_path, capsys):
 
 def test_candidates_side_by_side_fly_as_they_do_alone():
     from controllers import design_scenario
-    from testbed.tuning import Flight, design_flights, fly_step, fly_steps
+    from testbed.tuning.flights import Flight, design_flights, fly_step, fly_steps
 
     s = load_scenario("lab_2drone")
     design = design_scenario(s, axes=("xy", "z", "yaw"))

@@ -1,11 +1,11 @@
-"""The testbed's ROS messages other than mocap poses, on the typestore of :mod:`mocap.rosmsg`.
+"""The testbed's ROS messages other than mocap poses, on the typestore of :mod:`mocap.bags.rosmsg`.
 
 Topics (``shared/reference/ardrone2-and-lab.md``, ROS conventions a lab bag follows):
 
 =============================== ============================== =====================================
 topic                           type                           content
 =============================== ============================== =====================================
-``/vrpn_client_node/<b>/pose``  ``geometry_msgs/PoseStamped``  mocap frames (:mod:`mocap.rosmsg`)
+``/vrpn_client_node/<b>/pose``  ``geometry_msgs/PoseStamped``  mocap frames (:mod:`mocap.bags.rosmsg`)
 ``/<b>/cmd_vel``                ``geometry_msgs/Twist``        the AR.Drone command, each in [-1, 1]
 ``/<b>/estimate``               ``nav_msgs/Odometry``          the Kalman filter's estimate
 ``/<b>/ground_truth``           ``nav_msgs/Odometry``          the simulator's true state
@@ -36,7 +36,7 @@ from numpy.typing import NDArray
 from rosbags.typesys import get_types_from_msg
 from rosbags.typesys.store import Typestore
 
-from mocap import rosmsg, wire
+from mocap.bags import rosmsg, wire
 from mocap.frames import FrameBatch
 
 FloatArray = NDArray[np.float64]
@@ -74,7 +74,7 @@ int32 coverage          # sum over UAVs of field points covered (f_i, paper eq. 
 int32 overlap           # sum over UAVs of overlap points shared with another UAV (o_i)
 """
 
-# The same (cached) typestore as mocap.rosmsg's PoseStamped, with Decision added to it.
+# The same (cached) typestore as mocap.bags.rosmsg's PoseStamped, with Decision added to it.
 TYPESTORE: Typestore = rosmsg.typestore()
 TYPESTORE.register(get_types_from_msg(DECISION_MSGDEF, DECISION))
 
@@ -100,7 +100,7 @@ _Decision = _T[DECISION]
 
 
 def pose_records_bytes(encoding: str, batch: FrameBatch) -> list[tuple[str, int, bytes]]:
-    """``(topic, log_time_ns, bytes)`` of every frame, as :func:`mocap.rosmsg.batch_to_records`
+    """``(topic, log_time_ns, bytes)`` of every frame, as :func:`mocap.bags.rosmsg.batch_to_records`
     gives them but already serialised (``cdr`` or ``ros1``): capture time in the header,
     frame ``world``, arrival time as the log time.
     """
@@ -120,7 +120,7 @@ def pose_topics(bodies: tuple[str, ...]) -> tuple[str, ...]:
 # -- message groups ---------------------------------------------------------------------------
 # A group is the messages of one recorder call (a tick's frames, estimates, states or
 # commands) as plain data, ``payload``; :func:`expand_group` turns it into the messages'
-# bytes. The recording process hands groups to a writer process (mocap.bag_process), which
+# bytes. The recording process hands groups to a writer process (mocap.bags.writer_process), which
 # expands them: the per-message work leaves the recording process, and both writers write
 # the bytes of the same function.
 GroupMessages = list[tuple[int, int, bytes]]

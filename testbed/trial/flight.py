@@ -9,7 +9,7 @@ One :class:`FlightLoop` owns the continuous part of a trial (``shared/design/arc
     [ground truth tick] true state -> the bag (decimated)
     gust                ``[faults]`` world-frame force on every drone, switched on and off in time
 
-The discrete loop (:mod:`testbed.trial`) only says where to fly (:meth:`FlightLoop.fly`) and
+The discrete loop (:mod:`testbed.trial.run`) only says where to fly (:meth:`FlightLoop.fly`) and
 reads estimates; everything the lab would log goes into the recorder. Between events the
 world is stepped several ticks at a time (the next tick of any loop), so that the Python
 overhead per physics tick stays small. All arrays have one row per drone, in team order

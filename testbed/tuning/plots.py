@@ -15,7 +15,7 @@ import numpy as np
 from controllers import Design, loop_transfer
 from controllers.plant import Array, Axis
 from controllers.runtime import COL_CLIMB, COL_FORWARD
-from testbed.tuning import FlownStep
+from testbed.tuning.flights import FlownStep
 
 COMMAND_COLUMN = {"xy": COL_FORWARD, "z": COL_CLIMB}
 TITLES = {"xy": "lateral (x, 1 m east)", "z": "vertical (0.5 m up)", "yaw": "yaw"}

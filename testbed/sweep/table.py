@@ -15,7 +15,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from testbed.sweep import RunTask, SweepSpec
+from testbed.sweep.spec import RunTask, SweepSpec
 
 FIXED_COLUMNS = ("run", "point", "seed")
 

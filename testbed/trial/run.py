@@ -39,8 +39,8 @@ from learner.agents import Team
 from learner.game import CoverageGame, coverage_counts
 from learner.train import epsilon_at, load_policy, random_start, save_policy, train
 from scenarios import InputError, Scenario, ScenarioError
-from testbed.trial_flight import FlightLoop
-from testbed.trial_paths import schedule_moves
+from testbed.trial.flight import FlightLoop
+from testbed.trial.paths import schedule_moves
 
 log = logging.getLogger(__name__)
 
@@ -387,7 +387,7 @@ def run_trial(
 ) -> TrialResult:
     """Take off, fly ``options.episodes`` episodes, land; fills ``result`` as it goes.
 
-    Raises :class:`testbed.trial_flight.DroneCrashError` on a crash (the caller lands the rest)
+    Raises :class:`testbed.trial.flight.DroneCrashError` on a crash (the caller lands the rest)
     and lets KeyboardInterrupt / ``testbed.runs.Interrupted`` through.
     """
     s = game.scenario

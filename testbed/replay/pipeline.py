@@ -1,6 +1,6 @@
 """Replay of a recorded bag (lab or testbed): filters, open-loop re-simulation, decision checks.
 
-Used by ``testbed replay``; each step is a function over :class:`mocap.recorded.Recorded`::
+Used by ``testbed replay``; each step is a function over :class:`mocap.bags.recorded.Recorded`::
 
     with open_bag(path) as bag:
         rec = read_recorded(bag, load_topic_map(map_path))
@@ -27,9 +27,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from mocap.bags import BodyRecord, Recorded
 from mocap.filters import FilterBank
 from mocap.frames import FrameBatch, yaw_from_quaternion
-from mocap.recorded import BodyRecord, Recorded
 from scenarios import InputError, Scenario, load_scenario, scenario_from_dict
 from testbed.drone import LabWorld, Mode
 from testbed.progress import bar

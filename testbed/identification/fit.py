@@ -1,6 +1,6 @@
 """Fit the drone's response model from a bag: recorded commands and mocap poses, per axis.
 
-The fit is the identification of :mod:`testbed.identification` (tum_ardrone's first-order
+The fit is the identification of :mod:`testbed.identification.model` (tum_ardrone's first-order
 model per axis), run on series rebuilt from the bag:
 
 - a uniform 2 ms grid over the span where commands were sent (poses interpolated);
@@ -35,9 +35,9 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.signal import savgol_filter
 
-from mocap.recorded import BodyRecord
+from mocap.bags import BodyRecord
 from scenarios import InputError
-from testbed.identification import (
+from testbed.identification.model import (
     FirstOrderFit,
     FitError,
     compare_to_reference,
@@ -72,7 +72,7 @@ class FitSeries:
 
     Attributes:
         t_s: (k,) times, seconds.
-        command: (k, 4) commands held (drone order, see ``mocap.messages``).
+        command: (k, 4) commands held (drone order, see ``mocap.bags.messages``).
         euler_rad: (k, 3) ZYX roll, pitch, yaw (yaw unwrapped).
         body_rates_rad_s: (k, 3) Euler-rate approximation of the body rates.
         velocity_m_s: (k, 3) ENU velocity.
@@ -199,7 +199,7 @@ class Excitation:
 
 
 def excitation(s: FitSeries) -> dict[str, Excitation]:
-    """Per axis of :mod:`testbed.identification`: the excitation of its command column."""
+    """Per axis of :mod:`testbed.identification.model`: the excitation of its command column."""
     out: dict[str, Excitation] = {}
     for axis, col in EXCITING_COLUMN.items():
         c = s.command[:, col]
@@ -244,7 +244,7 @@ def identified_fits(
 
 
 def fit_series(s: FitSeries, fit_delay: bool = True) -> dict[str, AxisFit]:
-    """Every axis of :mod:`testbed.identification` that the flight excites (commands that
+    """Every axis of :mod:`testbed.identification.model` that the flight excites (commands that
     barely moved, see :func:`excitation`, are not fitted).
 
     With ``fit_delay`` each axis also gets the input delay that fits best (else 0).
@@ -328,7 +328,7 @@ def plot_fit(path: Path, body: str, s: FitSeries, fits: Mapping[str, AxisFit]) -
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from testbed.identification import simulate_first_order
+    from testbed.identification.model import simulate_first_order
 
     inputs = inputs_from_command(s.command, s.euler_rad)
     responses = responses_from_state(s.euler_rad, s.body_rates_rad_s, s.velocity_m_s)

@@ -27,10 +27,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from mocap import messages as msgs
-from mocap.bags import BagError, BagReader, CorruptBagError
+from mocap.bags import messages as msgs
+from mocap.bags.bagfile import BagError, BagReader, CorruptBagError
+from mocap.bags.rosmsg import FRAME_ID, POSE_MSGTYPE
 from mocap.frames import NS_PER_S, FrameBatch, from_ns
-from mocap.rosmsg import FRAME_ID, POSE_MSGTYPE
 from scenarios import InputError
 
 FloatArray = NDArray[np.float64]
@@ -219,7 +219,7 @@ class BodyRecord:
 
     Attributes:
         frames: the mocap frames, arrival order (capture and arrival times, ENU pose).
-        commands: (k, 4) commands in the drone's order (``mocap.messages``), by send time.
+        commands: (k, 4) commands in the drone's order (``mocap.bags.messages``), by send time.
         estimate, ground_truth: (k, 10) rows ``x, y, z, qx, qy, qz, qw, vx, vy, vz`` (world).
         requests: take-off, land and reset requests (empty when the bag has none).
     """
@@ -280,7 +280,7 @@ def _odom_series(acc: _Acc) -> Series:
 
 
 def _pose_row(msg: Any, body: str) -> tuple[float, ...]:
-    """The fields :func:`mocap.rosmsg.message_to_frame` reads, without building a Frame.
+    """The fields :func:`mocap.bags.rosmsg.message_to_frame` reads, without building a Frame.
 
     Same mapping (capture stamp, position, orientation; ``frame_id`` must be ``world``),
     batched into a :class:`FrameBatch` at the end: replay reads at bag speed.

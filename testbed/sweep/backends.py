@@ -22,7 +22,6 @@ import multiprocessing
 import multiprocessing.context
 import multiprocessing.process
 import os
-import pkgutil
 import signal
 import socket
 import sys
@@ -35,7 +34,7 @@ from types import ModuleType
 from typing import Any
 
 from scenarios import InputError
-from testbed.sweep import INPUT_FILE, RunTask
+from testbed.sweep.spec import INPUT_FILE, RunTask
 
 log = logging.getLogger(__name__)
 
@@ -118,14 +117,24 @@ def _last_line(path: Path) -> str:
     return lines[-1][-300:] if lines else ""
 
 
-def _forkserver() -> multiprocessing.context.ForkServerContext:
+@dataclass(frozen=True)
+class Launcher:
+    """What a run's process runs: the command line's entry point, and what to import first.
+
+    Attributes:
+        entry: ``main(argv) -> exit status`` of the command line (``testbed.cli.main``); the
+            caller hands it in, so the backends never import the command line they serve.
+        preload: modules the fork server imports once, so that no run pays for them.
+    """
+
+    entry: Callable[[list[str]], int]
+    preload: tuple[str, ...] = ()
+
+
+def _forkserver(launcher: Launcher) -> multiprocessing.context.ForkServerContext:
     """Runs fork from a server that imported the testbed once (no interpreter start per run)."""
     ctx = multiprocessing.get_context("forkserver")
-    from testbed import commands
-
-    # The CLI imports every command module when it builds its parser: preload them all.
-    names = [f"{commands.__name__}.{m.name}" for m in pkgutil.iter_modules(commands.__path__)]
-    ctx.set_forkserver_preload(["testbed.cli", *names])
+    ctx.set_forkserver_preload(list(launcher.preload))
     return ctx
 
 
@@ -133,14 +142,16 @@ def _noop() -> None:
     pass
 
 
-def warm_up() -> None:
+def warm_up(launcher: Launcher) -> None:
     """Start the fork server now (it imports the testbed once), outside any timing."""
-    proc = _forkserver().Process(target=_noop)
+    proc = _forkserver(launcher).Process(target=_noop)
     proc.start()
     proc.join()
 
 
-def _run_cli(argv: tuple[str, ...], run_dir: str, log_path: str) -> None:
+def _run_cli(
+    entry: Callable[[list[str]], int], argv: tuple[str, ...], run_dir: str, log_path: str
+) -> None:
     """In the run's own process: ``testbed <argv>`` exactly as the console script runs it."""
     fd = os.open(log_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
     os.dup2(fd, 1)
@@ -148,17 +159,15 @@ def _run_cli(argv: tuple[str, ...], run_dir: str, log_path: str) -> None:
     os.close(fd)
     os.chdir(run_dir)
     sys.argv = ["testbed", *argv]
-    from testbed.cli import main
-
     try:
-        code = main(list(argv))
+        code = entry(list(argv))
     finally:
         sys.stdout.flush()
         sys.stderr.flush()
     sys.exit(code)
 
 
-def execute(task: RunTask, children: Children | None = None) -> RunResult:
+def execute(task: RunTask, launcher: Launcher, children: Children | None = None) -> RunResult:
     """Run one task in its own process (or skip it when already completed).
 
     The process is forked from a server that has imported the testbed, then runs the
@@ -176,9 +185,9 @@ def execute(task: RunTask, children: Children | None = None) -> RunResult:
     (run_dir / "summary.json").unlink(missing_ok=True)
     (run_dir / INPUT_FILE).write_text(task.scenario_toml)
     log.info("run %s: testbed %s", task.run_id, " ".join(task.argv))
-    proc = _forkserver().Process(
+    proc = _forkserver(launcher).Process(
         target=_run_cli,
-        args=(task.argv, str(run_dir), str(run_dir / LOG_FILE)),
+        args=(launcher.entry, task.argv, str(run_dir), str(run_dir / LOG_FILE)),
         name=f"sweep-{task.run_id}",
     )
     proc.start()
@@ -209,11 +218,13 @@ def _terminate(proc: multiprocessing.process.BaseProcess) -> None:
 OnResult = Callable[[RunResult], None]
 
 
-def run_local(tasks: Sequence[RunTask], workers: int, on_result: OnResult) -> None:
+def run_local(
+    tasks: Sequence[RunTask], workers: int, on_result: OnResult, launcher: Launcher
+) -> None:
     """Run ``tasks`` with at most ``workers`` ``testbed`` processes at a time on this machine."""
     children = Children()
     pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="sweep")
-    pending: set[Future[RunResult]] = {pool.submit(execute, t, children) for t in tasks}
+    pending: set[Future[RunResult]] = {pool.submit(execute, t, launcher, children) for t in tasks}
     try:
         while pending:
             done, pending = wait(pending, return_when=FIRST_COMPLETED)
@@ -294,12 +305,16 @@ def ray_session(address: str | None, workers: int) -> Iterator[ModuleType]:
         ray.shutdown()
 
 
-def _ray_execute(task: RunTask) -> RunResult:
-    return execute(task)
+def _ray_execute(task: RunTask, launcher: Launcher) -> RunResult:
+    return execute(task, launcher)
 
 
 def run_ray(
-    tasks: Sequence[RunTask], workers: int, address: str | None, on_result: OnResult
+    tasks: Sequence[RunTask],
+    workers: int,
+    address: str | None,
+    on_result: OnResult,
+    launcher: Launcher,
 ) -> None:
     """Run ``tasks`` as Ray tasks (one CPU each), at most ``workers`` in flight."""
     with ray_session(address, workers) as ray:
@@ -309,7 +324,7 @@ def run_ray(
         try:
             while queue or in_flight:
                 while queue and len(in_flight) < workers:
-                    in_flight.append(remote.remote(queue.pop(0)))
+                    in_flight.append(remote.remote(queue.pop(0), launcher))
                 done, in_flight = ray.wait(in_flight, num_returns=1)
                 for ref in done:
                     on_result(ray.get(ref))
@@ -327,14 +342,15 @@ def run_tasks(
     backend: str,
     workers: int,
     on_result: OnResult,
+    launcher: Launcher,
     address: str | None = None,
 ) -> None:
     """Run ``tasks`` on ``backend`` (``local`` or ``ray``); ``on_result`` sees each as it ends."""
     check_backend(backend, workers, address)
     if backend == "local":
-        run_local(tasks, workers, on_result)
+        run_local(tasks, workers, on_result, launcher)
     else:
-        run_ray(tasks, workers, address, on_result)
+        run_ray(tasks, workers, address, on_result, launcher)
 
 
 def check_backend(backend: str, workers: int, address: str | None) -> None:

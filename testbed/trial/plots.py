@@ -20,8 +20,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.patches import Rectangle
 
-from testbed.trial import EpisodeRecord, TrialResult
-from testbed.trial_flight import FlightLoop
+from testbed.trial.flight import FlightLoop
+from testbed.trial.run import EpisodeRecord, TrialResult
 
 PANELS = 4
 COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown")

@@ -1,6 +1,6 @@
 """Compiled (numba) fillers of the recorder's Odometry values, all bodies of a tick at once.
 
-:func:`mocap.messages.odometry_row` and :func:`mocap.messages.estimate_row` are the one
+:func:`mocap.bags.messages.odometry_row` and :func:`mocap.bags.messages.estimate_row` are the one
 definition of the mapping, in plain Python floats; these kernels do the same arithmetic in
 the same order (no fast-math, so no reassociation or fused multiply-add), hence the same
 doubles bit for bit (tested), for an (n, 85) array in one call of about a microsecond
@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 
 FloatArray = NDArray[np.float64]
 
-ODOM_VALUES = 85  # mocap.messages.ODOM_VALUES
+ODOM_VALUES = 85  # mocap.bags.messages.ODOM_VALUES
 
 
 @njit(cache=True)
@@ -79,7 +79,7 @@ def estimate_values(
     yaw_rate_rad_s: FloatArray,
     covariance: FloatArray,
 ) -> FloatArray:
-    """(n, 85) values of n filter estimates, as :func:`mocap.messages.estimate_row`.
+    """(n, 85) values of n filter estimates, as :func:`mocap.bags.messages.estimate_row`.
 
     (n, 3) ENU positions, (n,) yaw rad, (n, 3) world velocities m/s, (n,) yaw rates rad/s,
     (n, 8, 8) covariances over ``[x, y, z, yaw, vx, vy, vz, yaw_rate]``.

@@ -3,8 +3,8 @@
 Building rosbags message objects and serialising them costs about 10 to 20 us per message;
 a trial records some 500 messages per simulated second, so the recorder writes
 PoseStamped, Twist and Odometry with precompiled :mod:`struct` layouts instead. The bytes
-are exactly those rosbags writes for the message objects of :mod:`mocap.rosmsg` and
-:mod:`mocap.messages` (tested byte for byte), in both encodings:
+are exactly those rosbags writes for the message objects of :mod:`mocap.bags.rosmsg` and
+:mod:`mocap.bags.messages` (tested byte for byte), in both encodings:
 
 - ``cdr`` (ROS 2): a 4-byte encapsulation header (little endian), then fields aligned to
   their size relative to the end of that header; strings as uint32 length (with the NUL)

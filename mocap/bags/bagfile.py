@@ -14,7 +14,7 @@ Reading (any ROS 1 ``.bag`` or ROS 2 bag folder, whoever wrote it)::
         for m in bag.messages(deserialize=False):
             m.message                                 # raw bytes, no decoding
 
-Messages are written as ROS 2 typestore objects (``mocap.rosmsg`` / ``mocap.messages``). A ROS 1
+Messages are written as ROS 2 typestore objects (``mocap.bags.rosmsg`` / ``mocap.bags.messages``). A ROS 1
 bag stores the ROS 1 definitions (``std_msgs/Header`` with its ``seq``, the md5 sums a ROS 1 tool
 expects); ROS 2 bags store the ROS 2 definitions. Stamps are integer nanoseconds (simulation
 time for the testbed's bags). Both writers stream: rosbags flushes a chunk to disk every 1 MiB
@@ -41,8 +41,8 @@ from rosbags.rosbag2 import Writer as Ros2Writer
 from rosbags.typesys import Stores, get_typestore
 from rosbags.typesys.store import Typestore
 
-from mocap.messages import expand_group
-from mocap.salvage import salvage_counts
+from mocap.bags.messages import expand_group
+from mocap.bags.salvage import salvage_counts
 from scenarios import InputError
 
 log = logging.getLogger(__name__)
@@ -102,7 +102,7 @@ class BagWriter:
     """A streaming bag writer; topics are added on their first message.
 
     Use :func:`bag_writer` (a context manager that always closes the bag). ``typestore`` holds
-    the ROS 2 definitions of every message type written (``mocap.messages.TYPESTORE``).
+    the ROS 2 definitions of every message type written (``mocap.bags.messages.TYPESTORE``).
     """
 
     def __init__(self, path: Path, fmt: BagFormat, typestore: Typestore) -> None:
@@ -204,7 +204,7 @@ class BagWriter:
         which: Sequence[int],
         payload: tuple[Any, ...],
     ) -> None:
-        """Write a group of ``msgtype`` messages (:func:`mocap.messages.expand_group`).
+        """Write a group of ``msgtype`` messages (:func:`mocap.bags.messages.expand_group`).
 
         ``topics``: the group's topics, which the expansion's topic indices point into;
         ``which``: the topic index of each message, in order (as the expansion gives them;

@@ -1,7 +1,7 @@
-"""The bag writer process: the child side of :class:`mocap.bag_process.ProcessBagWriter`.
+"""The bag writer process: the child side of :class:`mocap.bags.writer_process.ProcessBagWriter`.
 
 Like ``rosbag record`` beside a lab's nodes, this process owns the real
-:class:`mocap.bags.BagWriter` and writes what the recording process hands it. It is started
+:class:`mocap.bags.bagfile.BagWriter` and writes what the recording process hands it. It is started
 as a fresh interpreter (never a fork of a parent holding PyBullet and numba) that runs this
 file by path (``runpy.run_path``), so its first lines run before the ``mocap`` package (and
 filterpy, numpy, rosbags) is imported: a reader thread drains the connection into memory
@@ -13,7 +13,7 @@ Protocol (pickled tuples, one per ``send_bytes``), parent to child:
 - ``("batch", new_topics, items)``: ``new_topics`` ``[(tid, topic, msgtype)]`` defined since
   the last batch, ``items`` in call order, each one message ``(tid, stamp_ns, data)``
   (``data`` the bytes in the bag's encoding) or a group ``(kind, tids, payload)`` expanded
-  here by :func:`mocap.messages.expand_group` (its topic indices point into ``tids``);
+  here by :func:`mocap.bags.messages.expand_group` (its topic indices point into ``tids``);
 - ``("close",)``: close the bag and reply.
 
 Child to parent: ``("error", exc)`` as soon as a call fails (the child then closes the bag,
@@ -22,7 +22,7 @@ SIGINT and SIGTERM are ignored: the child ends when the parent closes (or, dying
 its end of the connection, and then closes the bag so that it stays readable.
 
 Only the standard library is imported at module level (see above), and the child imports
-``mocap.bags`` and ``mocap.messages`` without the ``mocap`` package's ``__init__``.
+``mocap.bags.bagfile`` and ``mocap.bags.messages`` without the ``mocap`` package's ``__init__``.
 """
 
 from __future__ import annotations
@@ -66,7 +66,7 @@ def _import_mocap_without_its_init() -> None:
 
     The package's ``__init__`` imports the emulator and the filters (filterpy, scipy): 0.6 s
     of a 0.9 s start-up this process does not need. A bare package module over the same
-    folder lets ``mocap.bags`` and ``mocap.messages`` import alone (0.3 s).
+    folder lets ``mocap.bags.bagfile`` and ``mocap.bags.messages`` import alone (0.3 s).
     """
     if "mocap" not in sys.modules:
         package = types.ModuleType("mocap")
@@ -119,8 +119,8 @@ def main(fd: int, search_path: str = "") -> None:
     if search_path:
         sys.path[:] = search_path.split(os.pathsep)
     _import_mocap_without_its_init()
-    from mocap import messages
-    from mocap.bags import BagWriter
+    from mocap.bags import messages
+    from mocap.bags.bagfile import BagWriter
 
     writer: BagWriter | None = None
     topics: dict[int, tuple[str, str]] = {}
@@ -152,7 +152,7 @@ def main(fd: int, search_path: str = "") -> None:
                             topic, msgtype = topics[item[0]]
                             write_raw(topic, msgtype, item[1], item[2])
                             continue
-                        kind, tids, payload = item  # a group (mocap.messages.expand_group)
+                        kind, tids, payload = item  # a group (mocap.bags.messages.expand_group)
                         for i, stamp, data in messages.expand_group(encoding, kind, payload):
                             topic, msgtype = topics[tids[i]]
                             write_raw(topic, msgtype, stamp, data)

@@ -2,7 +2,7 @@
 
 ``fly_axis(scenario, axis) -> AxisFlight`` flies a fresh one-drone world: airborne hover, then
 a doublet of full commands on that axis (a step up, a step the other way, a step back), sent
-at every command tick, and returns the time series :mod:`testbed.identification` fits.
+at every command tick, and returns the time series :mod:`testbed.identification.model` fits.
 The capture-volume geofence is off for these flights (a drag doublet needs metres of room).
 """
 

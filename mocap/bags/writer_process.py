@@ -1,9 +1,9 @@
 """A bag written by a separate writer process, as a lab records with ``rosbag record``.
 
-:class:`ProcessBagWriter` has :class:`mocap.bags.BagWriter`'s interface; the recording
+:class:`ProcessBagWriter` has :class:`mocap.bags.bagfile.BagWriter`'s interface; the recording
 process only serialises each message (``write``) or takes its bytes (``write_raw``), and
-hands them over in batches to a child process (:mod:`mocap.bag_child`) that owns the real
-``BagWriter`` (the project's typestore, :func:`mocap.messages.typestore`) and writes them::
+hands them over in batches to a child process (:mod:`mocap.bags.writer_child`) that owns the real
+``BagWriter`` (the project's typestore, :func:`mocap.bags.messages.typestore`) and writes them::
 
     with ProcessBagWriter(path, "mcap") as bag:         # opened; closed readable on exit
         bag.write_raw("/ardrone1/cmd_vel", "geometry_msgs/msg/Twist", stamp_ns, data)
@@ -45,9 +45,9 @@ from typing import Any
 
 from rosbags.typesys.store import Typestore
 
-from mocap import bag_child
-from mocap import messages as msgs
-from mocap.bags import BagFormat, check_format, header_first_only, serialize_message
+from mocap.bags import messages as msgs
+from mocap.bags import writer_child as bag_child
+from mocap.bags.bagfile import BagFormat, check_format, header_first_only, serialize_message
 from scenarios import InputError
 
 log = logging.getLogger(__name__)
@@ -136,7 +136,7 @@ class ProcessBagWriter:
     Args:
         path: the bag (a ROS 1 ``.bag`` file or a ROS 2 bag folder); must not exist yet.
         fmt: ``mcap``, ``sqlite3`` or ``ros1``.
-        typestore: must be the project's (:func:`mocap.messages.typestore`), the one the child
+        typestore: must be the project's (:func:`mocap.bags.messages.typestore`), the one the child
             registers; None means that one.
         batch_messages: messages per batch handed over.
     """
@@ -151,8 +151,8 @@ class ProcessBagWriter:
     ) -> None:
         if typestore is not None and typestore is not msgs.typestore():
             raise ValueError(
-                "ProcessBagWriter writes with the project's typestore (mocap.messages.typestore());"
-                " use mocap.bags.BagWriter for another"
+                "ProcessBagWriter writes with the project's typestore (mocap.bags.messages.typestore());"
+                " use mocap.bags.bagfile.BagWriter for another"
             )
         if batch_messages < 1:
             raise ValueError(f"batch_messages {batch_messages}: expected at least 1")
@@ -342,7 +342,7 @@ class ProcessBagWriter:
         payload: tuple[Any, ...],
     ) -> None:
         """Hand over a group of messages as its payload; the child expands it
-        (:func:`mocap.messages.expand_group`, as :meth:`BagWriter.write_group` does).
+        (:func:`mocap.bags.messages.expand_group`, as :meth:`BagWriter.write_group` does).
 
         ``which``: the topic index of each message, in order (counted here).
         """

@@ -1,0 +1,1 @@
+"""Learning runs: the CE-Q team (or the baseline) trained on the discrete game, no physics."""

@@ -1,0 +1,116 @@
+"""One learning run of the CE-Q team (or the baseline) on the discrete game, into a run folder.
+
+Used by ``testbed learn`` and ``testbed paper``: :func:`learn_run` trains, checkpoints every
+``CHECKPOINT_EVERY`` episodes, evaluates the greedy policy and writes the run folder.
+"""
+
+from __future__ import annotations
+
+import csv
+import logging
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from learner.coverability import cover_check
+from learner.game import CoverageGame
+from learner.process_team import team_for, team_summary
+from learner.train import evaluate_greedy, load_policy, save_policy, train
+from scenarios import InputError, Scenario
+from testbed.learning.plots import plot_steps
+from testbed.progress import bar
+from testbed.runs import open_run
+
+CHECKPOINT_EVERY = 50
+log = logging.getLogger(__name__)
+
+
+def write_steps_csv(path: Path, steps: list[int], first_episode: int = 0) -> None:
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["episode", "steps"])
+        for e, n in enumerate(steps):
+            w.writerow([first_episode + e, n])
+
+
+def learn_run(
+    scenario: Scenario,
+    approx: str,
+    episodes: int,
+    out: Path | None,
+    *,
+    resume: Path | None = None,
+    quiet: bool = True,
+    argv: list[str] | None = None,
+    source: str | None = None,
+) -> dict[str, Any]:
+    """One ``testbed learn`` run; returns its summary (also in ``out/summary.json``)."""
+    thetas = None
+    first = 0
+    if resume is not None:
+        ck = load_policy(resume)
+        if ck.approx != approx:
+            raise InputError(f"{resume}: a {ck.approx} policy cannot resume as --approx {approx}")
+        if [u.name for u in ck.scenario.uavs] != [u.name for u in scenario.uavs]:
+            raise InputError(f"{resume}: its UAVs differ from the scenario's")
+        thetas = ck.thetas
+        first = int(ck.meta.get("episodes_done", 0))
+    game = CoverageGame(scenario)
+    cover = cover_check(game, source or scenario.name)
+    if cover.get("cover_searched"):
+        log.info(
+            "field check: %d overlap-free full covers of the %d field cells exist",
+            cover["cover_configurations"],
+            game.n_points,
+        )
+    with (
+        open_run(out, "learn", scenario, argv=argv) as run,
+        team_for(game, approx, scenario.seed, thetas=thetas, log_dir=run.path) as team,
+    ):
+        run.summary.update(scenario=scenario.name, approx=approx, episodes=episodes, **cover)
+        run.summary.update(seed=scenario.seed, first_episode=first, resumed_from=resume)
+        policy = run.file("policy.npz")
+        progress = bar(episodes, desc=f"learn {scenario.name} {approx}", quiet=quiet)
+        recent: list[int] = []
+
+        def on_episode(e: int, steps: int, ok: bool) -> None:
+            recent.append(steps)
+            progress.update(1)
+            progress.set_postfix(steps=steps, mean10=f"{np.mean(recent[-10:]):.0f}")
+            if (e + 1 - first) % CHECKPOINT_EVERY == 0:
+                save_policy(policy, scenario, team, episodes_done=e + 1)
+
+        try:
+            res = train(
+                game, team, episodes, seed=scenario.seed, first_episode=first, on_episode=on_episode
+            )
+        finally:
+            progress.close()
+            save_policy(policy, scenario, team, episodes_done=first + len(recent))
+        lr = scenario.learner
+        ev = evaluate_greedy(
+            game, team, starts=lr.eval_starts, max_steps=lr.eval_max_steps, seed=scenario.seed
+        )
+        write_steps_csv(run.file("steps_per_episode.csv"), res.steps_per_episode, first)
+        plot_steps(
+            run.file("steps_per_episode.png"),
+            {approx: np.array(res.steps_per_episode)},
+            f"{scenario.name}: {approx}",
+            lr.max_steps,
+        )
+        run.summary.update(
+            steps_per_episode=res.steps_per_episode,
+            episodes_reaching_goal=int(sum(res.successes)),
+            last50_mean_steps=float(np.mean(res.steps_per_episode[-50:])),
+            total_steps=res.total_steps,
+            train_wall_s=res.wall_s,
+            steps_per_s=res.steps_per_s,
+            ce_paths=res.ce_paths,
+            theta_bytes_per_agent=int(team.agents[0].theta.nbytes),
+            **team_summary(team),
+            **ev,
+        )
+        summary = dict(run.summary)
+    summary["wall_s"] = run.summary["wall_s"]
+    return summary

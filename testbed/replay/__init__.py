@@ -1,0 +1,1 @@
+"""Replay of a recorded bag through the testbed's pipeline (:mod:`testbed.replay.pipeline`)."""

@@ -1,0 +1,7 @@
+"""The hardware-in-the-loop trial: learner decisions flown by the emulated lab, recorded.
+
+- :mod:`testbed.trial.run`: episodes, training and the summary of a trial;
+- :mod:`testbed.trial.flight`: the flight loop of one discrete step (physics, mocap, filters, PD);
+- :mod:`testbed.trial.paths`: collision-free waypoint schedules between cells;
+- :mod:`testbed.trial.plots`: the trial's figures.
+"""
