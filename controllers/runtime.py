@@ -33,6 +33,7 @@ from numpy.typing import NDArray
 
 from controllers.kernels import pd_tick
 from scenarios import Scenario
+from scenarios.conventions import wrap_angle
 
 Array = NDArray[np.float64]
 COMMAND_LIMIT = 1.0
@@ -77,11 +78,6 @@ class PDGains:
             filter_tau_s=c.derivative_filter_tau_s,
             integral_limit=c.integral_limit,
         )
-
-
-def wrap_angle(a: Array) -> Array:
-    """Angles (rad) wrapped into [-pi, pi)."""
-    return (a + np.pi) % (2 * np.pi) - np.pi
 
 
 def to_cmd_vel(cmd: Array) -> Array:

@@ -35,8 +35,9 @@ from math import factorial, pi
 import numpy as np
 from filterpy.kalman import KalmanFilter
 
-from mocap.frames import FloatArray, Frame, FrameBatch, IntArray, wrap_angle, yaw_from_quaternion
+from mocap.frames import FloatArray, Frame, FrameBatch, IntArray, yaw_from_quaternion
 from scenarios import Scenario
+from scenarios.conventions import wrap_angle
 from scenarios.sensing import Filter, Mocap
 
 log = logging.getLogger(__name__)

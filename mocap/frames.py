@@ -1,12 +1,12 @@
 """Motion-capture frames: one pose of one rigid body, and a batch of them as arrays.
 
-Conventions: ENU world frame, metres, seconds of simulation time, quaternions in
-``(x, y, z, w)`` order (ROS ``geometry_msgs/Quaternion`` order), yaw about +z in radians.
+Conventions (:mod:`scenarios.conventions`): ENU world frame, metres, seconds of simulation
+time, quaternions in ``(x, y, z, w)`` order (ROS ``geometry_msgs/Quaternion`` order), yaw about +z in radians.
 Times are whole nanoseconds expressed in seconds (``ns / 1e9``), as a mocap driver stamps
 them, so that a frame survives a round trip through a ROS stamp bit for bit.
 
 A lost frame is absent: a batch never holds NaN (real drivers drop a message, they never
-send NaN; ``shared/reference/ardrone2-and-lab.md``, vrpn_client_ros).
+send NaN; vrpn_client_ros publishes only the poses it receives).
 """
 
 from __future__ import annotations
@@ -16,6 +16,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
+
+# The shared conventions' helpers, re-exported: mocap's callers find them beside the frames.
+from scenarios.conventions import quaternion_from_yaw as quaternion_from_yaw
+from scenarios.conventions import wrap_angle as wrap_angle
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -251,15 +255,6 @@ def yaw_from_quaternion(q_xyzw: FloatArray) -> FloatArray:
     return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
-def quaternion_from_yaw(yaw: FloatArray) -> FloatArray:
-    """(m,) yaw about +z to (m, 4) quaternions ``(x, y, z, w)`` (level attitude)."""
-    yaw = np.asarray(yaw, dtype=np.float64)
-    out = np.zeros((*yaw.shape, 4))
-    out[..., 2] = np.sin(0.5 * yaw)
-    out[..., 3] = np.cos(0.5 * yaw)
-    return out
-
-
 def _product_tensor() -> FloatArray:
     """T with ``(a * b)_i = sum_jk T_ijk a_j b_k`` for ``(x, y, z, w)`` quaternions."""
     t = np.zeros((4, 4, 4))
@@ -300,8 +295,3 @@ def quaternion_from_rotvec(v: FloatArray) -> FloatArray:
     out[..., :3] = v * scale[..., None]
     out[..., 3] = np.cos(0.5 * angle)
     return out
-
-
-def wrap_angle(a: FloatArray | float) -> FloatArray:
-    """Angles wrapped to [-pi, pi), radians."""
-    return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi

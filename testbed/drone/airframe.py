@@ -51,13 +51,6 @@ def euler_zyx(r: FloatArray, out: FloatArray | None = None) -> FloatArray:
     return out
 
 
-def quaternion_from_yaw(yaw_rad: FloatArray) -> FloatArray:
-    """Unit quaternions (n, 4) xyzw of a level attitude with heading ``yaw_rad`` (n,)."""
-    half = 0.5 * np.asarray(yaw_rad, dtype=float)
-    zeros = np.zeros_like(half)
-    return np.stack((zeros, zeros, np.sin(half), np.cos(half)), axis=1)
-
-
 @dataclass(frozen=True)
 class Airframe:
     """Constant airframe quantities derived from the scenario's ``[drone]`` section.

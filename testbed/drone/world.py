@@ -55,8 +55,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from scenarios import InputError, Scenario
+from scenarios.conventions import quaternion_from_yaw
 from testbed.drone import scene
-from testbed.drone.airframe import Airframe, quaternion_from_yaw
+from testbed.drone.airframe import Airframe
 from testbed.drone.clock import MultiRateClock
 from testbed.drone.firmware import FirmwareEmulator
 from testbed.drone.kernels import (
