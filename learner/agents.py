@@ -33,6 +33,7 @@ from learner.ce import CeResult, CeSolver, own_action_of, sample_joint, social_c
 from learner.features import Fsr, Rbf, make_features
 from learner.game import N_ACTIONS, CoverageGame
 from learner.messaging import InProcessHub, Message, Transport
+from scenarios.streams import Stream, seed_of
 
 _BLOCK = 8192
 _MAX = np.maximum.reduce
@@ -397,13 +398,12 @@ class Team:
         self.seed = s.seed if seed is None else int(seed)
         self.hub = InProcessHub(game.names, serialise=serialise)
         self.features = make_features(self.approx, game.shape, game.m, lr.rbf_centres, lr.rbf_width)
-        ss = np.random.SeedSequence([self.seed, 0xCE0])
-        shared_seed = int(ss.generate_state(1)[0])
+        shared_seed = seed_of(self.seed, Stream.CE_SHARED)
         self.agents: list[CeqAgent | BaselineAgent] = []
         for i, name in enumerate(game.names):
             th = None if thetas is None else thetas[i]
             if self.approx == "baseline":
-                own = int(np.random.SeedSequence([self.seed, 0xBA5E, i]).generate_state(1)[0])
+                own = seed_of(self.seed, Stream.BASELINE, i)
                 self.agents.append(
                     BaselineAgent(
                         i, game, self.features, self.hub.endpoint(name),

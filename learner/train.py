@@ -20,7 +20,8 @@ import numpy as np
 from learner.agents import Team
 from learner.game import CoverageGame
 from learner.process_team import fallback_rules
-from scenarios import InputError, Scenario, scenario_from_dict, to_toml
+from scenarios import InputError, Scenario, scenario_from_dict, streams, to_toml
+from scenarios.streams import Stream
 
 POLICY_FORMAT = 1
 
@@ -98,7 +99,7 @@ def train(
 ) -> TrainResult:
     """Train ``team`` for ``episodes`` episodes (numbered from ``first_episode`` for epsilon)."""
     s = game.scenario
-    rng = np.random.default_rng(np.random.SeedSequence([seed, 0x57A7, first_episode]))
+    rng = streams.rng(seed, Stream.TRAIN, first_episode)
     limit = max_steps or s.learner.max_steps
     team.set_learning(True)
     out = TrainResult()
@@ -123,7 +124,7 @@ def evaluate_greedy(
     game: CoverageGame, team: Team, *, starts: int, max_steps: int, seed: int
 ) -> dict[str, float]:
     """The learned greedy policy (no exploration, no learning) from ``starts`` random starts."""
-    rng = np.random.default_rng(np.random.SeedSequence([seed, 0xE7A1]))
+    rng = streams.rng(seed, Stream.EVALUATE)
     team.set_learning(False)
     steps = []
     ok = 0

@@ -33,15 +33,13 @@ from typing import Any
 import numpy as np
 
 from mocap.frames import NS_PER_S, FloatArray, FrameBatch, IntArray, quantize_time
-from scenarios import Scenario
+from scenarios import Scenario, streams
 from scenarios.sensing import Mocap
+from scenarios.streams import Stream
 from scenarios.vehicle import Box
 
 log = logging.getLogger(__name__)
 
-# Tags the mocap stream in the scenario seed's SeedSequence ("mocap" in ASCII), so that
-# it is independent of the other streams derived from the same seed.
-MOCAP_STREAM = 0x6D6F636170
 
 # Random numbers are drawn for this many ticks at once: one generator call per block
 # instead of two per tick (each call costs about a microsecond of Python).
@@ -72,8 +70,17 @@ _CAPTURED, _DELIVERED, _LOST, _OCCLUDED, _OUTSIDE, _OUTLIERS, _SWAPS = range(7)
 
 
 def mocap_rng(seed: int, stream: int = 0) -> np.random.Generator:
-    """The emulator's generator for a scenario seed (``stream`` tells several apart)."""
-    return np.random.default_rng(np.random.SeedSequence([seed, MOCAP_STREAM, stream]))
+    """The emulator's generator for a run's seed.
+
+    Args:
+        seed: the run's seed.
+        stream: the mocap sub-stream telling several emulators apart (0, or
+            ``Stream.TUNE_MOCAP`` / ``Stream.TRIAL_MOCAP``).
+
+    Returns:
+        The generator of :attr:`scenarios.streams.Stream.MOCAP`, sub-stream ``stream``.
+    """
+    return streams.rng(seed, Stream.MOCAP, stream)
 
 
 def _capture_kernel(

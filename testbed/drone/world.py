@@ -54,8 +54,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from scenarios import InputError, Scenario
+from scenarios import InputError, Scenario, streams
 from scenarios.conventions import quaternion_from_yaw
+from scenarios.streams import Stream
 from testbed.drone import scene
 from testbed.drone.airframe import Airframe
 from testbed.drone.clock import MultiRateClock
@@ -86,8 +87,6 @@ BoolArray = NDArray[np.bool_]
 # a drone at 2 m/s moves 3 cm in between); contacts (floor impact, touching drones) every tick.
 SAFETY_GEOMETRY_TICKS = 4
 GUI_DRAW_HZ = 30
-# Independent random streams derived from the scenario seed.
-STREAM_LINK = 3001
 
 
 def _drone_names(s: Scenario, drones: int | Sequence[str] | None) -> tuple[str, ...]:
@@ -236,9 +235,7 @@ class LabWorld:
                 scenario.physics.gravity_m_s2,
                 landed_z,
             )
-            rng = np.random.default_rng(
-                np.random.SeedSequence([scenario.seed if seed is None else seed, STREAM_LINK])
-            )
+            rng = streams.rng(scenario.seed if seed is None else seed, Stream.LINK)
             link = CommandLink(n, scenario.link, scenario.physics.rate_hz, rng)
             limits = SafetyLimits.from_section(scenario.world, geofence)
             overlay = scene.GuiOverlay(client, scenario, n) if gui else None

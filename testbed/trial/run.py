@@ -38,7 +38,8 @@ from numpy.typing import NDArray
 from learner.agents import Team
 from learner.game import CoverageGame, coverage_counts
 from learner.train import epsilon_at, load_policy, random_start, save_policy, train
-from scenarios import InputError, Scenario, ScenarioError
+from scenarios import InputError, Scenario, ScenarioError, streams
+from scenarios.streams import Stream
 from testbed.trial.flight import FlightLoop
 from testbed.trial.paths import schedule_moves
 
@@ -47,8 +48,6 @@ log = logging.getLogger(__name__)
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
-# The trial's own random stream (start cells), derived from the scenario seed.
-STREAM_TRIAL_STARTS = 7002
 # The flight from the pads (or the last goal) to an episode's start cells is longer than a
 # one-cell step: this many step timeouts per wave.
 START_TIMEOUT_STEPS = 3.0
@@ -392,7 +391,7 @@ def run_trial(
     """
     s = game.scenario
     rules = game if rules is None else rules
-    rng = np.random.default_rng(np.random.SeedSequence([s.seed, STREAM_TRIAL_STARTS]))
+    rng = streams.rng(s.seed, Stream.TRIAL_STARTS)
     team.set_learning(options.learn)
     t0 = result.started_wall = time.perf_counter()
     try:

@@ -35,6 +35,7 @@ from controllers.design import evaluate, spec_step
 from controllers.plant import Array, Axis
 from mocap import FilterBank, MocapEmulator, mocap_rng
 from scenarios import Scenario
+from scenarios.streams import Stream
 from testbed.drone import LabWorld, scene
 
 log = logging.getLogger(__name__)
@@ -46,8 +47,6 @@ START_M = (-0.5, 0.0, 0.8)
 LANE_M = 0.6
 MAX_PER_WORLD = 4
 FLOWN_AXES: tuple[Axis, ...] = ("xy", "z")
-# Independent random stream for the tuning flights' mocap (testbed.drone uses 3001).
-STREAM_TUNE_MOCAP = 5001
 
 
 @dataclass(frozen=True)
@@ -142,7 +141,7 @@ def fly_steps(s: Scenario, flights: Sequence[Flight]) -> list[FlownStep]:
     emu = bank = None
     if s.mocap.enabled:
         emu = MocapEmulator(
-            s.mocap, names, s.world.capture_volume, mocap_rng(s.seed, STREAM_TUNE_MOCAP)
+            s.mocap, names, s.world.capture_volume, mocap_rng(s.seed, Stream.TUNE_MOCAP)
         )
         bank = FilterBank.from_scenario(s, bodies=names)
     axis_index = 0 if first.axis == "xy" else 2
