@@ -38,6 +38,9 @@ IntArray = NDArray[np.int64]
 
 REQUESTS = msgs.REQUEST_KINDS  # ("takeoff", "land", "reset"): std_msgs/Empty topics
 KINDS = ("pose", "cmd_vel", "estimate", "ground_truth", *REQUESTS)
+# The driver's other outputs (``testbed serve`` publishes them, ``--plant ros`` reads them);
+# a bag of a trial does not carry them, so a map file's entries are not checked against bags.
+DRIVER_KINDS = ("navdata", "imu", "odometry")
 SINGLE = ("decision", "scenario")
 EXPECTED_TYPES = {
     "pose": POSE_MSGTYPE,
@@ -69,6 +72,9 @@ class TopicMap:
     takeoff: str = "/{body}/ardrone/takeoff"
     land: str = "/{body}/ardrone/land"
     reset: str = "/{body}/ardrone/reset"
+    navdata: str = "/{body}/ardrone/navdata"
+    imu: str = "/{body}/ardrone/imu"
+    odometry: str = "/{body}/ardrone/odometry"
     decision: str = msgs.DECISION_TOPIC
     scenario: str = msgs.SCENARIO_TOPIC
     bodies: Mapping[str, str] = field(default_factory=dict)
@@ -92,7 +98,7 @@ def load_topic_map(path: Path | None) -> TopicMap:
         data: dict[str, Any] = tomllib.loads(Path(path).read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as exc:
         raise TopicMapError(f"{src}: not valid TOML ({exc})") from None
-    allowed = {*KINDS, *SINGLE, "bodies"}
+    allowed = {*KINDS, *DRIVER_KINDS, *SINGLE, "bodies"}
     for key, value in data.items():
         if key not in allowed:
             raise TopicMapError(f"{src}: {key}: unknown key; expected one of {sorted(allowed)}")
@@ -101,9 +107,9 @@ def load_topic_map(path: Path | None) -> TopicMap:
                 raise TopicMapError(f"{src}: bodies: expected a table of bag name = UAV name")
         elif not isinstance(value, str) or not value.startswith("/"):
             raise TopicMapError(f"{src}: {key}: expected a topic name starting with '/'")
-        elif key in KINDS and "{body}" not in value:
+        elif key in (*KINDS, *DRIVER_KINDS) and "{body}" not in value:
             raise TopicMapError(f"{src}: {key}: {value!r}; expected a pattern with {{body}}")
-    given = tuple(k for k in data if k != "bodies")
+    given = tuple(k for k in data if k != "bodies" and k not in DRIVER_KINDS)
     fields = {k: v for k, v in data.items() if k != "bodies"}
     return TopicMap(**fields, bodies=dict(data.get("bodies", {})), source=src, given=given)
 
