@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from learner.coverability import cover_check
+from learner.coverability import cover_check, log_cover
 from learner.game import CoverageGame
 from learner.process_team import team_for, team_summary
 from learner.train import evaluate_greedy, load_policy, save_policy, train
@@ -58,12 +58,7 @@ def learn_run(
         first = int(ck.meta.get("episodes_done", 0))
     game = CoverageGame(scenario)
     cover = cover_check(game, source or scenario.name)
-    if cover.get("cover_searched"):
-        log.info(
-            "field check: %d overlap-free full covers of the %d field cells exist",
-            cover["cover_configurations"],
-            game.n_points,
-        )
+    log_cover(cover, game.m, source or scenario.name)  # warns when fewer UAVs suffice
     with (
         open_run(out, "learn", scenario, argv=argv) as run,
         team_for(game, approx, scenario.seed, thetas=thetas, log_dir=run.path) as team,
