@@ -19,10 +19,14 @@ from types import ModuleType
 
 from scenarios import InputError
 from testbed import __version__, commands
-from testbed.runs import Interrupted, install_signal_handlers
+from testbed.runs import Interrupted, install_signal_handlers, is_disk_full
 
 EXIT_USAGE = 2
+EXIT_FAILED = 1
 EXIT_INTERRUPTED = 130
+# Libraries whose debug output drowns the testbed's at -vv (matplotlib's font manager alone
+# logs thousands of lines): they log at INFO at most.
+QUIET_LOGGERS = ("matplotlib", "PIL", "numba", "asyncio", "urllib3", "h5py")
 
 
 @dataclass(frozen=True)
@@ -51,7 +55,7 @@ def command_infos() -> list[CommandInfo]:
         }
         if "NAME" in consts:
             module = f"{commands.__name__}.{info.name}"
-            infos.append(CommandInfo(consts["NAME"], consts.get("HELP", ""), module))
+            infos.append(CommandInfo(str(consts["NAME"]), str(consts.get("HELP", "")), module))
     return sorted(infos, key=lambda c: c.name)
 
 
@@ -67,6 +71,22 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(EXIT_USAGE)
 
 
+def add_verbose(parser: argparse.ArgumentParser, dest: str) -> None:
+    """``-v``/``--verbose`` counted into ``dest``."""
+    parser.add_argument(
+        "-v", "--verbose", dest=dest, action="count", default=0,
+        help="more log output (-vv for debug)",
+    )  # fmt: skip
+
+
+def setup_logging(verbose: int) -> None:
+    """WARNING, INFO (-v) or DEBUG (-vv) for the testbed; chatty libraries at INFO at most."""
+    level = [logging.WARNING, logging.INFO, logging.DEBUG][min(verbose, 2)]
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+    for name in QUIET_LOGGERS:
+        logging.getLogger(name).setLevel(max(level, logging.INFO))
+
+
 def build_parser(selected: str | None = None) -> argparse.ArgumentParser:
     """The parser; only the ``selected`` command's module is imported (all when None)."""
     parser = _Parser(
@@ -74,13 +94,13 @@ def build_parser(selected: str | None = None) -> argparse.ArgumentParser:
         description="Hardware-in-the-loop testbed for cooperative CE-Q field coverage.",
     )
     parser.add_argument("--version", action="version", version=f"testbed {__version__}")
-    parser.add_argument(
-        "-v", "--verbose", action="count", default=0, help="more log output (-vv for debug)"
-    )
+    add_verbose(parser, "verbose")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
     for info in command_infos():
         p = sub.add_parser(info.name, help=info.help, description=info.help)
+        # -v also after the command's name (testbed trial lab_2drone -v); counts add up.
+        add_verbose(p, "verbose_after")
         if selected is None or info.name == selected:
             mod = importlib.import_module(info.module)
             mod.register(p)
@@ -98,17 +118,26 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     parser = build_parser(_selected_command(argv) or "")
     args = parser.parse_args(argv)
-    level = [logging.WARNING, logging.INFO, logging.DEBUG][min(args.verbose, 2)]
-    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+    setup_logging(args.verbose + getattr(args, "verbose_after", 0))
     install_signal_handlers()
     try:
         return int(args._run(args) or 0)
     except InputError as exc:
-        sys.stderr.write(f"testbed {args.command}: error: {exc}\n")
+        sys.stderr.write(f"testbed {args.command}: error: {_one_line(exc)}\n")
         return EXIT_USAGE
     except (KeyboardInterrupt, Interrupted) as exc:
-        sys.stderr.write(f"testbed {args.command}: interrupted ({exc or 'SIGINT'})\n")
+        sys.stderr.write(f"testbed {args.command}: interrupted ({str(exc) or 'SIGINT'})\n")
         return EXIT_INTERRUPTED
+    except OSError as exc:
+        if not is_disk_full(exc):
+            raise
+        # As rosbag record ends on a full disk: one line, the run folder says failed.
+        sys.stderr.write(f"testbed {args.command}: failed: disk full ({_one_line(exc)})\n")
+        return EXIT_FAILED
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split())
 
 
 if __name__ == "__main__":

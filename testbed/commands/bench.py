@@ -5,13 +5,15 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import math
 import pkgutil
 from pathlib import Path
 from types import ModuleType
 
+from scenarios import InputError
 from testbed import benchmarks
 from testbed.commands._common import add_out
-from testbed.runs import open_run, to_jsonable
+from testbed.runs import check_output_file, open_run, to_jsonable, write_text_atomic
 
 NAME = "bench"
 HELP = "run a benchmark (or 'all') and print its figures side by side"
@@ -48,9 +50,20 @@ def format_figures(figures: dict[str, object]) -> str:
     return "\n".join(lines)
 
 
+def check_durations(args: argparse.Namespace) -> None:
+    """Every benchmark's ``--*-seconds`` option, when given, is a finite duration above 0."""
+    for dest, value in vars(args).items():
+        if dest.endswith("_seconds") and value is not None and not 0 < value < math.inf:
+            flag = "--" + dest.replace("_", "-")
+            raise InputError(f"{flag}: {value}; expected a duration above 0 seconds")
+
+
 def run(args: argparse.Namespace) -> int:
     mods = benchmark_modules()
     chosen = list(mods.values()) if args.name == "all" else [mods[args.name]]
+    if args.json is not None:
+        check_output_file(args.json, "--json")  # before the benchmark, not after it
+    check_durations(args)
     figures: dict[str, object] = {}
     with open_run(args.out, f"bench-{args.name}") as run_folder:
         for mod in chosen:
@@ -62,5 +75,5 @@ def run(args: argparse.Namespace) -> int:
             run_folder.save_summary()
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(figures, indent=2) + "\n")
+        write_text_atomic(args.json, json.dumps(figures, indent=2) + "\n")
     return 0

@@ -77,7 +77,8 @@ def run(args: argparse.Namespace) -> int:
     skipped = len(summaries)
     todo = [t for t in tasks if t.run_id not in summaries]
     no_summary: list[RunResult] = []
-    with open_run(out, "sweep", spec.base) as folder:
+    # A sweep documents resuming: its own folder is reopened, the completed runs skipped.
+    with open_run(out, "sweep", spec.base, resume=True) as folder:
         shutil.copyfile(spec.source, folder.file("sweep.toml"))
         folder.summary.update(
             sweep=spec.name,
@@ -106,7 +107,7 @@ def run(args: argparse.Namespace) -> int:
                 summaries.setdefault(task.run_id, read_summary(Path(task.run_dir)))
             header = columns(spec)
             table = rows(spec, tasks, summaries)
-            (folder.file("table.csv")).write_text(to_csv(header, table))
+            folder.write_text("table.csv", to_csv(header, table))
             statuses = [r[header.index("status")] for r in table]
             folder.summary.update(
                 table="table.csv",

@@ -16,7 +16,7 @@ from controllers.plant import AXES
 from scenarios import InputError, load_scenario, to_toml, with_overrides
 from testbed.commands._common import add_out, add_quiet, parse_kv
 from testbed.progress import bar
-from testbed.runs import open_run
+from testbed.runs import check_output_file, open_run, write_text_atomic
 from testbed.tuning.flights import (
     FLOWN_AXES,
     MAX_PER_WORLD,
@@ -105,6 +105,8 @@ def run(args: argparse.Namespace) -> int:
     if not 1 <= args.per_world <= MAX_PER_WORLD:
         raise InputError(f"--per-world: {args.per_world}; expected 1 to {MAX_PER_WORLD}")
     scenario = with_overrides(base, spec_overrides(args.spec), "--spec")
+    if args.apply is not None:
+        check_output_file(args.apply, "--apply")  # before the flights, not after them
     with open_run(args.out, NAME, scenario) as run:
         design = design_scenario(scenario, source=str(args.scenario))
         run.summary["design"] = design.as_dict()
@@ -142,7 +144,7 @@ def run(args: argparse.Namespace) -> int:
         if args.apply is not None:
             tuned = with_overrides(scenario, design.overrides(), "tune --apply")
             args.apply.parent.mkdir(parents=True, exist_ok=True)
-            args.apply.write_text(to_toml(tuned))
+            write_text_atomic(args.apply, to_toml(tuned))
             run.summary["applied"] = {"file": args.apply, "gains": design.overrides()}
         acc = run.summary["acceptance"]
         if not args.quiet:

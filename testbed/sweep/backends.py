@@ -22,6 +22,7 @@ import multiprocessing
 import multiprocessing.context
 import multiprocessing.process
 import os
+import shutil
 import signal
 import socket
 import sys
@@ -181,8 +182,11 @@ def execute(task: RunTask, launcher: Launcher, children: Children | None = None)
     if children.stopping.is_set():
         return RunResult(task.run_id, None, {}, log_tail="not started: sweep stopping")
     run_dir = Path(task.run_dir)
+    # A run not completed (failed, interrupted, or a different input) starts again in an
+    # empty folder: nothing of the earlier attempt (its bag, its policy) mixes into the new.
+    with contextlib.suppress(FileNotFoundError):
+        shutil.rmtree(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "summary.json").unlink(missing_ok=True)
     (run_dir / INPUT_FILE).write_text(task.scenario_toml)
     log.info("run %s: testbed %s", task.run_id, " ".join(task.argv))
     proc = _forkserver(launcher).Process(
