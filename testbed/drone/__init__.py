@@ -2,16 +2,17 @@
 
 Public API (see :mod:`testbed.drone.world` for signatures and command signs)::
 
-    from testbed.drone import LabWorld, MultiRateClock, Mode, WorldState, CrashEvent
+    from testbed.drone import LabWorld, DroneStart, MultiRateClock, Mode, WorldState, CrashEvent
 """
 
 from testbed.drone.clock import MultiRateClock, RateError
-from testbed.drone.state import NAVDATA_STATE, CrashEvent, Mode, WorldState
+from testbed.drone.state import NAVDATA_STATE, CrashEvent, DroneStart, Mode, WorldState
 from testbed.drone.world import LabWorld
 
 __all__ = [
     "NAVDATA_STATE",
     "CrashEvent",
+    "DroneStart",
     "LabWorld",
     "Mode",
     "MultiRateClock",

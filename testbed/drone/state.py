@@ -1,4 +1,4 @@
-"""What the world reports: firmware modes, crash events and the frozen per-tick state.
+"""What the world starts from and reports: initial states, firmware modes, crash events, state.
 
 Frames: ENU world (x east, y north, z up); the body frame is FLU (x forward, y left, z up);
 Euler angles are ZYX (yaw about world +z, then pitch, then roll). All arrays have one row
@@ -7,6 +7,7 @@ per drone, in the order of :attr:`WorldState.names`, and are read-only.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from enum import IntEnum
 
@@ -37,6 +38,38 @@ NAVDATA_STATE: dict[Mode, int] = {
     Mode.LANDING: 8,
     Mode.EMERGENCY: 0,
 }
+
+
+@dataclass(frozen=True)
+class DroneStart:
+    """One drone's state when the world is built (``LabWorld.create(start=...)``).
+
+    The drone starts level (no roll, no pitch) and not rotating.
+
+    Attributes:
+        position_m: body origin in the world (ENU), metres; z is raised to the hull's
+            half height if lower (the drone stands on the floor).
+        yaw_rad: heading about +z from east, radians.
+        velocity_m_s: linear velocity in the world frame, m/s.
+        airborne: True starts the firmware hovering at the start altitude with the motors
+            at hover thrust; False starts it landed, motors off.
+    """
+
+    position_m: tuple[float, float, float]
+    yaw_rad: float = 0.0
+    velocity_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    airborne: bool = False
+
+    def __post_init__(self) -> None:
+        for name in ("position_m", "velocity_m_s"):
+            v = tuple(float(x) for x in getattr(self, name))
+            if len(v) != 3 or not all(math.isfinite(x) for x in v):
+                raise ValueError(f"DroneStart.{name}: {v}; expected three finite numbers")
+            object.__setattr__(self, name, v)
+        if not math.isfinite(self.yaw_rad):
+            raise ValueError(f"DroneStart.yaw_rad: {self.yaw_rad}; expected a finite number")
+        object.__setattr__(self, "yaw_rad", float(self.yaw_rad))
+        object.__setattr__(self, "airborne", bool(self.airborne))
 
 
 @dataclass(frozen=True)

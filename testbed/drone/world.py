@@ -13,7 +13,9 @@ API (all arrays have one row per drone, in the order of ``world.names``)::
 
     LabWorld.create(scenario, drones=None | int | Sequence[str], *, gui=False,
                     initial_positions=None | (n, 3) | (n, 2), airborne=False,
-                    geofence=True, seed=None) -> LabWorld
+                    start=None | Sequence[DroneStart], geofence=True, seed=None) -> LabWorld
+    # start: one DroneStart per drone (position, yaw, velocity, airborne or landed),
+    # instead of initial_positions/airborne (the same for every drone)
     w.step(ticks: int = 1) -> tuple[CrashEvent, ...]
     w.run_for(seconds: float) -> tuple[CrashEvent, ...]     # step until t_s advanced by seconds
     w.send_command(command: (n, 4) array, mask: (n,) bool | None = None) -> None
@@ -75,7 +77,7 @@ from testbed.drone.link import (
     CommandLink,
 )
 from testbed.drone.safety import SafetyLimits, check
-from testbed.drone.state import CrashEvent, Mode, WorldState
+from testbed.drone.state import CrashEvent, DroneStart, Mode, WorldState
 
 log = logging.getLogger(__name__)
 
@@ -117,6 +119,46 @@ def _default_positions(s: Scenario, names: tuple[str, ...], z: float) -> FloatAr
         out[i, :2] = pad if pad is not None else (row_x[i], min(lo[1] + 0.6, 0.5 * (lo[1] + hi[1])))
         out[i, 2] = z
     return out
+
+
+def _uniform_start(
+    s: Scenario,
+    names: tuple[str, ...],
+    initial_positions: ArrayLike | None,
+    airborne: bool,
+    landed_z: float,
+) -> list[DroneStart]:
+    """Every drone level, at rest, all hovering or all landed, at the given or default places.
+
+    Args:
+        s: the scenario (pads, capture volume, take-off altitude).
+        names: the drones, (n,).
+        initial_positions: (n, 3) body positions in metres, (n, 2) floor positions, or None
+            (the UAVs' pads, others in a row).
+        airborne: all hovering at ``firmware.takeoff_altitude_m`` (when z is not given).
+        landed_z: the body's z standing on the floor, metres.
+
+    Returns:
+        One :class:`DroneStart` per drone.
+
+    Raises:
+        InputError: ``initial_positions`` is not (n, 3) or (n, 2).
+    """
+    n = len(names)
+    z0 = s.firmware.takeoff_altitude_m if airborne else landed_z
+    if initial_positions is None:
+        pos = _default_positions(s, names, z0)
+    else:
+        given = np.asarray(initial_positions, dtype=float)
+        if given.ndim != 2 or given.shape[0] != n or given.shape[1] not in (2, 3):
+            raise InputError(
+                f"initial_positions: shape {given.shape}; expected ({n}, 3) or ({n}, 2)"
+            )
+        pos = np.empty((n, 3))
+        pos[:, : given.shape[1]] = given
+        if given.shape[1] == 2:
+            pos[:, 2] = z0
+    return [DroneStart((p[0], p[1], p[2]), airborne=airborne) for p in pos]
 
 
 class LabWorld:
@@ -186,6 +228,7 @@ class LabWorld:
         gui: bool = False,
         initial_positions: ArrayLike | None = None,
         airborne: bool = False,
+        start: Sequence[DroneStart] | None = None,
         geofence: bool = True,
         seed: int | None = None,
     ) -> LabWorld:
@@ -197,35 +240,41 @@ class LabWorld:
                 default the UAVs' ``pad_m`` (others in a row). z defaults to standing on the
                 floor, or ``firmware.takeoff_altitude_m`` when ``airborne``.
             airborne: start hovering (motors at hover thrust) instead of landed.
+            start: one initial state per drone (replaces ``initial_positions`` and
+                ``airborne``, which give every drone the same mode, level, at rest).
             geofence: False disables the capture-volume check (identification flights).
             seed: overrides ``scenario.seed`` for the link's packet loss.
+
+        Raises:
+            InputError: ``initial_positions`` or ``start`` does not have one row per drone.
+            ValueError: ``start`` given together with ``initial_positions`` or ``airborne``.
         """
         names = _drone_names(scenario, drones)
         n = len(names)
         clock = MultiRateClock.from_scenario(scenario)
         airframe = Airframe.from_section(scenario.drone)
         landed_z = airframe.hull_half_height_m
-        z0 = scenario.firmware.takeoff_altitude_m if airborne else landed_z
-        if initial_positions is None:
-            pos = _default_positions(scenario, names, z0)
-        else:
-            given = np.asarray(initial_positions, dtype=float)
-            if given.ndim != 2 or given.shape[0] != n or given.shape[1] not in (2, 3):
-                raise InputError(
-                    f"initial_positions: shape {given.shape}; expected ({n}, 3) or ({n}, 2)"
-                )
-            pos = np.empty((n, 3))
-            pos[:, : given.shape[1]] = given
-            if given.shape[1] == 2:
-                pos[:, 2] = z0
-            pos[:, 2] = np.maximum(pos[:, 2], landed_z)
+        if start is None:
+            start = _uniform_start(scenario, names, initial_positions, airborne, landed_z)
+        elif initial_positions is not None or airborne:
+            raise ValueError("LabWorld.create: give start, or initial_positions/airborne, not both")
+        if len(start) != n:
+            raise InputError(f"start: {len(start)} drone states; expected {n}, one per drone")
+        pos = np.array([d.position_m for d in start]).reshape(n, 3)
+        pos[:, 2] = np.maximum(pos[:, 2], landed_z)
+        vel = np.array([d.velocity_m_s for d in start]).reshape(n, 3)
+        up = np.array([d.airborne for d in start], dtype=bool)
         client = scene.connect(gui)
         try:
             scene.configure(client, scenario.physics.rate_hz, scenario.physics.gravity_m_s2)
             scene.add_floor(client)
             scene.add_field_markers(client, scenario)
-            quat = quaternion_from_yaw(np.zeros(n))
+            quat = quaternion_from_yaw(np.array([d.yaw_rad for d in start]))
             bodies = tuple(scene.add_drone(client, airframe, pos[i], quat[i], i) for i in range(n))
+            for i in np.flatnonzero(vel.any(axis=1)):
+                pb.resetBaseVelocity(
+                    bodies[i], vel[i].tolist(), [0.0, 0.0, 0.0], physicsClientId=client
+                )
             firmware = FirmwareEmulator(
                 n,
                 scenario.drone,
@@ -245,10 +294,9 @@ class LabWorld:
         world = cls(
             scenario, names, client, bodies, airframe, clock, firmware, link, limits, overlay
         )
-        if airborne:
-            everyone = np.ones(n, dtype=bool)
-            firmware.start_airborne(everyone, pos[:, 2], 0.0)
-            world.motor_thrust_n[:] = airframe.hover_thrust_n(scenario.physics.gravity_m_s2)
+        if up.any():
+            firmware.start_airborne(up, pos[:, 2], 0.0)
+            world.motor_thrust_n[up] = airframe.hover_thrust_n(scenario.physics.gravity_m_s2)
         log.info("lab world: %d drones %s, client %d", n, list(names), client)
         return world
 

@@ -9,8 +9,9 @@ Used by ``testbed replay``; each step is a function over :class:`mocap.bags.reco
     checks = check_decisions(scenario, rec.decisions)   # coverage and GR recomputed
 
 Re-simulation: each drone starts at its recorded state at the first event, a take-off request
-or a command (ground truth if recorded, else the first mocap pose; yaw and velocity set by
-``LabWorld.reset_pose``): on the floor if its own first event is a take-off, else hovering. Then
+or a command (ground truth if recorded, else the first mocap pose; position, heading and, when
+flying, velocity as the world's per-drone ``DroneStart``): on the floor if its own first event
+is a take-off, else hovering. Then
 the recorded ardrone_autonomy requests (take-off, land, reset) and commands are handed to the
 link at their stamps (commands zero-order hold). The simulated
 position is compared with the recorded one (ground truth, else mocap) at the recorded times.
@@ -31,7 +32,7 @@ from mocap.bags import BodyRecord, Recorded
 from mocap.filters import FilterBank
 from mocap.frames import FrameBatch, yaw_from_quaternion
 from scenarios import InputError, Scenario, load_scenario, scenario_from_dict
-from testbed.drone import LabWorld, Mode
+from testbed.drone import DroneStart, LabWorld, Mode
 from testbed.progress import bar
 
 log = logging.getLogger(__name__)
@@ -243,24 +244,10 @@ def resimulate(scenario: Scenario, rec: Recorded, quiet: bool = True) -> dict[st
     t_end = max(float(refs[b.body][0][-1]) for b in bodies)
     init = np.array([_initial_rows(t0, refs[b.body][0], refs[b.body][2]) for b in bodies])
     landed = np.array([starts_landed(b) for b in bodies])
-    world = LabWorld.create(
-        scenario,
-        names,
-        initial_positions=init[:, 0:3],
-        airborne=not landed.any(),
-        geofence=False,
-    )
+    world = LabWorld.create(scenario, names, start=_start_states(init, landed), geofence=False)
     sim_t: list[float] = []
     sim_p: list[FloatArray] = []
     try:
-        if landed.any() and not landed.all():
-            # Those whose first event is a command fly from the start (as create(airborne=True)).
-            world.firmware.start_airborne(~landed, init[:, 2], 0.0)
-            world.motor_thrust_n[~landed] = world.airframe.hover_thrust_n(
-                scenario.physics.gravity_m_s2
-            )
-        if not landed.all():
-            _set_initial_pose(world, init, landed)
         dt = world.clock.dt_s()
         n_ticks = max(1, round((t_end - t0) / dt))
         # Per body: command stamps relative to t0 in ticks, and the next one to send.
@@ -306,18 +293,29 @@ def resimulate(scenario: Scenario, rec: Recorded, quiet: bool = True) -> dict[st
     return out
 
 
-def _set_initial_pose(world: LabWorld, rows: FloatArray, landed: NDArray[np.bool_]) -> None:
-    """Give each simulated drone the recorded yaw and velocity (LabWorld starts level, at rest).
+def _start_states(rows: FloatArray, landed: NDArray[np.bool_]) -> list[DroneStart]:
+    """Each re-flown drone's initial state from its recorded state at the first event.
 
-    Only the heading of the recorded attitude is used: the drone starts hovering level. A drone
-    starting landed keeps the pose ``LabWorld.create`` gave it (standing on the floor).
+    Args:
+        rows: (n, 10) recorded states: position (m), quaternion ``(x, y, z, w)`` (all zero
+            when none was recorded), world velocity (m/s).
+        landed: (n,) True for a drone whose own first event is a take-off request.
+
+    Returns:
+        Per drone its recorded position and heading (only the heading of the attitude: the
+        drone starts level); a flying drone hovers with its recorded velocity, a landed one
+        stands on the floor at rest.
     """
-    yaw = yaw_from_quaternion(rows[:, 3:7]) if np.any(rows[:, 3:7]) else np.zeros(len(rows))
-    st = world.state()
-    pos = np.where(landed[:, None], st.position_m, rows[:, 0:3])
-    yaw = np.where(landed, yaw_from_quaternion(st.quaternion_xyzw), yaw)
-    vel = np.where(landed[:, None], 0.0, rows[:, 7:10])
-    world.reset_pose(pos, yaw_rad=yaw, velocity_m_s=vel)
+    yaw = yaw_from_quaternion(rows[:, 3:7])  # 0 for the all-zero rows of no attitude
+    return [
+        DroneStart(
+            (r[0], r[1], r[2]),
+            yaw_rad=float(y),
+            velocity_m_s=(0.0, 0.0, 0.0) if down else (r[7], r[8], r[9]),
+            airborne=not down,
+        )
+        for r, y, down in zip(rows, yaw, landed.tolist(), strict=True)
+    ]
 
 
 # -- decisions -----------------------------------------------------------------------------------

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from scenarios import load_scenario, with_overrides
-from testbed.drone import LabWorld, Mode
+from scenarios import InputError, load_scenario, with_overrides
+from testbed.drone import DroneStart, LabWorld, Mode
 
 
 @pytest.fixture(scope="module")
@@ -197,3 +197,36 @@ def test_gui_without_a_display_is_a_user_error(lab, monkeypatch) -> None:
     monkeypatch.delenv("DISPLAY", raising=False)
     with pytest.raises(InputError, match="no X display"):
         LabWorld.create(lab, 1, gui=True)
+
+
+def test_per_drone_start_states(lab) -> None:
+    start = [
+        DroneStart((-0.5, 0.2, 1.0), yaw_rad=1.2, velocity_m_s=(0.3, -0.1, 0.0), airborne=True),
+        DroneStart((0.5, -0.2, 0.0), yaw_rad=-2.0),  # landed: z raised to stand on the floor
+    ]
+    with LabWorld.create(lab, start=start) as w:
+        s = w.state()
+        assert s.modes() == (Mode.HOVERING, Mode.LANDED)
+        np.testing.assert_allclose(s.position_m[0], [-0.5, 0.2, 1.0])
+        np.testing.assert_allclose(s.position_m[1], [0.5, -0.2, w.airframe.hull_half_height_m])
+        np.testing.assert_allclose(s.yaw_rad, [1.2, -2.0], atol=1e-12)
+        np.testing.assert_allclose(s.velocity_m_s, [[0.3, -0.1, 0.0], [0.0, 0.0, 0.0]])
+        hover = w.airframe.hover_thrust_n(lab.physics.gravity_m_s2)
+        np.testing.assert_allclose(w.motor_thrust_n[0], hover)
+        np.testing.assert_array_equal(w.motor_thrust_n[1], 0.0)
+        _hold(w, 1.0)
+        s = w.state()
+        assert abs(s.position_m[0, 2] - 1.0) < 0.1  # the hovering one holds its altitude
+        np.testing.assert_allclose(
+            s.position_m[1], [0.5, -0.2, w.airframe.hull_half_height_m], atol=1e-3
+        )
+
+
+def test_start_states_are_checked(lab) -> None:
+    one = [DroneStart((0.0, 0.0, 1.0), airborne=True)]
+    with pytest.raises(InputError, match="start: 1 drone states; expected 2"):
+        LabWorld.create(lab, 2, start=one)
+    with pytest.raises(ValueError, match="not both"):
+        LabWorld.create(lab, 1, start=one, airborne=True)
+    with pytest.raises(ValueError, match="position_m"):
+        DroneStart((0.0, float("nan"), 1.0))
