@@ -162,17 +162,24 @@ def _lock(path: Path, out_flag: str) -> IO[bytes]:
         raise InputError(f"{out_flag} {path}: is a file; expected a run folder")
     try:
         path.mkdir(parents=True, exist_ok=True)
-        fh = open(path / LOCK, "ab")  # noqa: SIM115 (held open for the run)
+        fh = open(path / LOCK, "a+b")  # noqa: SIM115 (held open for the run)
     except OSError as exc:
         raise InputError(f"{out_flag} {path}: cannot be created or written ({_why(exc)})") from None
     try:
         fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
     except OSError:
+        fh.seek(0)
+        holder = fh.read(32).decode(errors="replace").strip()
         fh.close()
         raise InputError(
-            f"{out_flag} {path}: in use by another run (locked); expected a folder no run is "
-            "writing"
+            f"{out_flag} {path}: in use by another run (locked by process {holder or '?'}); "
+            "expected a folder no run is writing"
         ) from None
+    # Which process holds it, for the message above (the lock, not the text, is the guard).
+    with contextlib.suppress(OSError):
+        fh.truncate(0)
+        fh.write(f"{os.getpid()}\n".encode())
+        fh.flush()
     return fh
 
 
@@ -289,7 +296,6 @@ def open_run(
             started_utc=dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
             argv=argv if argv is not None else sys.argv[1:],
             python=platform.python_version(),
-            pid=os.getpid(),
         )
         if scenario is not None:
             run.summary["scenario"] = scenario.name
