@@ -1,45 +1,41 @@
-"""The trial's flight loop: physics, firmware, mocap, filters, PD control and recording at their rates.
+"""The trial's flight loop: mocap frames, filters, PD control and recording at their rates.
 
-One :class:`FlightLoop` owns the continuous part of a trial (``shared/design/architecture.md``,
-"one discrete step")::
+One :class:`FlightLoop` owns the continuous part of a trial around one plant
+(:class:`testbed.trial.plant.Plant`: the simulated lab, or the lab's ROS graph)::
 
-    [physics, 240 Hz]   LabWorld.step: firmware emulation, rotor forces, PyBullet
-    [mocap tick]        true poses -> MocapEmulator.capture (noise, latency, loss, occlusion)
-    [control tick]      arrived frames -> FilterBank -> estimate -> PositionController -> send_command
-    [ground truth tick] true state -> the bag (decimated)
-    gust                ``[faults]`` world-frame force on every drone, switched on and off in time
+    [plant]             SimPlant: physics 240 Hz, firmware, mocap capture, ground truth, gusts;
+                        RosPlant: the drivers' and the mocap's topics
+    [control tick]      arrived frames -> FilterBank -> estimate -> PositionController
+                        -> plant.send_command
 
 The discrete loop (:mod:`testbed.trial.run`) only says where to fly (:meth:`FlightLoop.fly`) and
-reads estimates; everything the lab would log goes into the recorder. Between events the
-world is stepped several ticks at a time (the next tick of any loop), so that the Python
-overhead per physics tick stays small. All arrays have one row per drone, in team order
-(the scenario's ``[[uavs]]`` order), ENU metres, yaw about +z.
+reads estimates; everything the lab would log goes into the recorder. All arrays have one
+row per drone, in team order (the scenario's ``[[uavs]]`` order), ENU metres, yaw about +z.
 """
 
 from __future__ import annotations
 
 import logging
 import math
-import time
 from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
 
 from controllers import PositionController
-from mocap import Estimate, FilterBank, MocapEmulator, mocap_rng
+from mocap import Estimate, FilterBank
 from scenarios import Scenario
-from testbed.drone import CrashEvent, LabWorld, Mode
-from testbed.drone.kernels import min_pair_distance
+from testbed.drone import LabWorld, Mode
 from testbed.recorder import Recorder
+from testbed.trial.plant import STREAM_TRIAL_MOCAP, DroneCrashError, Plant, SimPlant
+
+__all__ = ["STREAM_TRIAL_MOCAP", "DroneCrashError", "FlightLog", "FlightLoop", "Leg", "Ramp"]
 
 log = logging.getLogger(__name__)
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
-# The mocap stream of a trial (testbed.drone uses 3001 for the link, tuning 5001).
-STREAM_TRIAL_MOCAP = 7001
 # Firmware modes as plain ints: compared on every control tick.
 LANDED, HOVERING, FLYING, EMERGENCY = (
     int(m) for m in (Mode.LANDED, Mode.HOVERING, Mode.FLYING, Mode.EMERGENCY)
@@ -48,14 +44,6 @@ LANDED, HOVERING, FLYING, EMERGENCY = (
 LANDING_MARGIN_S = 2.0
 # Take-off: the firmware climbs at about 0.6 m/s (testbed.drone.firmware); allow this long.
 TAKEOFF_TIMEOUT_S = 10.0
-
-
-class DroneCrashError(RuntimeError):
-    """A drone crashed (geofence, collision, flip, hard landing); the message is its reason."""
-
-    def __init__(self, event: CrashEvent) -> None:
-        super().__init__(f"{event.name} at t = {event.t_s:.2f} s: {event.reason}")
-        self.event = event
 
 
 @dataclass
@@ -149,51 +137,37 @@ class Ramp:
 
 
 class FlightLoop:
-    """The continuous loop of a trial around one :class:`LabWorld` (see the module doc).
+    """The continuous loop of a trial around one :class:`Plant` (see the module doc).
 
-    Build with :meth:`create`; close with :meth:`close` (or use it as a context manager).
+    Build with :meth:`create` (the simulated lab) or hand it a plant; close with
+    :meth:`close` (or use it as a context manager), which closes the plant.
     """
 
     def __init__(
         self,
         scenario: Scenario,
-        world: LabWorld,
-        emulator: MocapEmulator,
+        plant: Plant,
         bank: FilterBank,
         controller: PositionController,
         recorder: Recorder,
-        *,
-        pace: bool = False,
     ) -> None:
         self.s = scenario
-        self.world = world
-        self.emulator = emulator
+        self.plant = plant
         self.bank = bank
         self.controller = controller
         self.recorder = recorder
-        self.pace = pace
-        self.names = world.names
-        self.n = world.n
+        self.names = plant.names
+        self.n = len(plant.names)
         self.log = FlightLog()
-        self.waypoints = np.array(world.state().position_m)
+        self.waypoints = np.array(plant.positions_m())
         self.waypoints[:, 2] = scenario.firmware.takeoff_altitude_m
         # Over the pads at take-off altitude: where the drones return to land if need be.
         self.home_m = self.waypoints.copy()
-        self.estimate: Estimate = bank.estimate(world.t_s)
-        self.min_separation_m = math.inf
+        self.estimate: Estimate = bank.estimate(plant.t_s)
         self.leg_errors: list[FloatArray] = []
-        clock = world.clock
-        self._d_mocap = clock.divisor("mocap")
-        self._d_control = clock.divisor("control")
-        self._d_gt = clock.divisor("ground_truth")
-        self._record_gt = recorder.enabled and scenario.recording.ground_truth
-        f = scenario.faults
-        rate = scenario.physics.rate_hz
-        self._gust_on = round(f.gust_start_s * rate) if f.gust_duration_s > 0 else -1
-        self._gust_off = round((f.gust_start_s + f.gust_duration_s) * rate)
-        self._gust_force = np.asarray(f.gust_force_n, dtype=float)
-        self._wall0 = time.perf_counter()
-        self._done_tick = -1
+        self._done_event = -1
+        self._done_control = False
+        self._no_truth = np.full((self.n, 3), math.nan)
         # The moving reference of the current leg (see fly).
         self._ramp = Ramp.hold(self.waypoints)
         self._tol_p = scenario.trial.settle_position_tol_m
@@ -201,25 +175,44 @@ class FlightLoop:
 
     @classmethod
     def create(cls, scenario: Scenario, recorder: Recorder, *, gui: bool = False) -> FlightLoop:
-        """The lab world with the scenario's UAVs on their pads, its mocap, filters and PD control."""
-        names = [u.name for u in scenario.uavs]
-        world = LabWorld.create(scenario, names, gui=gui)
+        """The simulated lab (:class:`SimPlant`: the UAVs on their pads, the trial's mocap)
+        with the trial's filters and PD control."""
+        record_gt = recorder.enabled and scenario.recording.ground_truth
+        plant = SimPlant.create(
+            scenario, gui=gui, on_truth=recorder.record_ground_truth if record_gt else None
+        )
+        return cls.around(scenario, plant, recorder)
+
+    @classmethod
+    def around(cls, scenario: Scenario, plant: Plant, recorder: Recorder) -> FlightLoop:
+        """The trial's filters and PD control around ``plant`` (closed if this fails)."""
         try:
-            emulator = MocapEmulator(
-                scenario.mocap,
-                names,
-                scenario.world.capture_volume,
-                mocap_rng(scenario.seed, STREAM_TRIAL_MOCAP),
-            )
-            bank = FilterBank.from_scenario(scenario, bodies=names)
-            controller = PositionController.from_scenario(scenario, len(names))
+            bank = FilterBank.from_scenario(scenario, bodies=list(plant.names))
+            controller = PositionController.from_scenario(scenario, len(plant.names))
+            return cls(scenario, plant, bank, controller, recorder)
         except BaseException:
-            world.close()
+            plant.close()
             raise
-        return cls(scenario, world, emulator, bank, controller, recorder, pace=gui)
+
+    @property
+    def world(self) -> LabWorld:
+        """The simulated world (only with a :class:`SimPlant`)."""
+        if not isinstance(self.plant, SimPlant):
+            raise AttributeError(f"a {type(self.plant).__name__} has no simulated world")
+        return self.plant.world
+
+    @property
+    def min_separation_m(self) -> float:
+        """The smallest distance between two drones so far (m), as the plant saw it."""
+        return self.plant.min_separation_m
+
+    @min_separation_m.setter
+    def min_separation_m(self, value: float) -> None:
+        # Tests restart the count for one manoeuvre.
+        self.plant.min_separation_m = value
 
     def close(self) -> None:
-        self.world.close()
+        self.plant.close()
 
     def __enter__(self) -> FlightLoop:
         return self
@@ -230,59 +223,28 @@ class FlightLoop:
     # -- time ------------------------------------------------------------------------------
     @property
     def t_s(self) -> float:
-        return self.world.t_s
-
-    def _ticks_to_next_event(self, tick: int) -> int:
-        nxt = min(
-            self._d_mocap - tick % self._d_mocap,
-            self._d_control - tick % self._d_control,
-            self._d_gt - tick % self._d_gt if self._record_gt else 1 << 30,
-        )
-        for edge in (self._gust_on, self._gust_off):
-            if tick < edge:
-                nxt = min(nxt, edge - tick)
-        return nxt
+        return self.plant.t_s
 
     # -- one event -------------------------------------------------------------------------
-    def _event(self, tick: int) -> bool:
-        """The work of the loops due at ``tick`` (before the physics step); True at a control tick."""
-        if tick == self._done_tick:  # a leg ended on this tick: its work is done
-            return tick % self._d_control == 0
-        self._done_tick = tick
-        w = self.world
-        t = tick / self.s.physics.rate_hz
-        if tick == self._gust_on:
-            w.set_external_force(self._gust_force)
-            log.info("t=%.2f s: gust %s N on", t, self._gust_force.tolist())
-        elif tick == self._gust_off and self._gust_on >= 0:
-            w.set_external_force(np.zeros(3))
-            log.info("t=%.2f s: gust off", t)
-        st = None
-        if tick % self._d_mocap == 0:
-            if tick % self._d_control == 0 or (self._record_gt and tick % self._d_gt == 0):
-                st = w.state()  # needed below anyway
-                pos, quat = st.position_m, st.quaternion_xyzw
-            else:
-                pos, quat = w.poses()
-            self.emulator.capture(t, pos, quat)
-            if self.n > 1:
-                closest = min_pair_distance(pos)
-                if closest < self.min_separation_m:
-                    self.min_separation_m = closest
-        if self._record_gt and tick % self._d_gt == 0:
-            st = st or w.state()
-            self.recorder.record_ground_truth(t, st)
-        if tick % self._d_control:
+    def _event(self) -> bool:
+        """The plant's work due at its current event, and the control tick if one is due
+        there (before the plant advances); True at a control tick."""
+        p = self.plant
+        if p.event == self._done_event:  # a leg ended on this event: its work is done
+            return self._done_control
+        self._done_event = p.event
+        t = p.sense()
+        self._done_control = t is not None
+        if t is None:
             return False
-        st = st or w.state()
-        frames = self.emulator.arrived(t)
+        frames = p.arrived()
         if len(frames):
             self.recorder.record_frames(frames)
             self.bank.update(frames)
         est = self.bank.estimate(t)
         self.estimate = est
         self.recorder.record_estimates(t, est)
-        mode = st.mode
+        mode = p.navdata().mode
         airborne = ((mode == HOVERING) | (mode == FLYING)) & est.valid
         reference = self.reference(t)
         if airborne.all():  # the usual tick: the estimates as they are
@@ -298,32 +260,26 @@ class FlightLoop:
             cmd = self.controller.command(t, pos, vel, yaw, rate, reference)
             # Zero (the firmware's hover) for drones not flying or without an estimate yet.
             cmd[~airborne] = 0.0
-        w.send_command(cmd)
+        p.send_command(cmd)
         self.recorder.record_commands(t, self.names, cmd)
         # No copies: the state's and estimate's arrays are fresh each tick, and the
         # waypoints are replaced, never changed in place.
+        truth = p.truth()
         self.log.t_s.append(t)
-        self.log.true_m.append(st.position_m)
+        self.log.true_m.append(self._no_truth if truth is None else truth.position_m)
         self.log.estimate_m.append(est.position_m)
         self.log.waypoint_m.append(reference)
         return True
 
-    def _step_to_next_event(self) -> None:
-        w = self.world
-        events = w.step(self._ticks_to_next_event(w.tick))
-        if events:
-            raise DroneCrashError(events[0])
-        if self.pace:
-            lag = w.t_s - (time.perf_counter() - self._wall0)
-            if lag > 0:
-                time.sleep(lag)
+    def _modes(self) -> NDArray[np.int8]:
+        return self.plant.navdata().mode
 
     def run_for(self, seconds: float) -> None:
-        """Run every loop for ``seconds`` of simulation time, holding the waypoints."""
-        end = self.world.tick + round(seconds * self.s.physics.rate_hz)
-        while self.world.tick < end:
-            self._event(self.world.tick)
-            self._step_to_next_event()
+        """Run every loop for ``seconds`` of plant time, holding the waypoints."""
+        end = self.plant.deadline_s(seconds)
+        while self.plant.t_s < end:
+            self._event()
+            self.plant.advance()
 
     def reference(self, t_s: float) -> FloatArray:
         """(n, 3) m: where the controllers are asked to be at ``t_s`` (see :meth:`fly`)."""
@@ -357,11 +313,12 @@ class FlightLoop:
         corners (vertical lags lateral) and overshoots long moves. The timeout
         (``step_timeout_s`` by default) counts from the reference's arrival.
         """
+        p = self.plant
         goal = np.array(waypoints_m, dtype=float).reshape(self.n, 3)
         self.waypoints = goal
-        self.world.show_targets(goal)
+        p.show_targets(goal)
         timeout = self.s.trial.step_timeout_s if timeout_s is None else timeout_s
-        t0 = self.world.t_s
+        t0 = p.t_s
         if start_m is None:
             self._ramp = Ramp.hold(goal)
         else:
@@ -374,54 +331,54 @@ class FlightLoop:
             )
             self._ramp = Ramp.line(start, goal, t0, duration)
         timeout += self._ramp.duration_s
-        end = self.world.tick + round(timeout * self.s.physics.rate_hz)
+        end = p.deadline_s(timeout)
         ok = False
         while True:
-            tick = self.world.tick
-            if self._event(tick) and self.settled():
+            if self._event() and self.settled():
                 ok = True
                 break
-            if tick >= end:
+            if p.t_s >= end:
                 break
-            self._step_to_next_event()
-        truth = self.world.state().position_m
-        error = np.linalg.norm(truth - self.waypoints, axis=1)
+            p.advance()
+        error = np.linalg.norm(p.positions_m() - self.waypoints, axis=1)
         self.leg_errors.append(error)
-        return Leg(ok, self.world.t_s, self.world.t_s - t0, error)
+        return Leg(ok, p.t_s, p.t_s - t0, error)
 
     def takeoff(self) -> None:
         """Take off from the pads and hover at ``firmware.takeoff_altitude_m`` above them."""
-        self.world.takeoff()
-        self.recorder.record_request(self.world.t_s, self.names, "takeoff")
-        end = self.world.tick + round(TAKEOFF_TIMEOUT_S * self.s.physics.rate_hz)
-        while self.world.tick < end:
-            self._event(self.world.tick)
-            mode = self.world.state().mode
+        p = self.plant
+        p.takeoff()
+        self.recorder.record_request(p.t_s, self.names, "takeoff")
+        end = p.deadline_s(TAKEOFF_TIMEOUT_S)
+        while p.t_s < end:
+            self._event()
+            mode = self._modes()
             if ((mode == HOVERING) | (mode == FLYING)).all():
                 return
-            self._step_to_next_event()
-        modes = [Mode(int(m)).name for m in self.world.state().mode]
+            p.advance()
+        modes = [Mode(int(m)).name for m in self._modes()]
         raise RuntimeError(f"take-off did not complete in {TAKEOFF_TIMEOUT_S} s (modes {modes})")
 
     def land(self, max_s: float | None = None, *, ignore_crashes: bool = False) -> bool:
-        """Land every drone where it is; simulate until all are landed (or ``max_s``). True if landed."""
-        self.world.land()
-        self.recorder.record_request(self.world.t_s, self.names, "land")
+        """Land every drone where it is; run until all are landed (or ``max_s``). True if landed."""
+        p = self.plant
+        p.land()
+        self.recorder.record_request(p.t_s, self.names, "land")
         # The waypoint (for the logs) becomes the floor under each drone.
-        self.waypoints = np.array(self.world.state().position_m)
-        self.waypoints[:, 2] = self.world.airframe.hull_half_height_m
+        self.waypoints = np.array(p.positions_m())
+        self.waypoints[:, 2] = p.floor_z_m
         self._ramp = Ramp.hold(self.waypoints)
         if max_s is None:
             top = self.s.grid.nz * self.s.grid.level_height_m
             max_s = top / self.s.firmware.landing_speed_m_s + LANDING_MARGIN_S
-        end = self.world.tick + round(max_s * self.s.physics.rate_hz)
-        while self.world.tick < end:
-            self._event(self.world.tick)
-            mode = self.world.state().mode
+        end = p.deadline_s(max_s)
+        while p.t_s < end:
+            self._event()
+            mode = self._modes()
             if ((mode == LANDED) | (mode == EMERGENCY)).all():
                 return True
             try:
-                self._step_to_next_event()
+                p.advance()
             except DroneCrashError:
                 if not ignore_crashes:
                     raise
@@ -429,29 +386,31 @@ class FlightLoop:
 
     # -- figures ---------------------------------------------------------------------------
     def tracking_rmse_m(self) -> float:
-        """RMS over legs and drones of the true distance to the waypoint at each leg's end (m)."""
+        """RMS over legs and drones of the distance to the waypoint at each leg's end (m):
+        the true distance in simulation, the mocap's on a real lab."""
         if not self.leg_errors:
             return math.nan
         e = np.concatenate(self.leg_errors)
         return float(np.sqrt(np.mean(e**2)))
 
     def estimate_rmse_m(self) -> float:
-        """RMS of the filter estimate's position error against the truth at control ticks (m)."""
+        """RMS of the filter estimate's position error against the truth at control ticks
+        (m); NaN without ground truth."""
         return self.log.estimate_rmse_m()
 
     def mocap_counts(self) -> dict[str, int]:
         """Frames captured, delivered to the filters, lost, outside the volume, rejected by the gate."""
-        c = self.emulator.counts()
-        est = self.bank.estimate(self.world.t_s)
+        c = self.plant.mocap_counts()
+        est = self.bank.estimate(self.plant.t_s)
         return {
-            "captured": int(c.captured.sum()),
+            "captured": c["captured"],
             "frames": int(est.frames.sum()),
-            "lost": int(c.lost.sum() + c.outside_volume.sum()),
-            "occluded": int(c.occluded.sum()),
+            "lost": c["lost"],
+            "occluded": c["occluded"],
             "rejected": int(est.rejected.sum()),
             "reinits": int(est.reinits.sum()),
         }
 
     def link_counts(self) -> dict[str, int]:
         """Command packets sent and lost on the link."""
-        return {"sent": int(self.world.link.sent), "lost": int(self.world.link.lost)}
+        return self.plant.link_counts()
