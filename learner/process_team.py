@@ -145,6 +145,7 @@ class ProcessTeam:
         self.learning = True
         self.fell_back = False
         self.last_joints: dict[str, int] = {}
+        self.last_paths: dict[str, str] = {}
         self.stats = RoundStats()
         self.cfg = s.agents
         self._check(s)
@@ -396,6 +397,8 @@ class ProcessTeam:
         actions = np.array([int(replies[n].payload["action"]) for n in self.names], np.int64)
         #: The joint action each agent agreed this round (-1: it could not), for the record.
         self.last_joints = {n: int(replies[n].payload["joint"]) for n in self.names}
+        #: Each agent's decision path this round ("explore": the random joint action).
+        self.last_paths = {n: str(replies[n].payload.get("path", "")) for n in self.names}
         joints = set(self.last_joints.values())
         ok = all(bool(replies[n].payload["ok"]) for n in self.names)
         if self.approx == "baseline":

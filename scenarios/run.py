@@ -43,6 +43,9 @@ class Trial(Section):
     settle_position_tol_m: float = Field(0.08, gt=0)
     settle_speed_tol_m_s: float = Field(0.12, gt=0)
     step_timeout_s: float = Field(8.0, gt=0)
+    # A step is scored once every drone has stayed within the settle tolerances this long
+    # (a lab reads its cameras on a hovering team), at most step_timeout_s after settling.
+    dwell_s: float = Field(1.0, ge=0)
     train_episodes: int = Field(1000, ge=0)
     learn_online: bool = True
     explore_epsilon: float = Field(0.1, ge=0, le=1)

@@ -1,10 +1,15 @@
-"""``testbed trial SCENARIO [--policy FILE] [--episodes N] [--learn | --no-learn] [--gui]
-[--seed S] [--out DIR] [--quiet] [--bag-format F]``: the hardware-in-the-loop trial.
+"""``testbed trial SCENARIO [--policy FILE] [--episodes N] [--learn | --no-learn] [--greedy]
+[--gui] [--seed S] [--out DIR] [--quiet] [--bag-format F]``: the hardware-in-the-loop trial.
 
 Two (or more) emulated AR.Drones take off from their pads, fly each episode from random
 cells, and cover the field as the CE-Q team decides, through the PD controllers, the mocap
 emulator and the Kalman filters (:mod:`testbed.trial.run`). Without ``--policy`` the team is
 first trained on the discrete game (``trial.train_episodes``) and saved as ``policy.npz``.
+The field check (:func:`learner.coverability.cover_check`) runs first: a field no
+configuration covers is refused, one that fewer UAVs than the team cover is warned about in
+one line, and the summary carries the check's figures. While learning online the team
+explores with probability at least ``trial.explore_epsilon`` (each episode's ``epsilon``
+and ``explored_steps`` in the summary); ``--greedy`` flies the learned policy only.
 
 Writes into DIR: ``summary.json``, the bag (``trial.mcap`` folder, or ``trial.bag`` /
 sqlite3), ``footprints.png``, ``trajectories.png``, ``tracking_error.png``,
@@ -24,6 +29,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from learner.coverability import cover_check, log_cover
+from learner.game import CoverageGame
 from learner.process_team import (
     AGENT_MODES,
     AgentDead,
@@ -87,7 +94,13 @@ def register(parser: argparse.ArgumentParser) -> None:
         "--learn", dest="learn", action="store_true", default=None,
         help="update the policy online from the flown steps (default: trial.learn_online)",
     )  # fmt: skip
-    learn.add_argument("--no-learn", dest="learn", action="store_false", help="fly greedily")
+    learn.add_argument(
+        "--no-learn", dest="learn", action="store_false", help="no online updates; fly greedily"
+    )
+    parser.add_argument(
+        "--greedy", action="store_true",
+        help="fly the learned policy only (epsilon 0, no exploratory decisions), learning or not",
+    )  # fmt: skip
     parser.add_argument("--gui", action="store_true", help="PyBullet GUI, paced to real time")
     add_agents(parser, AGENT_MODES)
     add_seed(parser)
@@ -135,12 +148,18 @@ def _progress(
 
 def run(args: argparse.Namespace) -> int:
     scenario = resolve(args)
+    # The field check before any work: refuses an uncoverable field, warns when fewer UAVs
+    # than the team can cover it.
+    cover = cover_check(CoverageGame(scenario), str(args.scenario))
+    log_cover(cover, len(scenario.uavs), str(args.scenario))
     learn = scenario.trial.learn_online if args.learn is None else bool(args.learn)
+    greedy = bool(getattr(args, "greedy", False))
     t_start = time.perf_counter()
     status = 0
     with open_run(args.out, NAME, scenario) as run_folder:
         summary = run_folder.summary
-        summary.update(seed=scenario.seed, learn=learn, goal_reached=False, episodes=[])
+        summary.update(seed=scenario.seed, learn=learn, greedy=greedy, goal_reached=False)
+        summary.update(episodes=[], **cover)
         team, game, info = prepare_team(scenario, args.policy, run_folder.path)
         # Trained (or loaded) in-process; flown by agent processes with --agents processes.
         team = in_agents_mode(team, run_folder.path)
@@ -148,7 +167,10 @@ def run(args: argparse.Namespace) -> int:
         result = TrialResult()
         pbar, on_step = _progress(args.quiet, scenario.trial.episodes)
         options = TrialOptions(
-            scenario.trial.episodes, learn, first_episode=int(info.get("episodes_done", 0))
+            scenario.trial.episodes,
+            learn,
+            first_episode=int(info.get("episodes_done", 0)),
+            greedy=greedy,
         )
         with (
             open_recorder(run_folder.path, scenario, fmt=args.bag_format) as rec,

@@ -1,8 +1,10 @@
 """The trial's plots: FOV footprints over the field, 3-D trajectories, tracking error over time.
 
 - ``footprints.png``: the last episode at up to four steps spread over it (like the paper's
-  lab figure at k = 1, 10, 22, 35): field markers, grid, and each UAV's square FOV
-  footprint on the floor from its estimated pose (half-width ``z tan(theta)``, eq. 1).
+  lab figure at k = 1, 10, 22, 35): grid, each UAV's square FOV footprint on the floor from
+  its estimated pose (half-width ``z tan(theta)``, eq. 1), and the field markers coloured
+  by the UAV that covers them (black: nobody, red cross: more than one), with each UAV's
+  count f_i in the legend.
 - ``trajectories.png``: true 3-D paths of every drone, waypoints, the field on the floor.
 - ``tracking_error.png``: per drone, the true distance to the controllers' reference (the
   moving point each move follows, then the waypoint) and the filter's position error over
@@ -20,6 +22,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.patches import Rectangle
 
+from learner.game import coverage_counts
 from testbed.trial.flight import FlightLoop
 from testbed.trial.run import EpisodeRecord, TrialResult
 
@@ -34,18 +37,34 @@ def footprint_steps(n_steps: int, panels: int = PANELS) -> list[int]:
     return sorted({round(float(v)) for v in np.linspace(1, n_steps, min(panels, n_steps))})
 
 
-def _field(ax: plt.Axes, loop: FlightLoop) -> None:
-    s = loop.s
-    g = s.grid
+def _marker_points(loop: FlightLoop) -> np.ndarray:
+    """(P, 2) m: the field markers (field cell centres) on the floor."""
+    g = loop.s.grid
+    cells = np.array(loop.s.field_cells(), dtype=float).reshape(-1, 2)
+    return np.asarray(g.origin_m) + (cells + 0.5) * g.cell_size_m
+
+
+def _field(ax: plt.Axes, loop: FlightLoop, cover: np.ndarray | None = None) -> None:
+    """Grid and markers; ``cover`` (m, P) bool colours each marker by the UAV covering it."""
+    g = loop.s.grid
     x0, y0 = g.origin_m
     c = g.cell_size_m
     for i in range(g.nx + 1):
         ax.plot([x0 + i * c] * 2, [y0, y0 + g.ny * c], color="0.85", lw=0.6)
     for j in range(g.ny + 1):
         ax.plot([x0, x0 + g.nx * c], [y0 + j * c] * 2, color="0.85", lw=0.6)
-    for x, y in s.field_cells():
-        cx, cy = x0 + (x + 0.5) * c, y0 + (y + 0.5) * c
-        ax.plot(cx, cy, "ks", ms=5)
+    pts = _marker_points(loop)
+    if cover is None:
+        cover = np.zeros((0, len(pts)), dtype=bool)
+    n_cov = cover.sum(axis=0) if len(cover) else np.zeros(len(pts), dtype=int)
+    for p, (cx, cy) in enumerate(pts):
+        if n_cov[p] == 0:
+            ax.plot(cx, cy, "ks", ms=5)
+        elif n_cov[p] == 1:
+            col = COLOURS[int(np.flatnonzero(cover[:, p])[0]) % len(COLOURS)]
+            ax.plot(cx, cy, "s", color=col, mec="k", ms=6)
+        else:
+            ax.plot(cx, cy, "x", color="red", ms=8, mew=2)
 
 
 def plot_footprints(path: Path, loop: FlightLoop, episode: EpisodeRecord) -> None:
@@ -56,9 +75,12 @@ def plot_footprints(path: Path, loop: FlightLoop, episode: EpisodeRecord) -> Non
     lo = np.asarray(s.world.capture_volume.min_m)
     hi = np.asarray(s.world.capture_volume.max_m)
     for ax, k in zip(axes[0], ks or [0], strict=False):
-        _field(ax, loop)
-        if k:
+        if not k:
+            _field(ax, loop)
+        else:
             st = episode.steps[k - 1]
+            _, _, cover = coverage_counts(st.estimate_m, _marker_points(loop), tan)
+            _field(ax, loop, cover)
             for i, name in enumerate(loop.names):
                 x, y, z = st.estimate_m[i]
                 hx, hy = max(z, 0.0) * tan
@@ -66,7 +88,7 @@ def plot_footprints(path: Path, loop: FlightLoop, episode: EpisodeRecord) -> Non
                 ax.add_patch(
                     Rectangle((x - hx, y - hy), 2 * hx, 2 * hy, fc=col, alpha=0.25, ec=col, lw=1.5)
                 )
-                ax.plot(x, y, "o", color=col, label=f"{name} z={z:.2f} m")
+                ax.plot(x, y, "o", color=col, label=f"{name} z={z:.2f} m: {cover[i].sum()} pts")
             ax.set_title(f"k = {k}: coverage {st.coverage}, overlap {st.overlap}")
             ax.legend(fontsize=7, loc="upper right")
         ax.set_xlim(lo[0], hi[0])

@@ -72,19 +72,31 @@ class GameLike(Protocol):
 
 @dataclass(frozen=True)
 class TrialOptions:
-    """How to run the trial: episodes, online learning, and the episodes already learnt."""
+    """How to run the trial: episodes, online learning, the episodes already learnt, and
+    ``greedy`` (every flown decision is the learned policy's: epsilon 0, even while learning)."""
 
     episodes: int
     learn: bool
     first_episode: int = 0
+    greedy: bool = False
+
+    def epsilon(self, s: Scenario, episode: int) -> float:
+        """The exploration probability of trial episode ``episode`` (0-based): the training
+        schedule's, at least ``trial.explore_epsilon``, while learning and not greedy; else 0."""
+        if self.greedy or not self.learn:
+            return 0.0
+        return max(epsilon_at(s, self.first_episode + episode), s.trial.explore_epsilon)
 
 
 @dataclass(frozen=True)
 class StepRecord:
     """One discrete step: index (1-based), cells before and after, estimated poses, counts.
 
-    ``estimate_m`` (m, 3) is where the filters put the UAVs when the step ended; coverage and
-    overlap are sum_i f_i and sum_i o_i from those poses.
+    ``estimate_m`` (m, 3) is where the filters put the UAVs when the step was scored (after
+    the dwell); coverage and overlap are sum_i f_i and sum_i o_i from those poses, and
+    ``covered_by_uav`` (m,) the f_i. ``explored`` says whether the decision was the team's
+    exploratory (random joint) action; None when the team cannot tell (the baseline's
+    independent learners).
     """
 
     k: int
@@ -97,26 +109,46 @@ class StepRecord:
     overlap: int
     reward: float
     settled: bool
+    covered_by_uav: IntArray = field(default_factory=lambda: np.zeros(0, np.int64))
+    explored: bool | None = None
+    dwelt: bool = True
 
 
 @dataclass
 class EpisodeRecord:
-    """One episode: its start cells and its steps, and whether the team goal held at the end."""
+    """One episode: its start cells, its exploration probability and its steps, and whether
+    the team goal held at the end."""
 
     episode: int
     start_cells: IntArray
     start_estimate_m: FloatArray
     steps: list[StepRecord] = field(default_factory=list)
     goal_reached: bool = False
+    epsilon: float = 0.0
 
-    def summary(self) -> dict[str, Any]:
+    def summary(self, names: tuple[str, ...] | list[str] = ()) -> dict[str, Any]:
+        """The episode's entry in the trial summary; ``names`` (team order) key
+        ``coverage_by_uav``, the field points each UAV covers at the end (from the estimates).
+
+        ``explored_steps`` are the steps (1-based) whose decision was exploratory; null
+        when the team cannot tell (the baseline).
+        """
+        last = self.steps[-1] if self.steps else None
+        by_uav = (
+            {n: int(c) for n, c in zip(names, last.covered_by_uav, strict=False)} if last else {}
+        )
+        unknown = any(st.explored is None for st in self.steps)
         return {
             "episode": self.episode,
             "steps": len(self.steps),
             "goal_reached": self.goal_reached,
             "start_cells": self.start_cells.tolist(),
-            "final_cells": self.steps[-1].next_cells.tolist() if self.steps else None,
-            "timeouts": sum(not s.settled for s in self.steps),
+            "final_cells": last.next_cells.tolist() if last else None,
+            "coverage_by_uav": by_uav,
+            "timeouts": sum(not st.settled for st in self.steps),
+            "dwell_incomplete": sum(not st.dwelt for st in self.steps),
+            "epsilon": self.epsilon,
+            "explored_steps": None if unknown else [st.k for st in self.steps if st.explored],
         }
 
 
@@ -339,6 +371,44 @@ def land_safely(loop: FlightLoop, game: CoverageGame, max_s: float | None = None
     return loop.land(max_s)
 
 
+def dwell(loop: FlightLoop, dwell_s: float, max_s: float) -> bool:
+    """Hold the waypoints until every drone has stayed within the ``[trial]`` settle
+    tolerances for ``dwell_s`` seconds without a break (as a lab reads its cameras once the
+    team hovers); True when that happened within ``max_s`` seconds of simulation."""
+    if dwell_s <= 0.0:
+        return True
+    tick_s = 1.0 / loop.s.controller.rate_hz
+    t0 = loop.t_s
+    since = t0 if loop.settled() else None
+    while loop.t_s - t0 < max_s:
+        loop.run_for(tick_s)
+        if not loop.settled():
+            since = None
+        elif since is None:
+            since = loop.t_s
+        elif loop.t_s - since >= dwell_s - 1e-9:
+            return True
+    return False
+
+
+def decision_explored(team: TeamLike) -> bool | None:
+    """Whether the team's last decision was its exploratory (random joint) action, from the
+    agents' decision paths (in-process agents, or the agent processes' last replies); None
+    when the team cannot tell (the baseline's independent learners explore each on its own)."""
+    if team.approx == "baseline":
+        return None
+    paths = getattr(team, "last_paths", None)
+    if paths is None:
+        agents = getattr(team, "agents", None)
+        if not agents:
+            return None
+        paths = [getattr(a, "last_path", None) for a in agents]
+    values = list(paths.values()) if isinstance(paths, dict) else list(paths)
+    if not values or any(p is None for p in values):
+        return None
+    return any(p == "explore" for p in values)
+
+
 def discrete_step(
     loop: FlightLoop,
     game: CoverageGame,
@@ -353,12 +423,16 @@ def discrete_step(
     cells = game.geo.snap(est)
     t_decide = loop.t_s
     actions = np.asarray(team.act(cells, epsilon), dtype=np.int64)
+    explored = decision_explored(team) if epsilon > 0.0 else False
     targets = np.asarray(rules.step_cells(cells, actions), dtype=np.int64)
     goal = game.geo.cell_to_m(targets)
     moving = (targets != cells).any(axis=1)
     # A drone that stays holds its cell centre; a moving one flies from where it is.
     start = np.where(moving[:, None], where_drones_are(loop), goal)
-    settled = fly_moves(loop, game, start, goal, game.scenario.trial.step_timeout_s)
+    tr = game.scenario.trial
+    settled = fly_moves(loop, game, start, goal, tr.step_timeout_s)
+    # Scored as a lab reads its cameras: after the team has hovered settled for the dwell.
+    dwelt = dwell(loop, tr.dwell_s, tr.step_timeout_s) if settled else False
     reached = np.array(loop.estimate.position_m)
     f, o, _ = counts_from_estimates(game, reached)
     reward, done = rewards_from_counts(game, team, f, o)
@@ -370,8 +444,9 @@ def discrete_step(
         episode=episode, uavs=game.names,
     )  # fmt: skip
     return StepRecord(
-        k, loop.t_s, cells, actions, next_cells, reached, int(f.sum()), int(o.sum()), gr, settled
-    )
+        k, loop.t_s, cells, actions, next_cells, reached, int(f.sum()), int(o.sum()), gr, settled,
+        covered_by_uav=np.asarray(f, dtype=np.int64), explored=explored, dwelt=dwelt,
+    )  # fmt: skip
 
 
 def run_trial(
@@ -397,14 +472,10 @@ def run_trial(
     try:
         loop.takeoff()
         for e in range(options.episodes):
-            epsilon = (
-                max(epsilon_at(s, options.first_episode + e), s.trial.explore_epsilon)
-                if options.learn
-                else 0.0
-            )
+            epsilon = options.epsilon(s, e)
             start = random_start(game, rng)
             fly_to_cells(loop, game, start, START_TIMEOUT_STEPS * s.trial.step_timeout_s)
-            rec = EpisodeRecord(e, start, np.array(loop.estimate.position_m))
+            rec = EpisodeRecord(e, start, np.array(loop.estimate.position_m), epsilon=epsilon)
             result.episodes.append(rec)
             for k in range(1, s.trial.max_steps + 1):
                 step = discrete_step(loop, game, rules, team, k, epsilon, e)
@@ -426,6 +497,14 @@ def run_trial(
     return result
 
 
+def _explored_total(result: TrialResult) -> int | None:
+    """Exploratory decisions flown over the trial; None when the team cannot tell."""
+    steps = [st for e in result.episodes for st in e.steps]
+    if any(st.explored is None for st in steps):
+        return None
+    return sum(bool(st.explored) for st in steps)
+
+
 def trial_figures(loop: FlightLoop, result: TrialResult) -> dict[str, Any]:
     """The summary's figures of a (possibly unfinished) trial."""
     sim = loop.t_s
@@ -433,7 +512,8 @@ def trial_figures(loop: FlightLoop, result: TrialResult) -> dict[str, Any]:
     return {
         "goal_reached": result.goal_reached,
         "landed": result.landed,
-        "episodes": [e.summary() for e in result.episodes],
+        "episodes": [e.summary(loop.names) for e in result.episodes],
+        "explored_decisions": _explored_total(result),
         "sim_time_s": sim,
         "flight_wall_s": wall,
         "real_time_factor": sim / wall if wall > 0 else math.nan,
