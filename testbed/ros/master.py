@@ -24,6 +24,7 @@ import xmlrpc.client
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
+from typing import Any
 
 from testbed.ros.environment import RosMissingError
 
@@ -50,8 +51,8 @@ def master_answers(uri: str, timeout_s: float = 1.0) -> bool:
     old = socket.getdefaulttimeout()
     socket.setdefaulttimeout(timeout_s)
     try:
-        code, _msg, _pid = xmlrpc.client.ServerProxy(uri).getPid(CALLER_ID)
-        return bool(code == 1)
+        reply: Any = xmlrpc.client.ServerProxy(uri).getPid(CALLER_ID)
+        return bool(reply[0] == 1)
     except (OSError, xmlrpc.client.Error):
         return False
     finally:

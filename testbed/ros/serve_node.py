@@ -1,0 +1,605 @@
+"""``testbed serve``: the simulated lab on ROS 1, publishing what the lab's drivers publish.
+
+One process runs the lab world (:class:`testbed.drone.LabWorld`) and the scenario's mocap
+emulator (:class:`mocap.MocapEmulator`: rate, noise, latency, loss) and is, on the ROS graph,
+vrpn_client_ros and one ardrone_autonomy driver per UAV (topics in :mod:`testbed.ros.topics`):
+
+- per UAV: ``PoseStamped`` on the mocap topic (frame ``world``, stamped with the capture
+  time, published when the frame arrives), ``/tf`` world -> body from the same frame,
+  ``Navdata``, ``Imu`` and ``Odometry`` at :data:`NAVDATA_HZ`;
+- subscriptions to ``cmd_vel`` (``Twist``) and ``ardrone/takeoff|land|reset`` (``Empty``),
+  handed to the world's command link with the firmware emulation's semantics (latency,
+  loss, the watchdog that lands a drone without fresh commands; ``reset`` toggles the
+  emergency state as ardrone_autonomy's does);
+- time: wall clock, paced to real time; with the parameter ``/use_sim_time`` true when it
+  starts, it publishes ``/clock`` every physics tick (from 0) and runs at the real-time
+  factor;
+- ``/testbed_serve/silence_mocap`` (``std_msgs/String``, comma-separated body names, ``""``
+  for none): the mocap of those bodies goes silent, as an occluded rigid body does;
+- the run's bag, as a trial records one (:mod:`testbed.recorder`): mocap frames as
+  published, commands and requests as received, ground truth;
+- SIGINT/SIGTERM or the end of ``duration_s``: every airborne drone is sent ``land`` and the
+  world goes on (publishing) until all are down, then the bag is closed.
+
+Usage (the command, :mod:`testbed.commands.serve`, parses and checks the arguments)::
+
+    options = ServeOptions(real_time_factor=1.0, duration_s=None)
+    check_graph(master, topics, options)             # InputError before anything runs
+    stats = serve(scenario, options, topics, recorder, run_summary)
+"""
+
+from __future__ import annotations
+
+import collections
+import contextlib
+import logging
+import math
+import resource
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mocap import FrameBatch, MocapEmulator, mocap_rng
+from scenarios import InputError, Scenario
+from scenarios.streams import Stream
+from testbed.drone import LabWorld, Mode
+from testbed.recorder import Recorder
+from testbed.ros import navdata as nav
+from testbed.ros.environment import import_ros_module, import_rospy
+from testbed.ros.graph import MasterClient
+from testbed.ros.telemetry import DRIVER_G, Telemetry, TelemetryModel
+from testbed.ros.topics import (
+    CLOCK_TOPIC,
+    PUBLISHED,
+    TF_TOPIC,
+    WORLD_FRAME,
+    DriverTopics,
+)
+from testbed.runs import Interrupted
+
+log = logging.getLogger(__name__)
+
+NODE_NAME = "testbed_serve"
+READY_PARAM = f"/{NODE_NAME}/ready"
+SILENCE_TOPIC = f"/{NODE_NAME}/silence_mocap"
+# ardrone_autonomy publishes navdata once per loop of its ROS node: ``looprate`` 50 Hz.
+NAVDATA_HZ = 50.0
+# After SIGINT/SIGTERM or the end: at most this long (simulated) for the drones to land.
+LAND_TIMEOUT_S = 15.0
+# Behind the wall clock by more than this (seconds) counts as not keeping up.
+KEEP_UP_LAG_S = 0.1
+# Sleep only when this far ahead of the wall clock (a sleep costs a system call).
+PACE_SLACK_S = 0.002
+PUBLISHER_QUEUE = 20
+
+
+@dataclass(frozen=True)
+class ServeOptions:
+    """How to serve.
+
+    Attributes:
+        real_time_factor: simulated seconds per wall second (1 = real time); other than 1
+            only with sim time.
+        sim_time: publish ``/clock`` (the master's ``/use_sim_time`` was true).
+        duration_s: stop (landing first) after this much simulated time; None = until a signal.
+        silence: ``(body, from_s)`` pairs: the body's mocap is silent from that simulated time.
+        battery_percent: every drone's charge at start.
+        seed: the world's and the mocap's seed (None: the scenario's).
+    """
+
+    real_time_factor: float = 1.0
+    sim_time: bool = False
+    duration_s: float | None = None
+    silence: tuple[tuple[str, float], ...] = ()
+    battery_percent: float = 100.0
+    seed: int | None = None
+
+
+@dataclass
+class ServeStats:
+    """What happened (the summary's figures).
+
+    Attributes:
+        sim_s: simulated seconds served.
+        wall_s: wall seconds from the first tick to the last.
+        max_lag_s: the most the simulation was behind its pace (wall clock / factor).
+        published: messages published per topic.
+        received: messages received per topic.
+        crashes: one line per crash.
+        ended_by: ``duration``, ``SIGINT`` or ``SIGTERM``.
+        landed: every drone landed (or in emergency) at the end.
+        cpu_s: this process's CPU seconds (user + system) while serving.
+    """
+
+    sim_s: float = 0.0
+    wall_s: float = 0.0
+    max_lag_s: float = 0.0
+    published: dict[str, int] = field(default_factory=lambda: collections.defaultdict(int))
+    received: dict[str, int] = field(default_factory=lambda: collections.defaultdict(int))
+    crashes: list[str] = field(default_factory=list)
+    ended_by: str = ""
+    landed: bool = False
+    cpu_s: float = 0.0
+
+    def as_summary(self, factor: float) -> dict[str, Any]:
+        achieved = self.sim_s / self.wall_s if self.wall_s > 0 else math.nan
+        return {
+            "sim_s": self.sim_s,
+            "wall_s_serving": self.wall_s,
+            "real_time_factor": factor,
+            "achieved_real_time_factor": achieved,
+            "max_lag_s": self.max_lag_s,
+            "kept_up": self.max_lag_s <= KEEP_UP_LAG_S,
+            "cpu_s": self.cpu_s,
+            "cpu_share_of_one_core": self.cpu_s / self.wall_s if self.wall_s > 0 else math.nan,
+            "published": dict(sorted(self.published.items())),
+            "received": dict(sorted(self.received.items())),
+            "crashes": list(self.crashes),
+            "ended_by": self.ended_by,
+            "landed_at_end": self.landed,
+        }
+
+
+# -- checks before anything runs ---------------------------------------------------------------
+def check_graph(
+    master: MasterClient, topics: Sequence[DriverTopics], options: ServeOptions
+) -> None:
+    """Refuse (one line) a master that does not answer or already has a lab on it.
+
+    Raises:
+        scenarios.InputError: no master at the URI; another live ``testbed serve``; a live
+            node already publishing one of the topics serve would publish.
+    """
+    if not master.answers():
+        raise InputError(
+            f"ROS_MASTER_URI={master.uri}: no ROS master answers; start `roscore` "
+            "(or pass --start-master to start a private one)"
+        )
+    if master.node_alive(f"/{NODE_NAME}"):
+        raise InputError(
+            f"ROS_MASTER_URI={master.uri}: /{NODE_NAME} is already running there; "
+            "expected one testbed serve per master"
+        )
+    pubs, _subs = master.system_state()
+    ours = [t.topic(k) for t in topics for k in PUBLISHED]
+    for topic in ours:
+        live = [n for n in pubs.get(topic, ()) if master.node_alive(n)]
+        if live:
+            raise InputError(
+                f"{topic}: already published by {', '.join(live)} on {master.uri}; expected "
+                "no other driver or mocap node for the served drones (a real lab's master?)"
+            )
+
+
+# -- ROS side -----------------------------------------------------------------------------------
+class _Inbox:
+    """Messages from rospy's threads to the simulation loop (a deque: appends are atomic)."""
+
+    def __init__(self) -> None:
+        self.items: collections.deque[tuple[str, int, Any]] = collections.deque()
+
+    def put(self, kind: str, index: int, value: Any) -> None:
+        self.items.append((kind, index, value))
+
+    def drain(self) -> list[tuple[str, int, Any]]:
+        out = []
+        while self.items:
+            out.append(self.items.popleft())
+        return out
+
+
+class DriverBridge:
+    """The rospy node: publishers and subscribers of every UAV (see the module doc)."""
+
+    def __init__(
+        self, topics: Sequence[DriverTopics], sim_time: bool, root_namespace: bool
+    ) -> None:
+        self.rospy = rospy = import_rospy()
+        geometry = import_ros_module("geometry_msgs.msg")
+        std = import_ros_module("std_msgs.msg")
+        sensor = import_ros_module("sensor_msgs.msg")
+        navm = import_ros_module("nav_msgs.msg")
+        tf2 = import_ros_module("tf2_msgs.msg")
+        graph = import_ros_module("rosgraph_msgs.msg")
+        self.m_pose, self.m_tfs = geometry.PoseStamped, geometry.TransformStamped
+        self.m_imu, self.m_odom, self.m_tf = sensor.Imu, navm.Odometry, tf2.TFMessage
+        self.m_clock, self.navdata_cls = graph.Clock, nav.navdata_class()
+        self.topics = tuple(topics)
+        self.inbox = _Inbox()
+        rospy.init_node(NODE_NAME, anonymous=False, disable_signals=True)
+        if sim_time:
+            # rospy subscribed this node to /clock (use_sim_time): serve is the clock's source
+            # and stamps with its own time, so it need not read back every tick it publishes.
+            simtime = import_ros_module("rospy.impl.simtime")
+            sub = getattr(simtime, "_clock_sub", None)
+            if sub is not None:
+                sub.unregister()
+        q = PUBLISHER_QUEUE
+        pub = rospy.Publisher
+        self.pose = [pub(t.pose, self.m_pose, queue_size=q) for t in topics]
+        self.navdata = [pub(t.navdata, self.navdata_cls, queue_size=q) for t in topics]
+        self.imu = [pub(t.imu, self.m_imu, queue_size=q) for t in topics]
+        self.odom = [pub(t.odometry, self.m_odom, queue_size=q) for t in topics]
+        self.tf = pub(TF_TOPIC, self.m_tf, queue_size=q)
+        self.clock = pub(CLOCK_TOPIC, self.m_clock, queue_size=q) if sim_time else None
+        self._subs = []
+        for i, t in enumerate(topics):
+            self._subs.append(
+                rospy.Subscriber(
+                    t.cmd_vel, geometry.Twist, self._on(("cmd_vel", i)), tcp_nodelay=True
+                )
+            )
+            for kind in ("takeoff", "land", "reset"):
+                self._subs.append(
+                    rospy.Subscriber(
+                        t.topic(kind), std.Empty, self._on((kind, i)), tcp_nodelay=True
+                    )
+                )
+        self._subs.append(rospy.Subscriber(SILENCE_TOPIC, std.String, self._on(("silence", -1))))
+        # The driver's tf names: the drone's base link, prefixed by its namespace.
+        self.base_frame = [
+            "ardrone_base_link" if root_namespace else f"{t.body}/ardrone_base_link" for t in topics
+        ]
+        self.odom_frame = ["odom" if root_namespace else f"{t.body}/odom" for t in topics]
+
+    def _on(self, key: tuple[str, int]) -> Callable[[Any], None]:
+        kind, index = key
+        put = self.inbox.put
+
+        def callback(msg: Any) -> None:
+            put(kind, index, msg)
+
+        return callback
+
+    def stamp(self, t_s: float) -> Any:
+        return self.rospy.Time.from_sec(max(t_s, 0.0))
+
+    def publish_clock(self, t_s: float) -> None:
+        if self.clock is not None:
+            self.clock.publish(self.m_clock(clock=self.stamp(t_s)))
+
+    def publish_frames(self, frames: FrameBatch, t0_s: float) -> int:
+        """Each frame as a PoseStamped (capture-time stamp) and all of them in one /tf."""
+        transforms = []
+        idx = frames.body_index.tolist()
+        cap = frames.capture_time_s.tolist()
+        pos = frames.position_m.tolist()
+        quat = frames.quaternion_xyzw.tolist()
+        for k, i in enumerate(idx):
+            stamp = self.stamp(t0_s + cap[k])
+            msg = self.m_pose()
+            msg.header.stamp = stamp
+            msg.header.frame_id = WORLD_FRAME
+            p, q = pos[k], quat[k]
+            msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = p
+            o = msg.pose.orientation
+            o.x, o.y, o.z, o.w = q
+            self.pose[i].publish(msg)
+            tfs = self.m_tfs()
+            tfs.header.stamp = stamp
+            tfs.header.frame_id = WORLD_FRAME
+            tfs.child_frame_id = self.topics[i].body
+            tr = tfs.transform
+            tr.translation.x, tr.translation.y, tr.translation.z = p
+            tr.rotation = o
+            transforms.append(tfs)
+        if transforms:
+            self.tf.publish(self.m_tf(transforms=transforms))
+        return len(idx)
+
+    def publish_telemetry(self, tel: Telemetry, t0_s: float) -> None:
+        """Navdata, Imu and Odometry of every drone, as ardrone_autonomy fills them."""
+        stamp = self.stamp(t0_s + tel.t_s)
+        for i in range(len(self.topics)):
+            nd = self.navdata_cls()
+            nd.header.stamp = stamp
+            nd.header.frame_id = self.base_frame[i]
+            nd.batteryPercent = float(tel.battery_percent[i])
+            nd.state = int(tel.state[i])
+            nd.rotX, nd.rotY, nd.rotZ = (float(v) for v in tel.rot_deg[i])
+            nd.altd = int(tel.altd_mm[i])
+            nd.vx, nd.vy, nd.vz = (float(v) for v in tel.velocity_mm_s[i])
+            nd.ax, nd.ay, nd.az = (float(v) for v in tel.acceleration_g[i])
+            nd.motor1, nd.motor2, nd.motor3, nd.motor4 = (int(v) for v in tel.motors[i])
+            nd.tm = float(tel.t_s * 1e6)  # the driver's tm is microseconds since boot
+            self.navdata[i].publish(nd)
+            q = tel.quaternion_xyzw[i].tolist()
+            imu = self.m_imu()
+            imu.header.stamp = stamp
+            imu.header.frame_id = self.base_frame[i]
+            o = imu.orientation
+            o.x, o.y, o.z, o.w = q
+            w = imu.angular_velocity
+            w.x, w.y, w.z = tel.body_rates_rad_s[i].tolist()
+            a = imu.linear_acceleration
+            a.x, a.y, a.z = (tel.acceleration_g[i] * DRIVER_G).tolist()
+            self.imu[i].publish(imu)
+            od = self.m_odom()
+            od.header.stamp = stamp
+            od.header.frame_id = self.odom_frame[i]
+            od.child_frame_id = self.base_frame[i]
+            pp = od.pose.pose
+            pp.position.x, pp.position.y, pp.position.z = tel.odom_position_m[i].tolist()
+            pp.orientation = o
+            v = od.twist.twist.linear
+            v.x, v.y, v.z = tel.velocity_body_m_s[i].tolist()
+            od.twist.twist.angular = w
+            self.odom[i].publish(od)
+
+    def set_ready(self, ready: bool) -> None:
+        if ready:
+            self.rospy.set_param(READY_PARAM, True)
+        else:
+            with contextlib.suppress(KeyError):
+                self.rospy.delete_param(READY_PARAM)
+
+    def shutdown(self, reason: str) -> None:
+        """Unregister every topic from the master (the next serve must not see stale ones)."""
+        self.rospy.signal_shutdown(reason)
+
+
+# -- the loop -----------------------------------------------------------------------------------
+def _twist_row(msg: Any) -> list[float]:
+    """cmd_vel as the world's command columns: roll = linear.y, pitch = linear.x, vz, yaw rate."""
+    return [msg.linear.y, msg.linear.x, msg.linear.z, msg.angular.z]
+
+
+class _Served:
+    """The world, its mocap and the bridge, advanced one physics tick at a time."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        world: LabWorld,
+        emulator: MocapEmulator,
+        bridge: DriverBridge,
+        recorder: Recorder,
+        options: ServeOptions,
+        stats: ServeStats,
+    ) -> None:
+        self.scenario, self.world, self.emulator = scenario, world, emulator
+        self.bridge, self.rec, self.options, self.stats = bridge, recorder, options, stats
+        self.names = world.names
+        self.silenced = np.zeros(world.n, dtype=bool)
+        bodies = [t.body for t in bridge.topics]
+        self.silence_plan = sorted(
+            ((t, bodies.index(b)) for b, t in options.silence), key=lambda p: p[0]
+        )
+        af = world.airframe
+        g = scenario.physics.gravity_m_s2
+        self.telemetry = TelemetryModel(
+            world.state().position_m,
+            af.hull_half_height_m,
+            af.hover_thrust_n(g),
+            af.max_thrust_n,
+            g,
+            options.battery_percent,
+        )
+        self.nav_period = 1.0 / NAVDATA_HZ
+        self.next_nav = 0.0
+        # Message stamps: simulated time on sim time, else the wall clock at t = 0 plus it.
+        self.t0 = 0.0 if options.sim_time else time.time()
+        self.accept_commands = True
+        self.topic_of = {
+            (k, i): t.topic(k)
+            for i, t in enumerate(bridge.topics)
+            for k in ("cmd_vel", "takeoff", "land", "reset")
+        }
+
+    def _mask(self, i: int) -> np.ndarray:
+        m = np.zeros(self.world.n, dtype=bool)
+        m[i] = True
+        return m
+
+    def handle_inbox(self) -> None:
+        w, t = self.world, self.world.t_s
+        for kind, i, msg in self.bridge.inbox.drain():
+            if kind == "silence":
+                wanted = {b.strip() for b in str(msg.data).split(",") if b.strip()}
+                bodies = [tp.body for tp in self.bridge.topics]
+                self.silenced[:] = [b in wanted for b in bodies]
+                self.stats.received[SILENCE_TOPIC] += 1
+                log.info("mocap silenced for %s", sorted(wanted) or "nobody")
+                continue
+            self.stats.received[self.topic_of[(kind, i)]] += 1
+            if not self.accept_commands:
+                continue  # landing for the end: the operator's stop wins
+            name = [self.names[i]]
+            if kind == "cmd_vel":
+                row = _twist_row(msg)
+                if not all(math.isfinite(v) for v in row):
+                    log.warning("%s: cmd_vel with NaN/inf ignored", self.names[i])
+                    continue
+                cmd = np.zeros((w.n, 4))
+                cmd[i] = row
+                w.send_command(cmd, self._mask(i))
+                self.rec.record_commands(t, name, cmd[i : i + 1])
+            elif kind == "takeoff":
+                w.takeoff(self._mask(i))
+                self.rec.record_request(t, name, "takeoff")
+            elif kind == "land":
+                w.land(self._mask(i))
+                self.rec.record_request(t, name, "land")
+            elif kind == "reset":
+                # ardrone_autonomy's reset toggles the emergency state.
+                if Mode(int(w.firmware.mode[i])) == Mode.EMERGENCY:
+                    w.reset(self._mask(i))
+                else:
+                    w.emergency(self._mask(i))
+                self.rec.record_request(t, name, "reset")
+
+    def tick(self) -> None:
+        """Commands in, one physics tick, then what the drivers publish at this time."""
+        w = self.world
+        self.handle_inbox()
+        while self.silence_plan and self.silence_plan[0][0] <= w.t_s:
+            _, i = self.silence_plan.pop(0)
+            self.silenced[i] = True
+            log.info("t=%.2f s: mocap of %s silenced", w.t_s, self.names[i])
+        if w.is_tick("mocap"):
+            pos, quat = w.poses()
+            self.emulator.capture(w.t_s, pos, quat)
+        for event in w.step():
+            self.stats.crashes.append(f"t={event.t_s:.2f} s {event.name}: {event.reason}")
+        t = w.t_s
+        self.bridge.publish_clock(t)
+        frames = self.emulator.arrived(t)
+        if len(frames):
+            if self.silenced.any():
+                frames = frames.select(~self.silenced[frames.body_index])
+            if len(frames):
+                self.bridge.publish_frames(frames, self.t0)
+                self.rec.record_frames(frames)
+                self.stats.published["pose+tf"] += len(frames)
+        if t + 1e-9 >= self.next_nav:
+            self.next_nav += self.nav_period
+            state = w.state()
+            self.bridge.publish_telemetry(self.telemetry.update(state, w.motor_thrust_n), self.t0)
+            self.stats.published["navdata+imu+odometry"] += w.n
+        if w.is_tick("ground_truth"):
+            self.rec.record_ground_truth(t, w.state())
+
+    def all_down(self) -> bool:
+        modes = self.world.firmware.mode
+        return bool(np.isin(modes, (int(Mode.LANDED), int(Mode.EMERGENCY))).all())
+
+
+class _Pacer:
+    """Sleeps so that simulated time runs at ``factor`` times the wall clock."""
+
+    def __init__(self, factor: float, stats: ServeStats, t0_s: float = 0.0) -> None:
+        self.factor = factor
+        self.stats = stats
+        self.t0_s = t0_s
+        self.wall0 = time.perf_counter()
+
+    def wait(self, t_s: float) -> None:
+        ahead = (t_s - self.t0_s) / self.factor - (time.perf_counter() - self.wall0)
+        if ahead > PACE_SLACK_S:
+            time.sleep(ahead)
+        elif -ahead > self.stats.max_lag_s:
+            self.stats.max_lag_s = -ahead
+
+    def elapsed(self) -> float:
+        return time.perf_counter() - self.wall0
+
+
+def serve(
+    scenario: Scenario,
+    options: ServeOptions,
+    topics: Sequence[DriverTopics],
+    recorder: Recorder,
+    root_namespace: bool = False,
+    on_ready: Callable[[], None] | None = None,
+) -> ServeStats:
+    """Serve the scenario's lab until ``duration_s`` or a signal, then land and stop.
+
+    Returns the stats; a signal (KeyboardInterrupt, :class:`testbed.runs.Interrupted`) is
+    re-raised after the drones landed, with ``stats`` filled in ``exc.serve_stats``.
+    """
+    names = [t.uav for t in topics]
+    seed = scenario.seed if options.seed is None else options.seed
+    stats = ServeStats()
+    world = LabWorld.create(scenario, names, seed=seed)
+    try:
+        emulator = MocapEmulator(
+            scenario.mocap,
+            names,
+            scenario.world.capture_volume,
+            mocap_rng(seed, Stream.TRIAL_MOCAP),
+        )
+        bridge = DriverBridge(topics, options.sim_time, root_namespace)
+        try:
+            served = _Served(scenario, world, emulator, bridge, recorder, options, stats)
+            _run(served, options, stats, on_ready)
+        finally:
+            bridge.set_ready(False)
+            bridge.shutdown("testbed serve ended")
+    finally:
+        world.close()
+    return stats
+
+
+def _run(
+    served: _Served,
+    options: ServeOptions,
+    stats: ServeStats,
+    on_ready: Callable[[], None] | None,
+) -> None:
+    # The first tick compiles the world's and the emulator's kernels (seconds, once per
+    # process): done before the pacing starts, so the clock does not begin behind.
+    served.bridge.publish_clock(0.0)
+    served.tick()
+    cpu0 = _cpu_s()
+    pacer = _Pacer(options.real_time_factor, stats, served.world.t_s)
+    served.bridge.set_ready(True)
+    if on_ready is not None:
+        on_ready()
+    world = served.world
+    end = math.inf if options.duration_s is None else options.duration_s
+    signal_exc: BaseException | None = None
+    try:
+        while world.t_s < end - 1e-9:
+            served.tick()
+            pacer.wait(world.t_s)
+        stats.ended_by = "duration"
+    except (KeyboardInterrupt, Interrupted) as exc:
+        signal_exc = exc
+        stats.ended_by = str(exc) or "SIGINT"
+        log.warning("%s: landing every drone", stats.ended_by)
+    # Land: the drones come down on their own firmware, the graph still sees them.
+    served.accept_commands = False
+    world.land()
+    t_stop = world.t_s + LAND_TIMEOUT_S
+    try:
+        while not served.all_down() and world.t_s < t_stop:
+            served.tick()
+            pacer.wait(world.t_s)
+        # One more navdata period so subscribers see the landed state.
+        t_last = world.t_s + 2.0 / NAVDATA_HZ
+        while world.t_s < t_last:
+            served.tick()
+            pacer.wait(world.t_s)
+    except (KeyboardInterrupt, Interrupted) as exc:  # a second signal: stop now
+        signal_exc = signal_exc or exc
+        log.warning("second signal: stopping before every drone is down")
+    stats.landed = served.all_down()
+    stats.sim_s = world.t_s - pacer.t0_s
+    stats.wall_s = pacer.elapsed()
+    stats.cpu_s = _cpu_s() - cpu0
+    if signal_exc is not None:
+        signal_exc.serve_stats = stats  # type: ignore[attr-defined]
+        raise signal_exc
+
+
+def _cpu_s() -> float:
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return float(r.ru_utime + r.ru_stime)
+
+
+def parse_silence(text: str, bodies: Sequence[str]) -> tuple[str, float]:
+    """``BODY@SECONDS`` (``--silence-mocap``) to ``(body, seconds)``; a one-line InputError."""
+    body, sep, when = text.partition("@")
+    try:
+        t = float(when) if sep else 0.0
+    except ValueError:
+        t = math.nan
+    if body not in bodies or not (t >= 0.0 and math.isfinite(t)):
+        raise InputError(
+            f"--silence-mocap: {text!r}; expected BODY@SECONDS with BODY one of "
+            f"{', '.join(bodies)} and SECONDS >= 0"
+        )
+    return body, t
+
+
+def export_lines(msgs_dir: Path, master_uri: str) -> list[str]:
+    """The shell lines that let ``rostopic echo`` decode the served Navdata."""
+    return [
+        f"export ROS_MASTER_URI={master_uri}",
+        f"export ROS_PACKAGE_PATH={msgs_dir}:$ROS_PACKAGE_PATH",
+        f"export PYTHONPATH={msgs_dir}:$PYTHONPATH",
+    ]
