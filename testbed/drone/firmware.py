@@ -40,7 +40,7 @@ from numpy.typing import NDArray
 
 from scenarios.vehicle import Drone, Firmware
 from testbed.drone.airframe import Airframe
-from testbed.drone.kernels import firmware_inner_loops
+from testbed.drone.kernels import FIRMWARE_GAINS, firmware_inner_loops
 from testbed.drone.link import (
     REQUEST_EMERGENCY,
     REQUEST_LAND,
@@ -299,24 +299,25 @@ class FirmwareEmulator:
         self._dirty = True
 
     # -- one firmware tick -----------------------------------------------------------------
-    def kernel_gains(self) -> FloatArray:
-        """(19,) constants of :func:`testbed.drone.kernels.firmware_inner_loops`, packed."""
-        return np.concatenate(
-            (
-                self._ff_slope,
-                self._k_err,
-                self._k_ref,
-                [
-                    self._kd,
-                    self.g,
-                    self.airframe.mass_kg,
-                    self._lead,
-                    self.airframe.max_thrust_n,
-                    self._yaw_max,
-                    self._izz,
-                ],
-            )
-        ).astype(np.float64)
+    def kernel_gains(self) -> NDArray[np.void]:
+        """The constants of :func:`testbed.drone.kernels.firmware_inner_loops`.
+
+        Returns:
+            A (1,) structured array of dtype :data:`testbed.drone.kernels.FIRMWARE_GAINS`.
+        """
+        gains = np.zeros(1, dtype=FIRMWARE_GAINS)
+        k = gains[0]
+        k["ff_slope"] = self._ff_slope
+        k["k_err"] = self._k_err
+        k["k_ref"] = self._k_ref
+        k["kd"] = self._kd
+        k["gravity_m_s2"] = self.g
+        k["mass_kg"] = self.airframe.mass_kg
+        k["lead"] = self._lead
+        k["max_thrust_n"] = self.airframe.max_thrust_n
+        k["yaw_torque_max_n_m"] = self._yaw_max
+        k["izz_kg_m2"] = self._izz
+        return gains
 
     def update(
         self,

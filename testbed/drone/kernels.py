@@ -24,6 +24,25 @@ from numpy.typing import NDArray
 
 FloatArray = NDArray[np.float64]
 
+# The firmware's constant gains, one record of named fields (a (1,) structured array: numba
+# reads its fields by name, at the cost of a flat float array). Built by
+# :meth:`testbed.drone.firmware.FirmwareEmulator.kernel_gains`; channels in the command's
+# order (roll, pitch, vz, yaw rate).
+FIRMWARE_GAINS = np.dtype(
+    [
+        ("ff_slope", np.float64, (4,)),  # reference-slope feed-forward per channel
+        ("k_err", np.float64, (4,)),  # inner-loop gain on (reference - measurement)
+        ("k_ref", np.float64, (4,)),  # reference models' step: ref += k_ref (target - ref)
+        ("kd", np.float64),  # tilt rate damping on the body rates p, q, 1/s
+        ("gravity_m_s2", np.float64),
+        ("mass_kg", np.float64),
+        ("lead", np.float64),  # motor-lag inversion: command = (1 + lead) u - lead thrust
+        ("max_thrust_n", np.float64),  # per motor
+        ("yaw_torque_max_n_m", np.float64),
+        ("izz_kg_m2", np.float64),
+    ]
+)
+
 
 @njit(cache=True)
 def rotations_from_rows(rows: FloatArray, rot: FloatArray) -> None:  # pragma: no cover - compiled
@@ -124,7 +143,7 @@ def firmware_inner_loops(
     derived: FloatArray,
     motor_n: FloatArray,
     active: FloatArray,
-    gains: FloatArray,
+    gains: NDArray[np.void],
     alloc_lead: FloatArray,
     motor_command_n: FloatArray,
     yaw_torque_n_m: FloatArray,
@@ -140,21 +159,27 @@ def firmware_inner_loops(
         derived: (n, 6) Euler angles and body rates (:func:`euler_and_body_rates`).
         motor_n: (n, 4) current rotor thrusts, N.
         active: (n,) 1.0 where the motors run (not landed, not in emergency), else 0.0.
-        gains: (19,) packed constants: ff_slope (4), k_err (4), k_ref (4), then kd, g,
-            mass_kg, lead, max_thrust_n, yaw_torque_max_n_m, izz
+        gains: (1,) structured array of dtype :data:`FIRMWARE_GAINS`, the constants
             (:meth:`FirmwareEmulator.kernel_gains`).
         alloc_lead: (4, 4) allocation times (1 + lead): (acc roll, acc pitch, thrust, -) to
             motor commands.
         motor_command_n: (n, 4) out: the thrust each motor is driven towards, N.
         yaw_torque_n_m: (n,) out: the yaw-rate loop's body torque, N m.
+
+    The readable numpy form of these equations is ``inner_loops_reference`` in
+    ``tests/testbed/test_drone_kernels.py``, which pins this kernel to it.
     """
-    kd = gains[12]
-    g = gains[13]
-    mass = gains[14]
-    lead = gains[15]
-    fmax = gains[16]
-    yaw_max = gains[17]
-    izz = gains[18]
+    k = gains[0]
+    ff_slope = k.ff_slope
+    k_err = k.k_err
+    k_ref = k.k_ref
+    kd = k.kd
+    g = k.gravity_m_s2
+    mass = k.mass_kg
+    lead = k.lead
+    fmax = k.max_thrust_n
+    yaw_max = k.yaw_torque_max_n_m
+    izz = k.izz_kg_m2
     acc = np.empty(4)
     cmd = np.empty(4)
     for i in range(target.shape[0]):
@@ -165,8 +190,8 @@ def firmware_inner_loops(
         for c in range(4):
             diff = target[i, c] - ref[i, c]
             meas = meas0 if c == 0 else meas1 if c == 1 else meas2 if c == 2 else meas3
-            acc[c] = diff * gains[c] + gains[4 + c] * (ref[i, c] - meas)
-            ref[i, c] += gains[8 + c] * diff
+            acc[c] = diff * ff_slope[c] + k_err[c] * (ref[i, c] - meas)
+            ref[i, c] += k_ref[c] * diff
         acc[0] -= kd * derived[i, 3]
         acc[1] -= kd * derived[i, 4]
         acc[2] = (acc[2] + g) * (mass / max(rot[i, 2, 2], 0.5))

@@ -9,6 +9,7 @@ from mocap.bags.messages import rotation_matrices
 from scenarios import load_scenario
 from testbed.drone import kernels
 from testbed.drone.airframe import Airframe, euler_zyx
+from testbed.drone.firmware import FirmwareEmulator
 from testbed.drone.safety import SafetyLimits, check
 
 
@@ -116,3 +117,108 @@ def test_min_pair_distance() -> None:
         d[np.triu_indices(4, 1)].min(), rel=1e-14
     )
     assert kernels.min_pair_distance(pos[:1]) == np.inf
+
+
+def inner_loops_reference(
+    target: np.ndarray,
+    ref: np.ndarray,
+    rows: np.ndarray,
+    rot: np.ndarray,
+    derived: np.ndarray,
+    motor_n: np.ndarray,
+    active: np.ndarray,
+    gains: np.ndarray,
+    alloc_lead: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The firmware's inner loops as numpy equations over all drones (kernel: the same, compiled).
+
+    Channels c = roll, pitch, vz, yaw rate; measurements roll, pitch (rad), vz (m/s), r (rad/s).
+    Returns (new reference states (n, 4), motor commands (n, 4) N, yaw torques (n,) N m).
+    """
+    k = gains[0]
+    meas = np.column_stack([derived[:, 0], derived[:, 1], rows[:, 9], derived[:, 5]])
+    diff = target - ref
+    # reference-slope feed-forward plus feedback on (reference - measurement)
+    acc = k["ff_slope"] * diff + k["k_err"] * (ref - meas)
+    new_ref = ref + k["k_ref"] * diff  # exact first-order step of the reference models
+    acc[:, 0:2] -= k["kd"] * derived[:, 3:5]  # rate damping on p, q
+    # vertical acceleration to collective thrust, tilt-compensated (cos tilt floored at 0.5)
+    acc[:, 2] = (acc[:, 2] + k["gravity_m_s2"]) * k["mass_kg"] / np.maximum(rot[:, 2, 2], 0.5)
+    cmd = acc @ alloc_lead - k["lead"] * motor_n  # allocation with motor-lag inversion
+    fmax = k["max_thrust_n"]
+    high, low = cmd.max(axis=1), cmd.min(axis=1)
+    over = (high > fmax) | (low < 0.0)
+    # collective first: the differential part shrinks until every motor is in [0, fmax]
+    collective = np.clip(cmd.mean(axis=1), 0.0, fmax)
+    shrink = np.minimum.reduce(
+        [
+            np.ones(len(cmd)),
+            (fmax - collective) / np.maximum(high - collective, 1e-9),
+            collective / np.maximum(collective - low, 1e-9),
+        ]
+    )
+    limited = (cmd - collective[:, None]) * shrink[:, None] + collective[:, None]
+    cmd = np.where(over[:, None], limited, cmd)
+    yaw = np.clip(acc[:, 3] * k["izz_kg_m2"], -k["yaw_torque_max_n_m"], k["yaw_torque_max_n_m"])
+    return new_ref, cmd * active[:, None], yaw * active
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_firmware_inner_loops_match_the_numpy_equations(seed: int) -> None:
+    s = load_scenario("lab_2drone")
+    af = Airframe.from_section(s.drone)
+    fw = FirmwareEmulator(
+        40, s.drone, s.firmware, af, 1.0 / 240.0, s.physics.gravity_m_s2, af.hull_half_height_m
+    )
+    gains = fw.kernel_gains()
+    alloc_lead = fw._alloc_lead
+    rng = np.random.default_rng(seed)
+    n = 40
+    # the first half near hover (the thrust limits not reached), the rest anywhere (they are)
+    calm = np.arange(n) < n // 2
+    spread = np.where(calm[:, None], 0.02, 1.0)
+    rows = rng.normal(size=(n, 13)) * spread
+    rows[:, 3:7] = rng.normal(size=(n, 4)) * np.where(calm[:, None], [0.02, 0.02, 1.0, 3.0], 1.0)
+    rows[:, 3:7] /= np.linalg.norm(rows[:, 3:7], axis=1, keepdims=True)
+    rot = _rot(rows)
+    derived = np.empty((n, 6))
+    kernels.euler_and_body_rates(rows, rot, derived)
+    target = rng.normal(size=(n, 4)) * np.where(calm[:, None], 0.01, 2.0)
+    ref = rng.normal(size=(n, 4)) * np.where(calm[:, None], 0.01, 0.3)
+    derived[calm, 0:2] = ref[calm, 0:2] + rng.normal(scale=0.002, size=(n // 2, 2))
+    hover = af.hover_thrust_n(s.physics.gravity_m_s2)
+    motor = np.where(
+        calm[:, None],
+        hover + rng.normal(scale=0.002, size=(n, 4)),
+        rng.uniform(0.0, af.max_thrust_n, size=(n, 4)),
+    )
+    active = (rng.random(n) < 0.8).astype(float)
+    want_ref, want_cmd, want_yaw = inner_loops_reference(
+        target, ref, rows, rot, derived, motor, active, gains, alloc_lead
+    )
+    got_ref = ref.copy()
+    cmd = np.full((n, 4), np.nan)
+    yaw = np.full(n, np.nan)
+    kernels.firmware_inner_loops(
+        target, got_ref, rows, rot, derived, motor, active, gains, alloc_lead, cmd, yaw
+    )
+    np.testing.assert_allclose(got_ref, want_ref, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(cmd, want_cmd, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(yaw, want_yaw, rtol=1e-12, atol=1e-12)
+    # both branches of the limiter and of the yaw clip were exercised, and the limits hold
+    on = active > 0
+    assert np.any(np.isclose(cmd[on], 0.0) | np.isclose(cmd[on], af.max_thrust_n))
+    assert np.any((cmd[on] > 1e-6).all(axis=1) & (cmd[on] < af.max_thrust_n - 1e-6).all(axis=1))
+    assert np.all(cmd >= -1e-12) and np.all(cmd <= af.max_thrust_n + 1e-12)
+    assert np.any(np.abs(yaw) == s.drone.yaw_torque_max_n_m)
+    np.testing.assert_array_equal(cmd[~on], 0.0)
+
+
+def test_firmware_gains_are_named_fields() -> None:
+    s = load_scenario("lab_2drone")
+    af = Airframe.from_section(s.drone)
+    fw = FirmwareEmulator(1, s.drone, s.firmware, af, 1.0 / 240.0, 9.81, af.hull_half_height_m)
+    k = fw.kernel_gains()
+    assert k.dtype == kernels.FIRMWARE_GAINS and k.shape == (1,)
+    assert k[0]["mass_kg"] == af.mass_kg and k[0]["max_thrust_n"] == af.max_thrust_n
+    assert k[0]["gravity_m_s2"] == 9.81 and k[0]["izz_kg_m2"] == af.inertia_kg_m2[2]
