@@ -53,6 +53,14 @@ class Trial(Section):
     # enough that the PD lag stays a few centimetres off the planned straight path.
     reference_speed_xy_m_s: float = Field(0.5, gt=0)
     reference_speed_z_m_s: float = Field(0.4, gt=0)
+    # Safety of drones flown through ROS (testbed.ros.safety; `trial --plant ros`): an
+    # airborne drone without a mocap pose for mocap_silence_s hovers silence_hover_s, then
+    # lands; one below battery_land_percent lands; one still landed takeoff_answer_s after a
+    # take-off request aborts the trial.
+    mocap_silence_s: float = Field(0.5, gt=0)
+    silence_hover_s: float = Field(1.0, ge=0)
+    battery_land_percent: float = Field(15.0, ge=0, le=100)
+    takeoff_answer_s: float = Field(3.0, gt=0)
 
 
 class Faults(Section):
