@@ -112,14 +112,23 @@ def test_all_paths_agree_general_sum(objective: str) -> None:
     m = 2
     hs = CeSolver(m, objective, "highspy")
     cv = CeSolver(m, objective, "cvxpy")
-    for qs in games(m, 4, 3):
+    value = {"uCE": np.sum, "eCE": np.min, "rCE": np.max}[objective]
+    with_pure = 0
+    for qs in games(m, 6, 3):
         a, b = hs.solve(qs), cv.solve(qs)
         assert a.objective == pytest.approx(b.objective, abs=1e-6)
-        assert (a.pure is None) == (b.pure is None) or a.pure is None or b.pure is None
-        if a.pure is not None and b.pure is not None:
-            assert a.pure.tolist() == b.pure.tolist()
+        # Both paths name the same optimal pure joint actions (None: there is none), and
+        # they are the brute-force pure equilibria whose objective value reaches the optimum.
+        want = [
+            j
+            for j in range(qs.shape[1])
+            if brute_is_pure_ce(qs, j) and value(qs[:, j]) >= a.objective - 1e-6
+        ]
         for res in (a, b):
+            assert (None if res.pure is None else res.pure.tolist()) == (want or None)
             assert (ce_constraints(qs) @ res.sigma).min() >= -1e-6
+        with_pure += bool(want)
+    assert 0 < with_pure < 6  # games with and without an optimal pure equilibrium
 
 
 def test_osqp_variant_close_to_lp() -> None:

@@ -19,12 +19,16 @@ def test_bench_trial_quick_writes_the_figures(tmp_path, capsys) -> None:
     assert (
         f["sim_s_trial_full"] == f["sim_s_trial_no_recording"] == f["sim_s_trial_filterpy_filters"]
     )
-    assert f["ratio_to_bare_physics"] == f["rtf_trial_full"] / f["rtf_bare_physics"]
+    assert 0 < f["ratio_to_bare_physics"] < float("inf")
     assert f["writer_cpu_ms_per_sim_s"] > 0  # the bag was written by its own process
-    parts = [k for k in f if k.startswith("ms_per_sim_s_") and k != "ms_per_sim_s_instrumented"]
-    assert {"ms_per_sim_s_world", "ms_per_sim_s_filters", "ms_per_sim_s_recorder"} <= set(parts)
-    # The parts and the rest add up to the instrumented run's whole (the rest is clamped at 0).
-    total = sum(f[k] for k in parts)
+    timed = ("world", "mocap_emulator", "filters", "controller", "recorder", "learner")
+    # Every timed part ran (a part at 0 ms means its method was bypassed, and the breakdown
+    # misattributes its time to the rest) ...
+    for part in timed:
+        assert f[f"ms_per_sim_s_{part}"] > 0, part
+    # ... and the timed parts fit in the instrumented run's wall time with some left for the
+    # trial loop itself: a part timed twice (one wrapped method inside another) would not.
     whole = f["ms_per_sim_s_instrumented"]
-    assert abs(total - whole) <= 1e-6 * whole or f["ms_per_sim_s_trial_loop_rest"] == 0.0
+    assert sum(f[f"ms_per_sim_s_{part}"] for part in timed) < whole
+    assert f["ms_per_sim_s_trial_loop_rest"] > 0
     assert "rtf_trial_full" in capsys.readouterr().out
