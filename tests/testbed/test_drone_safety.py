@@ -85,8 +85,8 @@ def test_crashed_drone_cannot_be_reset(lab) -> None:
     [
         ("drone.mass_kg", -0.4, "drone.mass_kg"),
         ("drone.max_thrust_per_motor_n", 0.5, "does not lift"),
-        ("firmware.rate_hz", 100, "does not divide the physics rate"),
-        ("link.command_hz", 50, "does not divide the physics rate"),
+        ("firmware.rate_hz", 120, "does not divide the physics rate"),
+        ("link.command_hz", 48, "does not divide the physics rate"),
         ("drone.tilt_tau_s", 0.0, "drone.tilt_tau_s"),
     ],
 )
