@@ -53,6 +53,10 @@ class Trial(Section):
     # enough that the PD lag stays a few centimetres off the planned straight path.
     reference_speed_xy_m_s: float = Field(0.5, gt=0)
     reference_speed_z_m_s: float = Field(0.4, gt=0)
+    # The reference accelerates and brakes at these (a trapezoidal speed profile,
+    # testbed.trial.reference); g tan(12 deg) = 2.1 m/s^2 is the indoor firmware's limit.
+    reference_accel_xy_m_s2: float = Field(1.0, gt=0)
+    reference_accel_z_m_s2: float = Field(0.5, gt=0)
     # Safety of drones flown through ROS (testbed.ros.safety; `trial --plant ros`): an
     # airborne drone without a mocap pose for mocap_silence_s hovers silence_hover_s, then
     # lands; one below battery_land_percent lands; one still landed takeoff_answer_s after a
