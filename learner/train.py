@@ -14,12 +14,13 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from learner.agents import Team
 from learner.game import CoverageGame
 from learner.process_team import fallback_rules
+from learner.teamlike import AnyTeam, TrainedTeam, runs_whole_episodes
 from scenarios import InputError, Scenario, scenario_from_dict, streams, to_toml
 from scenarios.streams import Stream
 
@@ -54,7 +55,7 @@ def random_start(game: CoverageGame, rng: np.random.Generator) -> np.ndarray:
 
 
 def step_rewards(
-    game: CoverageGame, team: Team, nxt: np.ndarray
+    game: CoverageGame, team: TrainedTeam, nxt: np.ndarray
 ) -> tuple[np.ndarray | float, bool]:
     """The rewards of reaching ``nxt`` (GR, or the baseline's own rewards) and the goal flag."""
     flats = []
@@ -66,7 +67,7 @@ def step_rewards(
 
 def run_episode(
     game: CoverageGame,
-    team: Team,
+    team: AnyTeam,
     start: np.ndarray,
     epsilon: float,
     max_steps: int,
@@ -89,7 +90,7 @@ def run_episode(
 
 def train(
     game: CoverageGame,
-    team: Team,
+    team: AnyTeam,
     episodes: int,
     *,
     seed: int,
@@ -145,7 +146,7 @@ def evaluate_greedy(
 def save_policy(
     path: Path | str,
     scenario: Scenario,
-    team: Team,
+    team: TrainedTeam,
     *,
     episodes_done: int,
     extra: dict | None = None,
@@ -160,7 +161,8 @@ def save_policy(
         "overlap_on": team.game.overlap_on,
         **(extra or {}),
     }
-    arrays = {f"theta_{a.name}": a.theta for a in team.agents}
+    # Any: numpy's stub types **kwds beside allow_pickle (bool), and no theta_ key is that.
+    arrays: dict[str, Any] = {f"theta_{a.name}": a.theta for a in team.agents}
     path = Path(path)
     tmp = path.with_name(path.name + ".tmp.npz")
     np.savez_compressed(

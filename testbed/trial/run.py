@@ -37,6 +37,7 @@ from numpy.typing import NDArray
 
 from learner.agents import Team
 from learner.game import CoverageGame, coverage_counts
+from learner.teamlike import TeamLike
 from learner.train import epsilon_at, load_policy, random_start, save_policy, train
 from scenarios import InputError, Scenario, ScenarioError, streams
 from scenarios.streams import Stream
@@ -51,17 +52,6 @@ IntArray = NDArray[np.int64]
 # The flight from the pads (or the last goal) to an episode's start cells is longer than a
 # one-cell step: this many step timeouts per wave.
 START_TIMEOUT_STEPS = 3.0
-
-
-class TeamLike(Protocol):
-    """What the trial needs of a team (``learner.agents.Team`` or a process-backed one)."""
-
-    approx: str
-
-    def act(self, state: IntArray, epsilon: float) -> IntArray: ...
-    def observe(self, rewards: FloatArray | float, done: bool) -> None: ...
-    def finish(self, state: IntArray) -> None: ...
-    def set_learning(self, on: bool) -> None: ...
 
 
 class GameLike(Protocol):
