@@ -18,16 +18,6 @@ sqlite3), ``footprints.png``, ``trajectories.png``, ``tracking_error.png``,
 see ``goal_reached``), 1 after a crash (or a dead agent, or when no safe path exists), 2 for
 a bad flag or scenario, 130 when interrupted. Drones over each other fly back over their
 pads before they land (at the end and after an interruption).
-
-``--plant ros [--topics MAP.toml] [--root-namespace] [--dry-run]``: the same trial, but the
-plant is the ROS graph at ``ROS_MASTER_URI`` (:mod:`testbed.ros.plant`): poses from the
-mocap topics, commands and requests out on ardrone_autonomy's topics, time from the wall
-clock or ``/clock`` (``/use_sim_time``); against ``testbed serve`` a rehearsal, on a lab's
-master the lab's drones. Before any command the graph is checked (no master, a topic missing
-or of the wrong type, a body not seen on the mocap: one line, exit 2). Safety
-(:mod:`testbed.ros.safety`) ends the trial as failed (exit 1) and lands every drone; so does
-a plant that stops answering. ``--dry-run`` checks every topic, type and rate without
-sending anything, prints one line per check and exits (2 when one fails).
 """
 
 from __future__ import annotations
@@ -57,7 +47,6 @@ from testbed.recorder import add_bag_format, open_recorder
 from testbed.runs import Interrupted, RunFolder, open_run
 from testbed.trial.flight import DroneCrashError, FlightLoop
 from testbed.trial.paths import NoSafePathError
-from testbed.trial.plant import Plant, PlantLostError, SafetyStopError
 from testbed.trial.plots import plot_all
 from testbed.trial.run import (
     EpisodeRecord,
@@ -113,74 +102,11 @@ def register(parser: argparse.ArgumentParser) -> None:
         help="fly the learned policy only (epsilon 0, no exploratory decisions), learning or not",
     )  # fmt: skip
     parser.add_argument("--gui", action="store_true", help="PyBullet GUI, paced to real time")
-    _register_plant(parser)
     add_agents(parser, AGENT_MODES)
     add_seed(parser)
     add_out(parser)
     add_quiet(parser)
     add_bag_format(parser)
-
-
-def _register_plant(parser: argparse.ArgumentParser) -> None:
-    """``--plant``, and the ROS plant's flags (the topic map as ``testbed serve`` takes it)."""
-    parser.add_argument(
-        "--plant", choices=("sim", "ros"), default="sim",
-        help="sim: the simulated lab in-process (default); ros: the drones on ROS_MASTER_URI's "
-        "graph (testbed serve, or a lab's ardrone_autonomy and vrpn_client_ros)",
-    )  # fmt: skip
-    parser.add_argument(
-        "--topics", type=Path, default=None, metavar="MAP.toml",
-        help="with --plant ros: topic map (the format replay and serve take)",
-    )  # fmt: skip
-    parser.add_argument(
-        "--root-namespace", action="store_true",
-        help="with --plant ros: one drone in ardrone_autonomy's root namespace (/cmd_vel, ...)",
-    )  # fmt: skip
-    parser.add_argument(
-        "--dry-run", action="store_true",
-        help="with --plant ros: check every topic, type and rate, send nothing, report and exit",
-    )  # fmt: skip
-
-
-def _ros_topics(args: argparse.Namespace, scenario: Scenario) -> Any:
-    """The ROS plant's topics (None with ``--plant sim``); refuses ROS flags without it."""
-    if getattr(args, "plant", "sim") != "ros":
-        for flag, given in (
-            ("--dry-run", args.dry_run),
-            ("--topics", args.topics is not None),
-            ("--root-namespace", args.root_namespace),
-        ):
-            if given:
-                raise InputError(f"{flag}: a flag of the ROS plant; expected --plant ros with it")
-        return None
-    if args.gui:
-        raise InputError("--gui: the simulated lab's window; expected no --gui with --plant ros")
-    from testbed.ros.topics import driver_topics, load_ros_topic_map
-
-    tmap = load_ros_topic_map(args.topics)
-    names = [u.name for u in scenario.uavs]
-    return driver_topics(tmap, names, root_namespace=args.root_namespace)
-
-
-def _dry_run(args: argparse.Namespace, scenario: Scenario, topics: Any) -> int:
-    """``--dry-run``: every check on one line, into the summary; exit 2 when one fails."""
-    from testbed.ros.plant import DRY_RUN_S, dry_run
-
-    with open_run(args.out, NAME, scenario) as run_folder:
-        checks = dry_run(scenario, topics, DRY_RUN_S)
-        failed = [c for c in checks if not c.ok]
-        run_folder.summary.update(
-            dry_run=True,
-            plant="ros",
-            checks=[c.as_dict() for c in checks],
-            checks_failed=len(failed),
-        )
-        for c in checks:
-            print(c.line())
-        if failed:
-            run_folder.fail(f"dry run: {len(failed)} of {len(checks)} checks failed")
-        print(f"run folder: {run_folder.path}")
-    return 2 if failed else 0
 
 
 def resolve(args: argparse.Namespace) -> Scenario:
@@ -222,15 +148,6 @@ def _progress(
 
 def run(args: argparse.Namespace) -> int:
     scenario = resolve(args)
-    topics = _ros_topics(args, scenario)
-    if topics is not None and args.dry_run:
-        return _dry_run(args, scenario, topics)
-    plant: Plant | None = None
-    if topics is not None:
-        from testbed.ros.plant import connect
-
-        # Before any work: the graph checked, every drone heard (one line, exit 2, else).
-        plant = connect(scenario, topics)
     # The field check before any work: refuses an uncoverable field, warns when fewer UAVs
     # than the team can cover it.
     cover = cover_check(CoverageGame(scenario), str(args.scenario))
@@ -257,11 +174,7 @@ def run(args: argparse.Namespace) -> int:
         )
         with (
             open_recorder(run_folder.path, scenario, fmt=args.bag_format) as rec,
-            (
-                FlightLoop.create(scenario, rec, gui=args.gui)
-                if plant is None
-                else FlightLoop.around(scenario, plant, rec)
-            ) as loop,
+            FlightLoop.create(scenario, rec, gui=args.gui) as loop,
             closing_team(team),
         ):
             summary["bag"] = rec.path.name if rec.path is not None else None
@@ -289,12 +202,9 @@ def run(args: argparse.Namespace) -> int:
             except (KeyboardInterrupt, Interrupted):
                 try:
                     result.landed = land_safely(loop, game, INTERRUPT_LANDING_S)
-                except (DroneCrashError, NoSafePathError, SafetyStopError) as exc:
+                except (DroneCrashError, NoSafePathError) as exc:
                     log.warning("landing after the interruption: %s", exc)
-                    result.landed = _land_after_stop(loop, INTERRUPT_LANDING_S)
-                except PlantLostError as exc:
-                    log.warning("landing after the interruption: %s", exc)
-                    loop.plant.land()
+                    result.landed = loop.land(INTERRUPT_LANDING_S, ignore_crashes=True)
                 raise
             finally:
                 pbar.close()
