@@ -2,9 +2,10 @@
 
 For 1, 2 and 4 drones the world flies hover then a waypoint circuit (a simple P position loop
 at the control rate sends the commands), with the firmware emulation, command link and
-safety checks. Beside it, a bare PyBullet loop with the same bodies, the same number of
-force and torque calls and the same state reads (but no firmware, link or safety) gives
-the reference; ``ratio_2_drones`` = world RTF / bare RTF for two drones.
+safety checks. Beside it, a bare PyBullet loop with the same bodies, the same force, torque
+and state-read calls made the same way (functions bound once, client ids positional) but no
+firmware, link or safety gives the reference; ``ratio_2_drones`` = world RTF / bare RTF for
+two drones (the share of PyBullet's own speed the world keeps).
 
 RTF = simulated seconds per wall second (``rtf_*``); ``cpu_rtf_*`` divides by the process's CPU
 time instead, which is steadier on a machine shared with other work. Each case runs
@@ -80,7 +81,20 @@ def time_world(s: Scenario, n: int, seconds: float) -> tuple[float, float]:
 
 
 def time_bare(s: Scenario, n: int, seconds: float) -> tuple[float, float]:
-    """The same bodies, forces and state reads in a plain PyBullet loop (hover force only)."""
+    """The same bodies, forces and state reads in a plain PyBullet loop (hover force only).
+
+    The PyBullet calls are made as :meth:`testbed.drone.LabWorld.step` makes them (functions
+    bound once, client ids positional: keyword parsing costs about 0.7 us a call), so that
+    the ratio to the world measures the world's own work, not a slower way of calling.
+
+    Args:
+        s: the scenario (physics rate, gravity, airframe, field markers).
+        n: drones.
+        seconds: simulated time, seconds.
+
+    Returns:
+        (simulated s per wall s, simulated s per CPU s of this process).
+    """
     pb = scene.pb
     airframe = Airframe.from_section(s.drone)
     client = scene.connect(False)
@@ -94,17 +108,25 @@ def time_bare(s: Scenario, n: int, seconds: float) -> tuple[float, float]:
             for i in range(n)
         ]
         weight = [0.0, 0.0, airframe.mass_kg * s.physics.gravity_m_s2]
+        no_torque = [0.0, 0.0, 0.0]
         ticks = round(seconds * s.physics.rate_hz)
+        apply_force, apply_torque = pb.applyExternalForce, pb.applyExternalTorque
+        get_pose, get_vel, step = (
+            pb.getBasePositionAndOrientation,
+            pb.getBaseVelocity,
+            pb.stepSimulation,
+        )
+        world_frame = pb.WORLD_FRAME
+        pos = [get_pose(b, client)[0] for b in bodies]
         wall0, cpu0 = time.perf_counter(), time.process_time()
         for _ in range(ticks):
-            for b in bodies:
-                pos, _ = pb.getBasePositionAndOrientation(b, physicsClientId=client)
-                pb.getBaseVelocity(b, physicsClientId=client)
-                pb.applyExternalForce(b, -1, weight, pos, pb.WORLD_FRAME, physicsClientId=client)
-                pb.applyExternalTorque(
-                    b, -1, [0.0, 0.0, 0.0], pb.WORLD_FRAME, physicsClientId=client
-                )
-            pb.stepSimulation(physicsClientId=client)
+            for i, b in enumerate(bodies):
+                apply_force(b, -1, weight, pos[i], world_frame, client)
+                apply_torque(b, -1, no_torque, world_frame, client)
+            step(client)
+            for i, b in enumerate(bodies):
+                pos[i] = get_pose(b, client)[0]
+                get_vel(b, client)
         wall = time.perf_counter() - wall0
         cpu = time.process_time() - cpu0
     finally:
