@@ -243,7 +243,7 @@ def _ended(run: RunFolder, exc: BaseException | None) -> None:
     if isinstance(exc, KeyboardInterrupt | Interrupted):
         run.summary.update(status="interrupted", reason=str(exc) or "SIGINT")
     elif exc is not None and is_disk_full(exc):
-        run.summary.update(status="failed", reason=f"{DISK_FULL}: {exc}")
+        run.summary.update(status="failed", reason=DISK_FULL, disk_full=str(exc))
     elif exc is not None:
         run.summary.update(status="failed", reason=f"{type(exc).__name__}: {exc}")
     elif run.failure is not None:

@@ -27,7 +27,9 @@ naming the bag and what was expected.
 from __future__ import annotations
 
 import contextlib
+import errno
 import logging
+import os
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -53,6 +55,73 @@ BAG_FORMATS: tuple[BagFormat, ...] = get_args(BagFormat)
 # rosbag2 format version 9 (Jazzy); rosbags 0.11 writes 8 or 9 and needs it named.
 ROS2_BAG_VERSION: Literal[9] = 9
 _HEADER = "std_msgs/msg/Header"
+
+
+# As ``rosbag record --min-space``: recording stops while this much room is left on the
+# bag's file system, enough to close the bag (index, metadata) and write the run's summary.
+MIN_SPACE_BYTES = 1 << 20
+# rosbags keeps up to one chunk (1 MiB, MCAP and ROS 1) in memory until it is full, and
+# writes it at close: the room it will take is kept on top of the reserve.
+CHUNK_BYTES = 1 << 20
+# Free space is looked up (os.statvfs, about a microsecond) after every this many bytes.
+CHECK_SPACE_EVERY_BYTES = 64 << 10
+
+
+class DiskFullError(OSError):
+    """Recording stopped: the bag's file system is (nearly) full.
+
+    An :class:`OSError` with ``errno.ENOSPC``, so that whoever handles a full disk handles
+    this one too; raised while the reserve (:data:`MIN_SPACE_BYTES` plus a chunk) is left.
+    """
+
+
+class SpaceGuard:
+    """Stop a bag's writing before its file system is full, as ``rosbag record --min-space``.
+
+    Args:
+        folder: a folder on the bag's file system.
+        min_space_bytes: the reserve kept free (bytes).
+        check_every_bytes: how many bytes written between two looks at the free space.
+    """
+
+    def __init__(
+        self,
+        folder: Path,
+        min_space_bytes: int = MIN_SPACE_BYTES + CHUNK_BYTES,
+        check_every_bytes: int = CHECK_SPACE_EVERY_BYTES,
+    ) -> None:
+        self.folder = Path(folder)
+        self.min_space_bytes = int(min_space_bytes)
+        self.check_every_bytes = int(check_every_bytes)
+        self._since = 0
+
+    def free_bytes(self) -> int:
+        """Bytes an unprivileged writer may still use on the folder's file system."""
+        st = os.statvfs(self.folder)
+        return st.f_bavail * st.f_frsize
+
+    def wrote(self, nbytes: int) -> None:
+        """Count ``nbytes`` written; look at the free space every ``check_every_bytes``.
+
+        Raises:
+            DiskFullError: less than the reserve is left.
+        """
+        self._since += nbytes
+        if self._since >= self.check_every_bytes:
+            self._since = 0
+            self.check()
+
+    def check(self) -> None:
+        """Raise :class:`DiskFullError` if less than the reserve is free now."""
+        free = self.free_bytes()
+        if free < self.min_space_bytes:
+            raise DiskFullError(
+                errno.ENOSPC,
+                f"disk full: {free / 2**20:.2f} MiB left, below the "
+                f"{self.min_space_bytes / 2**20:.2f} MiB kept to close the bag and end the run; "
+                "recording stopped",
+                str(self.folder),
+            )
 
 
 class BagError(InputError):
@@ -113,6 +182,10 @@ class BagWriter:
         self.counts: dict[str, int] = {}
         self._writer: Ros1Writer | Ros2Writer | None = None
         self._ros1_store: Typestore | None = None
+        self._space: SpaceGuard | None = None
+        # Set when the disk filled: later messages are dropped (counted), the bag closes.
+        self.full: DiskFullError | None = None
+        self.dropped = 0
 
     # -- life cycle -------------------------------------------------------------------------
     def open(self) -> None:
@@ -125,6 +198,8 @@ class BagWriter:
         else:
             plugin = StoragePlugin.MCAP if self.format == "mcap" else StoragePlugin.SQLITE3
             writer = Ros2Writer(self.path, version=ROS2_BAG_VERSION, storage_plugin=plugin)
+        self._space = SpaceGuard(self.path.parent)
+        self._space.check()  # no room to start: refused before the first message
         writer.open()
         self._writer = writer
         log.debug("bag %s opened (%s)", self.path, self.format)
@@ -191,10 +266,25 @@ class BagWriter:
 
         For ROS 1 the bytes are those of the ROS 1 definition (Header with ``seq``).
         """
+        if self.full is not None:
+            self.dropped += 1
+            return
         entry = self._entry(topic, msgtype)
         assert self._writer is not None
         self._writer.write(entry.connection, int(stamp_ns), data)
         self.counts[topic] += 1
+        self._wrote(len(data))
+
+    def _wrote(self, nbytes: int) -> None:
+        """Count the bytes against the free space; stop recording when the reserve is hit."""
+        if self._space is None:
+            return
+        try:
+            self._space.wrote(nbytes)
+        except DiskFullError as exc:
+            self.full = exc
+            log.info("bag %s: %s", self.path, exc.strerror)
+            raise
 
     def write_group(
         self,
@@ -215,11 +305,15 @@ class BagWriter:
 
     def write(self, topic: str, msgtype: str, stamp_ns: int, message: object) -> None:
         """Write one message (a ROS 2 typestore object) at ``stamp_ns`` (integer nanoseconds)."""
+        if self.full is not None:
+            self.dropped += 1
+            return
         entry = self._entry(topic, msgtype)
         data = self.serialize(message, msgtype, seq_prefix=entry.seq_prefix)
         assert self._writer is not None
         self._writer.write(entry.connection, int(stamp_ns), data)
         self.counts[topic] += 1
+        self._wrote(len(data))
 
 
 def serialize_message(

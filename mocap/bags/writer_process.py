@@ -177,6 +177,7 @@ class ProcessBagWriter:
         self._raised = False
         self._closing = False
         self.open_s = 0.0  # wall time open() blocked, seconds
+        self.dropped = 0  # messages not handed over after the child's error
 
     # -- life cycle -------------------------------------------------------------------------
     def open(self) -> None:
@@ -324,7 +325,14 @@ class ProcessBagWriter:
         return entry
 
     def write_raw(self, topic: str, msgtype: str, stamp_ns: int, data: bytes) -> None:
-        """Hand over one message already serialised in this bag's :attr:`encoding`."""
+        """Hand over one message already serialised in this bag's :attr:`encoding`.
+
+        After the child's error was raised (a full disk: recording stopped), messages are
+        dropped and counted in :attr:`dropped`, so a run can still land and end itself.
+        """
+        if self._raised:
+            self.dropped += 1
+            return
         entry = self._entry(topic, msgtype)
         tid = entry[0]
         self._buf.append((tid, int(stamp_ns), data))
@@ -346,6 +354,9 @@ class ProcessBagWriter:
 
         ``which``: the topic index of each message, in order (counted here).
         """
+        if self._raised:
+            self.dropped += len(which)
+            return
         ids = self._groups.get((topics, msgtype))
         if ids is None:
             ids = self._group_ids(topics, msgtype)
@@ -364,6 +375,9 @@ class ProcessBagWriter:
 
     def write(self, topic: str, msgtype: str, stamp_ns: int, message: object) -> None:
         """Serialise one message (a ROS 2 typestore object) here and hand it over."""
+        if self._raised:
+            self.dropped += 1
+            return
         entry = self._entry(topic, msgtype)
         data = serialize_message(self.typestore, self.format, message, msgtype, entry[2])
         self.write_raw(topic, msgtype, stamp_ns, data)

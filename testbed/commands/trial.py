@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -40,11 +41,12 @@ from learner.process_team import (
     team_summary,
 )
 from learner.train import save_policy
+from mocap.bags import DiskFullError
 from scenarios import InputError, Scenario, load_scenario, with_overrides
 from testbed.commands._common import add_agents, add_out, add_quiet, add_seed
 from testbed.progress import bar
 from testbed.recorder import add_bag_format, open_recorder
-from testbed.runs import Interrupted, RunFolder, open_run
+from testbed.runs import DISK_FULL, Interrupted, RunFolder, open_run
 from testbed.trial.flight import DroneCrashError, FlightLoop
 from testbed.trial.paths import NoSafePathError
 from testbed.trial.plots import plot_all
@@ -199,6 +201,12 @@ def run(args: argparse.Namespace) -> int:
                 run_folder.fail(f"no safe path: {blocked}")
                 result.landed = loop.land(ignore_crashes=True)
                 status = EXIT_CRASH
+            except DiskFullError as full:
+                # As rosbag record --min-space: the bag stopped with room left to close it.
+                run_folder.fail(DISK_FULL)
+                summary["disk_full"] = full.strerror
+                result.landed = loop.land(ignore_crashes=True)
+                status = EXIT_CRASH
             except (KeyboardInterrupt, Interrupted):
                 try:
                     result.landed = land_safely(loop, game, INTERRUPT_LANDING_S)
@@ -208,25 +216,51 @@ def run(args: argparse.Namespace) -> int:
                 raise
             finally:
                 pbar.close()
-                _finish(run_folder, loop, result, t_start)
+                _finish(run_folder, loop, result, t_start, options.episodes)
+                # Whatever ended the trial (an interruption too), what it learned is kept.
+                if learn and getattr(team, "dead", None) is None:  # a dead agent's is gone
+                    _save_learned(run_folder, scenario, team, options, result)
         summary.update(team_summary(team))
-        if learn and getattr(team, "dead", None) is None:  # a dead agent's theta is gone
-            save_policy(
-                run_folder.path / "policy_after_trial.npz",
-                scenario,
-                team,
-                episodes_done=options.first_episode + len(result.episodes),
-            )
         _report(run_folder, args.quiet)
     return status
 
 
-def _finish(run_folder: RunFolder, loop: FlightLoop, result: TrialResult, t_start: float) -> None:
-    """The summary's figures and the plots, whatever ended the trial."""
+def _save_learned(
+    run_folder: RunFolder,
+    scenario: Scenario,
+    team: Any,
+    options: TrialOptions,
+    result: TrialResult,
+) -> None:
+    """``policy_after_trial.npz``: the team's theta after the episodes flown (also those of
+    an interrupted or failed trial); a failure to save is logged, never hides the ending."""
+    try:
+        save_policy(
+            run_folder.path / "policy_after_trial.npz",
+            scenario,
+            team,
+            episodes_done=options.first_episode + len(result.episodes),
+        )
+    except Exception:
+        log.exception("policy_after_trial.npz not saved")
+        return
+    run_folder.summary["policy_after_trial"] = "policy_after_trial.npz"
+
+
+def _finish(
+    run_folder: RunFolder, loop: FlightLoop, result: TrialResult, t_start: float, planned: int
+) -> None:
+    """The summary's figures and the plots, whatever ended the trial (no plots on a full
+    disk: the room left is the summary's). The goal is reached only when all ``planned``
+    episodes were flown and each reached it."""
     summary = run_folder.summary
     summary.update(trial_figures(loop, result))
+    summary["goal_reached"] = bool(summary["goal_reached"]) and len(result.episodes) == planned
+    summary["episodes_flown"] = len(result.episodes)
     summary["wall_s"] = time.perf_counter() - t_start
     run_folder.save_summary()
+    if run_folder.failure == DISK_FULL:
+        return
     try:
         plot_all(run_folder.path, loop, result)
     except Exception:  # a plot must never hide how the trial ended
@@ -243,4 +277,6 @@ def _report(run_folder: RunFolder, quiet: bool) -> None:
         f"{s['real_time_factor']:.1f}x real time; tracking RMSE {s['tracking_rmse_m']:.3f} m; "
         f"min separation {s['min_separation_m']:.2f} m"
     )
+    if run_folder.failure is not None:
+        print(f"testbed trial: failed: {run_folder.failure}", file=sys.stderr)
     print(f"run folder: {run_folder.path}")
