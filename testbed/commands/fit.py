@@ -1,4 +1,4 @@
-"""``testbed fit BAG [--out DIR]``: fit the drone's response model from a bag's commands and poses."""
+"""``testbed fit BAG [--out DIR] [--quiet]``: fit the drone's response model from a bag's commands and poses."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import tomli_w
 
 from scenarios import InputError, ScenarioError, to_toml, with_overrides
 from testbed.commands._bag_input import add_bag_input, read_bag
-from testbed.commands._common import add_out
+from testbed.commands._common import add_out, add_quiet
 from testbed.identification.fit import (
     drone_fragment,
     excitation,
@@ -22,6 +22,8 @@ from testbed.identification.fit import (
     plot_fit,
     series_from_record,
 )
+from testbed.identification.model import AXES
+from testbed.progress import bar
 from testbed.replay.pipeline import resolve_scenario
 from testbed.runs import open_run
 
@@ -34,6 +36,7 @@ FITTED_SCENARIO = "scenario_fitted.toml"
 def register(parser: argparse.ArgumentParser) -> None:
     add_bag_input(parser)
     add_out(parser)
+    add_quiet(parser)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -54,23 +57,34 @@ def run(args: argparse.Namespace) -> int:
         fragments = []
         kept: dict[str, list[str]] = {}
         left_out: dict[str, dict[str, str]] = {}
-        for b in with_cmds:
-            span = flying_span(b, scenario.firmware.takeoff_altitude_m)
-            series = series_from_record(b, scenario.link.latency_s, str(args.bag), span)
-            fits = fit_series(series)
-            exc = excitation(series)
-            verdicts = judge_axes(exc, fits)
-            good = identified_fits(fits, verdicts)
-            fragments.append(drone_fragment(good))
-            kept[b.body] = [a for a, v in verdicts.items() if v.identified]
-            left_out[b.body] = {a: str(v.reason) for a, v in verdicts.items() if not v.identified}
-            bodies[b.body] = {
-                "axes": fit_summary(fits, verdicts, exc),
-                "drone": fragments[-1],
-                "span_s": [float(series.t_s[0]), float(series.t_s[-1])],
-                "span_from_requests": span is not None,
-            }
-            plot_fit(run.file(f"fit_{b.body}.png"), b.body, series, good)
+        # Every body's series first: too little data is a user error, one line before any bar.
+        spans = [flying_span(b, scenario.firmware.takeoff_altitude_m) for b in with_cmds]
+        all_series = [
+            series_from_record(b, scenario.link.latency_s, str(args.bag), span)
+            for b, span in zip(with_cmds, spans, strict=True)
+        ]
+        # One step per axis of each body and one for its plot.
+        steps = len(with_cmds) * (len(AXES) + 1)
+        with bar(steps, desc="fit", quiet=args.quiet) as progress:
+            for b, span, series in zip(with_cmds, spans, all_series, strict=True):
+                progress.set_description(f"fit {b.body}")
+                fits = fit_series(series, on_axis=lambda axis: progress.update(1))
+                exc = excitation(series)
+                verdicts = judge_axes(exc, fits)
+                good = identified_fits(fits, verdicts)
+                fragments.append(drone_fragment(good))
+                kept[b.body] = [a for a, v in verdicts.items() if v.identified]
+                left_out[b.body] = {
+                    a: str(v.reason) for a, v in verdicts.items() if not v.identified
+                }
+                bodies[b.body] = {
+                    "axes": fit_summary(fits, verdicts, exc),
+                    "drone": fragments[-1],
+                    "span_s": [float(series.t_s[0]), float(series.t_s[-1])],
+                    "span_from_requests": span is not None,
+                }
+                plot_fit(run.file(f"fit_{b.body}.png"), b.body, series, good)
+                progress.update(1)
         s["bodies"] = bodies
         s["identified"], s["not_identified"] = kept, left_out
         fragment = mean_fragment(fragments)

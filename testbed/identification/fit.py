@@ -26,7 +26,7 @@ of the ``[drone]`` fragment (the scenario's values stay).
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -243,11 +243,15 @@ def identified_fits(
     return {a: f for a, f in fits.items() if a in verdicts and verdicts[a].identified}
 
 
-def fit_series(s: FitSeries, fit_delay: bool = True) -> dict[str, AxisFit]:
+def fit_series(
+    s: FitSeries, fit_delay: bool = True, on_axis: Callable[[str], None] | None = None
+) -> dict[str, AxisFit]:
     """Every axis of :mod:`testbed.identification.model` that the flight excites (commands that
     barely moved, see :func:`excitation`, are not fitted).
 
     With ``fit_delay`` each axis also gets the input delay that fits best (else 0).
+    ``on_axis`` is called with each axis's name once it is done (fitted or skipped), e.g. to
+    advance a progress display.
     """
     inputs = inputs_from_command(s.command, s.euler_rad)
     responses = responses_from_state(s.euler_rad, s.body_rates_rad_s, s.velocity_m_s)
@@ -255,17 +259,20 @@ def fit_series(s: FitSeries, fit_delay: bool = True) -> dict[str, AxisFit]:
     fits: dict[str, AxisFit] = {}
     for axis in inputs:
         e = exc.get(axis)
-        if e is not None and (e.command_std < MIN_COMMAND_STD or e.excited_s < MIN_EXCITED_S):
-            continue
+        skip = e is not None and (e.command_std < MIN_COMMAND_STD or e.excited_s < MIN_EXCITED_S)
         u, y = np.asarray(inputs[axis]), np.asarray(responses[axis])
         try:
-            fits[axis] = (
-                _best_delay(s.t_s, u, y)
-                if fit_delay
-                else AxisFit(fit_first_order(s.t_s, u, y), 0.0)
-            )
+            if not skip:
+                fits[axis] = (
+                    _best_delay(s.t_s, u, y)
+                    if fit_delay
+                    else AxisFit(fit_first_order(s.t_s, u, y), 0.0)
+                )
         except FitError:
-            continue  # an axis the flight did not excite
+            pass  # an axis the flight did not excite
+        finally:
+            if on_axis is not None:
+                on_axis(axis)
     return fits
 
 

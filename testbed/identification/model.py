@@ -30,6 +30,8 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import minimize_scalar
 from scipy.signal import lfilter
 
+from testbed.identification.kernels import sse_gain, sse_gain_fast, sse_many
+
 FloatArray = NDArray[np.float64]
 
 AXES = ("roll", "pitch", "vz", "yaw_rate", "vx_drag")
@@ -173,29 +175,45 @@ def fit_first_order(
     )
 
 
+def _sse_gain_reference(
+    uu: FloatArray, yy: FloatArray, a: float, n_delay: int
+) -> tuple[float, float]:
+    """(sse, gain) of the best gain at pole ``a``, in numpy: the readable reference of the
+    compiled :func:`testbed.identification.kernels.sse_gain`."""
+    forced, free = _response(uu, float(yy[0]), a, n_delay)
+    resid = yy - free
+    denom = float(forced @ forced)
+    gain = float(forced @ resid) / denom if denom > 0 else 0.0
+    err = resid - gain * forced
+    return float(err @ err), gain
+
+
+# Coarse grid of log tau before the bounded search.
+TAU_GRID_POINTS = 40
+
+
 def _fit_tau(
     uu: FloatArray, yy: FloatArray, dt: float, n_delay: int, tau_bounds_s: tuple[float, float]
 ) -> tuple[float, float, float]:
-    """(sse, log tau, gain) of the best fit at a fixed delay of ``n_delay`` samples."""
+    """(sse, log tau, gain) of the best fit at a fixed delay of ``n_delay`` samples.
 
-    def solve(log_tau: float) -> tuple[float, float]:
-        a = math.exp(-dt / math.exp(log_tau))
-        forced, free = _response(uu, float(yy[0]), a, n_delay)
-        resid = yy - free
-        denom = float(forced @ forced)
-        gain = float(forced @ resid) / denom if denom > 0 else 0.0
-        err = resid - gain * forced
-        return float(err @ err), gain
+    The costs come from the compiled kernels (one pass per trial tau, the coarse grid's
+    taus side by side); the reported sse and gain from the two-pass :func:`kernels.sse_gain`.
+    """
+    uu = np.ascontiguousarray(uu, dtype=float)
+    yy = np.ascontiguousarray(yy, dtype=float)
+
+    def cost(log_tau: float) -> float:
+        return sse_gain_fast(uu, yy, math.exp(-dt / math.exp(log_tau)), n_delay)[0]
 
     lo, hi = math.log(tau_bounds_s[0]), math.log(tau_bounds_s[1])
-    grid = np.linspace(lo, hi, 40)
-    costs = [solve(g)[0] for g in grid]
+    grid = np.linspace(lo, hi, TAU_GRID_POINTS)
+    costs = np.empty(len(grid))
+    sse_many(uu, yy, np.exp(-dt / np.exp(grid)), n_delay, costs)
     best = int(np.argmin(costs))
     a_, b_ = grid[max(best - 1, 0)], grid[min(best + 1, len(grid) - 1)]
-    res = minimize_scalar(
-        lambda g: solve(g)[0], bounds=(a_, b_), method="bounded", options={"xatol": 1e-5}
-    )
-    sse, gain = solve(float(res.x))
+    res = minimize_scalar(cost, bounds=(a_, b_), method="bounded", options={"xatol": 1e-5})
+    sse, gain = sse_gain(uu, yy, math.exp(-dt / math.exp(float(res.x))), n_delay)
     return sse, float(res.x), gain
 
 
