@@ -32,6 +32,7 @@ import contextlib
 import os
 import sys
 import time
+from collections.abc import Iterator
 from typing import ClassVar
 
 import numpy as np
@@ -78,6 +79,7 @@ class CeResult:
     @property
     def sigma(self) -> np.ndarray:
         if self._sigma is None:
+            assert self.pure is not None, "a result without sigma is built from its pure set"
             s = np.zeros(self._n)
             s[self.pure] = 1.0 / len(self.pure)
             self._sigma = s
@@ -86,6 +88,7 @@ class CeResult:
     @property
     def values(self) -> np.ndarray:
         if self._values is None:
+            assert self._vfill is not None, "a result without values is built with value_fill"
             m, v = self._vfill
             self._values = np.full(m, v)
         return self._values
@@ -214,7 +217,7 @@ def optimal_pure_set(
 
 # ------------------------------------------------------------------------------- solvers
 @contextlib.contextmanager
-def _quiet_fd1():
+def _quiet_fd1() -> Iterator[None]:
     """Silence file descriptor 1 (HiGHS prints its banner from C++ when constructed)."""
     try:
         sys.stdout.flush()
@@ -323,6 +326,9 @@ class CvxpyLp:
         self.G = cp.Parameter((rows, n))
         self.sigma = cp.Variable(n, nonneg=True)
         cons = [self.G @ self.sigma >= 0, cp.sum(self.sigma) == 1]
+        # One of the two is a Parameter: the egalitarian matrix (eCE) or the objective c.
+        self.E: cp.Parameter | None
+        self.c: cp.Parameter | None
         if objective == "eCE":
             self.E = cp.Parameter((m, n))
             t = cp.Variable()
@@ -341,7 +347,7 @@ class CvxpyLp:
         self.G.value = G
         if self.E is not None:
             self.E.value = egal
-        else:
+        elif self.c is not None:
             self.c.value = c
         self.problem.solve(solver=self.solver, ignore_dpp=False)
         self._compiled = True
@@ -426,14 +432,14 @@ class CeSolver:
         self.n = N_ACTIONS**m
         self.objective = objective
         self.solver = solver
-        self._backends: dict[str, object] = {}
+        self._backends: dict[str, HighsLp | CvxpyLp | OsqpQp] = {}
         self.counts: dict[str, int] = {}
         # Optional: a dict shared by the solvers of agents in one process. Agents solving the
         # same stage game (same Q vectors, same path) get the identical result from the first
         # solve; in separate processes every agent solves its own.
         self.memo: dict | None = None
 
-    def _backend(self, name: str):
+    def _backend(self, name: str) -> HighsLp | CvxpyLp | OsqpQp:
         b = self._backends.get(name)
         if b is None:
             if name == "highspy":
@@ -503,21 +509,26 @@ class CeSolver:
     def _solve_lp(self, qs: np.ndarray, path: str) -> CeResult:
         backend = self._backend(path)
         obj = self.objective
-        if path == "highspy" and obj != "eCE":
-            G = None
-            lp = backend.solve_q
+        G: np.ndarray | None = None
+        if isinstance(backend, HighsLp) and obj != "eCE":  # the highspy path
+            highs = backend
+
+            def solve_c(c: np.ndarray) -> np.ndarray:
+                return highs.solve_q(qs, c)
+
         else:
             G = ce_constraints(qs)
-            lp = None
+            dense = G
 
-        def solve_c(c: np.ndarray) -> np.ndarray:
-            return lp(qs, c) if lp is not None else backend.solve(G, c)
+            def solve_c(c: np.ndarray) -> np.ndarray:
+                return backend.solve(dense, c)
 
         if obj == "uCE":
             c = qs.sum(axis=0)
             sigma = solve_c(c)
             optimum = float(c @ sigma)
         elif obj == "eCE":
+            assert G is not None  # eCE never takes the highspy path without G
             sigma = backend.solve(G, np.zeros(self.n), egal=qs)
             optimum = float((qs @ sigma).min())
         else:
@@ -539,8 +550,8 @@ class CeSolver:
                 return CeResult(
                     sigma, qs @ sigma, path, pure if len(pure) else None, float(max(vals))
                 )
-        pure = optimal_pure_set(qs, obj, optimum, tol=1e-7)
-        return CeResult(sigma, qs @ sigma, path, pure, optimum)
+        pure_set = optimal_pure_set(qs, obj, optimum, tol=1e-7)
+        return CeResult(sigma, qs @ sigma, path, pure_set, optimum)
 
 
 def closed_form(qs: np.ndarray, objective: str = "uCE") -> CeResult:

@@ -20,6 +20,15 @@ from pettingzoo import ParallelEnv
 from learner.game import ACTIONS, N_ACTIONS, CoverageGame
 from scenarios import Scenario, load_scenario
 
+#: What ``step`` returns, per agent name: observations, rewards, terminations, truncations, infos.
+StepResult = tuple[
+    dict[str, np.ndarray],
+    dict[str, float],
+    dict[str, bool],
+    dict[str, bool],
+    dict[str, dict[str, Any]],
+]
+
 
 class CoverageParallelEnv(ParallelEnv):
     metadata: ClassVar[dict[str, Any]] = {
@@ -69,7 +78,9 @@ class CoverageParallelEnv(ParallelEnv):
         idx = {n: i for i, n in enumerate(self.possible_agents)}
         return {a: {"covered": int(f[idx[a]]), "overlap": int(o[idx[a]])} for a in self.agents}
 
-    def reset(self, seed: int | None = None, options: dict | None = None):
+    def reset(
+        self, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, dict[str, Any]]]:
         if seed is not None:
             self._rng = np.random.default_rng(seed)
         self.agents = list(self.possible_agents)
@@ -81,7 +92,7 @@ class CoverageParallelEnv(ParallelEnv):
         self._t = 0
         return self._obs(), self._info()
 
-    def step(self, actions: dict[str, int]):
+    def step(self, actions: dict[str, int]) -> StepResult:
         if not self.agents:
             raise RuntimeError("step() after the episode ended; call reset()")
         acts = [int(actions.get(a, 0)) if a in self.agents else 0 for a in self.possible_agents]
@@ -92,7 +103,8 @@ class CoverageParallelEnv(ParallelEnv):
         if self.reward_kind == "global":
             rewards = {a: float(r) for a in self.agents}
         else:
-            rewards = {a: float(r[i]) for i, a in enumerate(self.possible_agents)}
+            own = np.asarray(r, dtype=float)  # the UAVs' own rewards, (m,)
+            rewards = {a: float(own[i]) for i, a in enumerate(self.possible_agents)}
         trunc = self._t >= self.max_steps and not done
         terminations = {a: bool(done) for a in self.agents}
         truncations = {a: bool(trunc) for a in self.agents}

@@ -22,9 +22,11 @@ Conventions used everywhere in :mod:`learner`:
 from __future__ import annotations
 
 import itertools
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from scenarios import Scenario
 
@@ -92,7 +94,7 @@ class GridGeometry:
     @classmethod
     def from_scenario(cls, s: Scenario) -> GridGeometry:
         g = s.grid
-        return cls(g.nx, g.ny, g.nz, g.cell_size_m, g.level_height_m, tuple(g.origin_m))
+        return cls(g.nx, g.ny, g.nz, g.cell_size_m, g.level_height_m, g.origin_m)
 
     @property
     def shape(self) -> tuple[int, int, int]:
@@ -184,7 +186,7 @@ class CoverageGame:
         # target() of every cell of the grid and action, by cell tuple (step_cells' look-up).
         self._targets: dict[tuple[int, int, int], tuple[tuple[int, int, int], ...]] = {
             c: tuple(self.target(c, a) for a in range(N_ACTIONS))
-            for c in (tuple(int(v) for v in row) for row in cells.tolist())
+            for c in ((int(x), int(y), int(z)) for x, y, z in cells.tolist())
         }
 
     # -- cells --------------------------------------------------------------------------
@@ -204,7 +206,7 @@ class CoverageGame:
         return self.cells[flat].copy()
 
     # -- moves --------------------------------------------------------------------------
-    def target(self, cell: np.ndarray, action: int) -> tuple[int, int, int]:
+    def target(self, cell: Sequence[int] | np.ndarray, action: int) -> tuple[int, int, int]:
         """Where ``action`` takes a UAV from ``cell`` alone: out of the space means stay."""
         dx, dy, dz = _MOVES_T[action]
         x, y, z = int(cell[0]), int(cell[1]), int(cell[2])
@@ -230,7 +232,7 @@ class CoverageGame:
                 nxt[i] = t
         return np.array(nxt, dtype=np.int64)
 
-    def admissible(self, state: np.ndarray) -> np.ndarray:
+    def admissible(self, state: ArrayLike) -> np.ndarray:
         """(6**m,) bool: the joint actions that execute as intended from ``state``: every UAV
         stays inside the space, and no two UAVs end in one cell or swap cells. Cached."""
         key = tuple(np.asarray(state).ravel().tolist())
