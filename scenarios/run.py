@@ -30,12 +30,14 @@ class Trial(Section):
     A step ends when every drone's estimate is within ``settle_position_tol_m`` of its
     waypoint and slower than ``settle_speed_tol_m_s``, or after ``step_timeout_s``. Without a
     policy the trial first trains ``train_episodes`` episodes on the discrete game: 1000
-    give a greedy success rate of 0.99 on ``lab_2drone`` (300 give 0.83; measured with
+    give a greedy success rate of 0.97 on ``lab_2drone`` (300 give 0.85; measured with
     ``learner.train.evaluate_greedy``, 300 starts, 60 steps). ``learn_online`` updates the
     policy from the flown steps (the paper's lab run learns while flying); while learning,
     the team explores (Algorithm 1's random joint action) with probability at least
     ``explore_epsilon``, which also breaks the rare loops of a greedy policy (1 to 5 % of
-    starts after 1000 training episodes). ``--no-learn`` flies greedily (epsilon 0).
+    starts after 1000 training episodes). ``--no-learn`` flies greedily (epsilon 0), and so
+    does ``--greedy`` while still learning. A step is scored once every drone has stayed
+    within the settle tolerances for ``dwell_s``.
     """
 
     episodes: int = Field(3, ge=1)

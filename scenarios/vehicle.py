@@ -66,7 +66,7 @@ class Firmware(Section):
     # 120 Hz as at 240 Hz (lab_2drone: tilt tau 0.138 s against 0.140 s, yaw rate 0.038 s
     # against 0.040 s, vz 1.239 s against 1.240 s; all within 5 % of the targets and of
     # tum_ardrone within 25 %), while every firmware tick costs as much as the rest of a
-    # physics tick. 200 Hz does not divide 240 Hz physics.
+    # physics tick. 200 Hz does not divide 240 Hz physics; lab_2drone runs 200 Hz on 400 Hz.
     rate_hz: int = Field(120, ge=1)
     watchdog_s: float = Field(2.0, gt=0)
     takeoff_altitude_m: float = Field(0.8, gt=0)

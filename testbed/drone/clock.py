@@ -9,7 +9,9 @@ API::
     clock.dt_s("control") -> float                      # 1 / 48 s
     clock.time_s(tick) -> float                         # tick / physics rate, seconds
 
-Tick 0 is a tick of every rate, so every loop runs at t = 0.
+Tick 0 is a tick of every rate, so every loop runs at t = 0. Every event therefore happens
+at its loop's exact time (no jitter); a lab's rates (mocap 100 Hz, control 50 Hz, firmware
+200 Hz) need a physics rate they all divide, which is why ``lab_2drone`` runs at 400 Hz.
 """
 
 from __future__ import annotations
