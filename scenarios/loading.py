@@ -7,6 +7,9 @@ file, the dotted key and what was expected.
 from __future__ import annotations
 
 import json
+import math
+import os
+import stat
 import tomllib
 from collections.abc import Mapping
 from importlib import resources
@@ -20,6 +23,13 @@ from scenarios.errors import ScenarioError
 from scenarios.model import Scenario
 
 SHIPPED_PACKAGE = "scenarios.shipped"
+# A scenario is a few kilobytes of TOML (the shipped ones are under 8 kB): anything larger
+# is refused before it is read (a 2 GB file would take seconds and gigabytes to parse).
+MAX_SCENARIO_BYTES = 1 << 20
+# The team's thetas (one (n_features, 6**m) float64 matrix per CE-Q agent, 6**m joint
+# actions) must fit in memory with room to spare: refused beyond this at load.
+THETA_LIMIT_BYTES = 4 << 30
+N_ACTIONS = 6  # stay, north, south, east, west, up/down (learner.game.N_ACTIONS)
 
 
 def shipped_names() -> list[str]:
@@ -31,9 +41,8 @@ def shipped_names() -> list[str]:
 def resolve_source(name_or_path: str | Path) -> Path:
     """The file for a shipped scenario name or a path; refuses what is neither."""
     path = Path(name_or_path)
-    if path.suffix == ".toml" or path.exists() or "/" in str(name_or_path):
-        if not path.is_file():
-            raise ScenarioError(str(path), "", "no such scenario file")
+    if path.suffix == ".toml" or os.path.lexists(path) or "/" in str(name_or_path):
+        _check_file(path)
         return path
     shipped = resources.files(SHIPPED_PACKAGE) / f"{name_or_path}.toml"
     if not shipped.is_file():
@@ -42,6 +51,28 @@ def resolve_source(name_or_path: str | Path) -> Path:
             str(name_or_path), "", f"not a file and not a shipped scenario (shipped: {names})"
         )
     return Path(str(shipped))
+
+
+def _check_file(path: Path) -> None:
+    """Refuse what is not a readable regular file of a sane size, saying what it is."""
+    try:
+        st = path.stat()
+    except FileNotFoundError:
+        raise ScenarioError(str(path), "", "no such scenario file") from None
+    except OSError as exc:  # a symlink loop, a path through a file, no permission
+        raise ScenarioError(str(path), "", f"cannot be read ({exc.strerror})") from None
+    if stat.S_ISDIR(st.st_mode):
+        raise ScenarioError(str(path), "", "is a folder; expected a scenario file (.toml)")
+    if not stat.S_ISREG(st.st_mode):
+        raise ScenarioError(
+            str(path), "", "not a regular file (a device or a pipe); expected a scenario file"
+        )
+    if st.st_size > MAX_SCENARIO_BYTES:
+        raise ScenarioError(
+            str(path),
+            "",
+            f"{st.st_size} bytes; expected a scenario file of at most {MAX_SCENARIO_BYTES} bytes",
+        )
 
 
 def load_scenario(name_or_path: str | Path) -> Scenario:
@@ -56,12 +87,15 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
 
 
 def _read_toml(path: Path) -> dict[str, Any]:
+    _check_file(path)
     try:
         return tomllib.loads(path.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(str(path), "", f"not valid TOML ({exc})") from None
     except UnicodeDecodeError:
         raise ScenarioError(str(path), "", "not a UTF-8 text file") from None
+    except OSError as exc:
+        raise ScenarioError(str(path), "", f"cannot be read ({exc.strerror})") from None
 
 
 def _read_with_bases(path: Path, seen: tuple[Path, ...]) -> dict[str, Any]:
@@ -117,7 +151,10 @@ def _first_error(exc: ValidationError, source: str) -> ScenarioError:
         return ScenarioError(source, key, f"required key is missing{more}")
     msg = str(err["msg"]).removeprefix("Value error, ")
     got = err.get("input")
-    shown = "" if isinstance(got, dict) else f" (got {json.dumps(got)})"
+    if isinstance(got, float) and not math.isfinite(got):
+        shown = f" (got {got})"  # as TOML writes it: inf, nan
+    else:
+        shown = "" if isinstance(got, dict) else f" (got {json.dumps(got, default=str)})"
     return ScenarioError(source, key, f"{msg}{shown}{more}")
 
 
@@ -177,6 +214,8 @@ def check_consistency(s: Scenario, source: str) -> None:
             "uavs",
             f"{len(s.uavs)} UAVs do not fit in {cells} cells; expected at most {cells}",
         )
+    _check_theta_memory(s, source)
+    _check_pads(s, source)
     physics = s.physics.rate_hz
     for key, rate in (
         ("firmware.rate_hz", s.firmware.rate_hz),
@@ -196,6 +235,57 @@ def check_consistency(s: Scenario, source: str) -> None:
                 key,
                 f"{rate} Hz does not divide the physics rate {physics} Hz; expected one of {divisors}",
             )
+
+
+def theta_bytes(s: Scenario) -> int:
+    """Bytes of the whole team's thetas for the scenario's learner: per agent a float64
+    (n_features, n_columns) matrix, n_features = m x (nx + ny + nz) for FSR or
+    m x ``rbf_centres`` for RBF, n_columns = 6**m joint actions (6 for the baseline)."""
+    m, g, lr = len(s.uavs), s.grid, s.learner
+    per_uav = lr.rbf_centres if lr.approx == "rbf" else g.nx + g.ny + g.nz
+    columns = N_ACTIONS if lr.approx == "baseline" else N_ACTIONS**m
+    features = per_uav if lr.approx == "baseline" else m * per_uav
+    return m * features * columns * 8
+
+
+def _check_theta_memory(s: Scenario, source: str) -> None:
+    need = theta_bytes(s)
+    if need > THETA_LIMIT_BYTES:
+        m = len(s.uavs)
+        raise ScenarioError(
+            source,
+            "uavs",
+            f"{m} UAVs: the {s.learner.approx} team's thetas ({N_ACTIONS}^{m} = "
+            f"{N_ACTIONS**m:,} joint actions) need {_size(need)}; expected at most "
+            f"{_size(THETA_LIMIT_BYTES)} (the limit for one machine's memory): fewer UAVs, "
+            'a smaller grid, or learner.approx = "baseline"',
+        )
+
+
+def _size(nbytes: float) -> str:
+    for unit in ("bytes", "KiB", "MiB", "GiB", "TiB", "PiB"):
+        if nbytes < 1024 or unit == "PiB":
+            return f"{nbytes:.3g} {unit}"
+        nbytes /= 1024
+    return f"{nbytes:.3g} PiB"
+
+
+def _check_pads(s: Scenario, source: str) -> None:
+    """Two pads closer than two hulls plus the minimum separation would start in a collision."""
+    clearance = s.drone.hull_size_m + s.world.min_separation_m
+    pads = [(k, u) for k, u in enumerate(s.uavs) if u.pad_m is not None]
+    for a, (i, u) in enumerate(pads):
+        for j, v in pads[a + 1 :]:
+            assert u.pad_m is not None and v.pad_m is not None
+            d = math.dist(u.pad_m, v.pad_m)
+            if d < clearance:
+                raise ScenarioError(
+                    source,
+                    f"uavs[{j}].pad_m",
+                    f"{list(v.pad_m)} is {d:.3f} m from {u.name}'s pad {list(u.pad_m)} "
+                    f"(uavs[{i}]); expected pads at least {clearance:.3f} m apart "
+                    "(drone.hull_size_m + world.min_separation_m)",
+                )
 
 
 def to_toml(s: Scenario) -> str:

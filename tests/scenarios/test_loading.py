@@ -102,8 +102,10 @@ def test_bad_field_character(tmp_path: Path) -> None:
 
 
 def test_rate_not_dividing_physics(tmp_path: Path) -> None:
-    msg = _bad(tmp_path, lambda d: d["mocap"].update(rate_hz=100))
-    assert "mocap.rate_hz" in msg and "does not divide" in msg and "120" in msg
+    physics = load_scenario("lab_2drone").physics.rate_hz
+    rate = next(r for r in range(physics // 3, physics) if physics % r)
+    msg = _bad(tmp_path, lambda d: d["mocap"].update(rate_hz=rate))
+    assert "mocap.rate_hz" in msg and "does not divide" in msg and str(physics) in msg
 
 
 def test_duplicate_rank(tmp_path: Path) -> None:
