@@ -106,8 +106,9 @@ class _Learner:
         self.learning = True
         self.pending: tuple[np.ndarray, int, float] | None = None
         self.cell: tuple[int, int, int] = (0, 0, 0)
-        self.enc: np.ndarray | None = None
-        self.q: np.ndarray | None = None
+        # The step's encoded joint state and Q row (empty until phase 2 shares the state).
+        self.enc: np.ndarray = np.empty(0)
+        self.q: np.ndarray = np.empty(0)
         self.action = -1
 
     # -- phase 1 ---------------------------------------------------------------------------
@@ -300,9 +301,10 @@ class CeqAgent(_Learner):
             if j == self.i:
                 a = self.action
             else:
-                a = ann.get(j)
-                if a is None:
-                    a = ann[j] = int(self.t.receive("action", n, step).payload["action"])
+                got = ann.get(j)
+                if got is None:
+                    got = ann[j] = int(self.t.receive("action", n, step).payload["action"])
+                a = got
             joint = joint * N_ACTIONS + a
         return joint
 
@@ -323,7 +325,7 @@ class BaselineAgent(_Learner):
         self,
         i: int,
         game: CoverageGame,
-        features: Fsr,
+        features: Fsr | Rbf,
         transport: Transport,
         *,
         alpha: float,
