@@ -5,11 +5,15 @@ Figures (one run, same machine, same games):
 - ``steps_per_s_lab_2drone``: training steps per second on ``lab_2drone`` with FSR and the
   shared reward (all Q_i coincide, so the closed form is used: detected, not assumed).
 - ``steps_per_s_paper_sim_3uav``: the same on ``paper_sim_3uav`` (3 UAVs, 216 joint actions).
-- ``steps_per_s_paper_sim_3uav_lp`` / ``..._cvxpy``: 3 UAVs with a CE LP at every step
-  (``ce_solver`` forced to highspy / cvxpy, general-sum Q), exploration off so that every
-  step decides; the agents of one process share the identical LP's solution (the default,
-  ``Team(share_lp=True)``); ``..._lp_each_agent``: every agent solves its own LP, as each
-  agent of a distributed team does on its own core.
+- ``steps_per_s_paper_sim_3uav_lp`` (``..._cvxpy``, ``steps_per_s_lab_2drone_lp``): 3 UAVs
+  with a CE LP deciding every step (``ce_solver`` forced to highspy / cvxpy), exploration
+  off, each UAV learning from its own reward (general sum), so the agents' Q, and the stage
+  game, change at every step: a fresh LP per step, solved once for the agents of this
+  process (``Team(share_lp=True)``, the default); ``lps_per_step_*`` beside each counts the
+  LPs actually solved per step (about 1; answers of the shared memo not counted).
+  ``..._lp_each_agent``: every agent solves its own LP (about m per step), as each agent of
+  a distributed team does on its own core. ``..._lp_cached``: thetas frozen, so states met
+  again repeat their stage game and the memo answers them (fewer LPs than steps).
 - ``ce_us_closed_form``, ``ce_us_highspy``, ``ce_us_cvxpy``, ``ce_us_osqp``: median
   microseconds per stage game for 3 UAVs (``_lab`` suffix: 2 UAVs); closed form on a shared
   Q, the LPs on random general-sum games; ``ratio_*`` between them.
@@ -28,7 +32,7 @@ import numpy as np
 from learner.agents import Team
 from learner.ce import CeSolver
 from learner.game import CoverageGame
-from learner.train import random_start, run_episode, train
+from learner.train import random_start, train
 from scenarios import load_scenario, with_overrides
 
 NAME = "learner"
@@ -50,21 +54,53 @@ def _train_rate(
     return res.steps_per_s, res.total_steps / max(cpu, 1e-9), team.agents[0].theta.nbytes
 
 
-def _lp_rate(scenario: str, solver: str, steps: int, share: bool = True) -> float:
+def _lps_solved(team: Team) -> int:
+    """LPs the team's agents actually solved (memo answers of a shared LP not counted)."""
+    total = 0
+    for a in team.agents:
+        solver = getattr(a, "solver", None)
+        if solver is not None:
+            c = solver.counts
+            total += sum(v for k, v in c.items() if k not in ("closed", "memo")) - c.get("memo", 0)
+    return total
+
+
+def _lp_rate(
+    scenario: str, solver: str, steps: int, share: bool = True, fresh: bool = True
+) -> tuple[float, float]:
+    """(steps per second, LPs solved per step) with a CE LP deciding every step.
+
+    Small random thetas make the stage games general-sum; exploration is off, so every step
+    decides through the CE. ``fresh``: the agents learn from their own rewards (general sum),
+    so their Q, and the stage game, change at every step: each step solves a new LP (shared
+    by the agents of this process when ``share``). Not ``fresh`` (the cached case): thetas
+    frozen, so a state met again repeats its stage game and the shared memo answers it.
+    """
     s = with_overrides(load_scenario(scenario), {"learner.ce_solver": solver})
     g = CoverageGame(s)
     team = Team(g, "fsr", 1, share_lp=share)
     rng = np.random.default_rng(5)
-    # Small random thetas make the stage games general-sum, so each step needs an LP.
     for a in team.agents:
         a.theta[:] = rng.normal(scale=0.01, size=a.theta.shape)
-        a.learning = False
+    team.set_learning(fresh)
     done = 0
     t0 = time.perf_counter()
     while done < steps:
-        n, _ = run_episode(g, team, random_start(g, rng), 0.0, min(50, steps - done))
-        done += n
-    return done / (time.perf_counter() - t0)
+        state = random_start(g, rng)
+        for _ in range(min(50, steps - done)):
+            actions = team.act(state, 0.0)
+            nxt = g.step_cells(state, actions)
+            flats = [g.flat(c) for c in nxt.tolist()]
+            goal = g.success_flat(flats)
+            team.observe(g.rewards(nxt, goal, own=fresh), goal)
+            state = nxt
+            done += 1
+            if goal:
+                break
+        else:
+            team.finish(state)
+    rate = done / (time.perf_counter() - t0)
+    return rate, _lps_solved(team) / done
 
 
 def _ce_times(m: int, reps: int) -> dict[str, float]:
@@ -114,14 +150,16 @@ def run(args: argparse.Namespace) -> dict[str, float | int]:
     fig["steps_per_s_paper_sim_3uav"] = p_rate
     fig["cpu_steps_per_s_paper_sim_3uav"] = p_cpu
     steps = 60 if quick else 400
-    fig["steps_per_s_paper_sim_3uav_lp"] = _lp_rate("paper_sim_3uav", "highspy", steps)
-    fig["steps_per_s_paper_sim_3uav_lp_each_agent"] = _lp_rate(
-        "paper_sim_3uav", "highspy", steps, share=False
-    )
-    fig["steps_per_s_paper_sim_3uav_cvxpy"] = _lp_rate(
-        "paper_sim_3uav", "cvxpy", 20 if quick else 60
-    )
-    fig["steps_per_s_lab_2drone_lp"] = _lp_rate("lab_2drone", "highspy", steps)
+    for key, scen, solver, n, share, fresh in (
+        ("paper_sim_3uav_lp", "paper_sim_3uav", "highspy", steps, True, True),
+        ("paper_sim_3uav_lp_cached", "paper_sim_3uav", "highspy", steps, True, False),
+        ("paper_sim_3uav_lp_each_agent", "paper_sim_3uav", "highspy", steps, False, True),
+        ("paper_sim_3uav_cvxpy", "paper_sim_3uav", "cvxpy", 20 if quick else 60, True, True),
+        ("lab_2drone_lp", "lab_2drone", "highspy", steps, True, True),
+    ):
+        rate, lps = _lp_rate(scen, solver, n, share=share, fresh=fresh)
+        fig[f"steps_per_s_{key}"] = rate
+        fig[f"lps_per_step_{key}"] = lps
     for m, suffix in ((3, ""), (2, "_lab")):
         t = _ce_times(m, 20 if quick else 100)
         for path, us in t.items():

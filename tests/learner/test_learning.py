@@ -129,6 +129,8 @@ def test_team_policy_api(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize(("backup", "objective"), [("ce", "uCE"), ("max", "eCE"), ("ce", "rCE")])
 def test_backup_and_objective_options(backup: str, objective: str) -> None:
+    """With the shared reward every Q_i coincides, so only the closed form runs here (it is
+    exact then); :func:`test_general_sum_learning_reaches_the_lp` drives the LP."""
     s = with_overrides(
         load_scenario("lab_2drone"), {"learner.backup": backup, "learner.ce": objective}
     )
@@ -137,3 +139,47 @@ def test_backup_and_objective_options(backup: str, objective: str) -> None:
     res = train(g, team, 20, seed=4, max_steps=200)
     assert len(res.steps_per_episode) == 20 and res.ce_paths.get("closed", 0) > 0
     assert team.agents[0].backup == backup and team.agents[0].solver.objective == objective
+
+
+def _learn_own_rewards(objective: str, seed: int) -> Team:
+    """A few episodes on lab_2drone where each UAV learns from its own reward (general sum):
+    the agents' Q differ, so each decision and backup is a CE LP (highspy)."""
+    s = with_overrides(load_scenario("lab_2drone"), {"learner.ce": objective})
+    g = CoverageGame(s)
+    team = Team(g, "fsr", seed)
+    team.set_learning(True)
+    rng = np.random.default_rng(seed)
+    for _ in range(3):
+        state = g.random_state(rng)
+        for _ in range(25):
+            nxt = g.step_cells(state, team.act(state, 0.2))
+            goal = g.success_flat([g.flat(c) for c in nxt.tolist()])
+            team.observe(g.rewards(nxt, goal, own=True), goal)
+            state = nxt
+            if goal:
+                break
+        else:
+            team.finish(state)
+    return team
+
+
+@pytest.mark.parametrize("objective", ["uCE", "eCE", "rCE"])
+def test_general_sum_learning_reaches_the_lp(objective: str) -> None:
+    from learner.ce import CeSolver, coincide, pure_equilibria
+
+    team = _learn_own_rewards(objective, 4)
+    counts = team.agents[0].solver.counts
+    assert counts.get("highspy", 0) > 10, counts  # the LP decided and backed up
+    a, b = (ag.theta for ag in team.agents)
+    assert not np.array_equal(a, b) and np.isfinite(a).all() and np.isfinite(b).all()
+    # The learned Q of the last state seen differ between the agents: the LP, not the closed
+    # form; any pure optimum it names is an equilibrium of that stage game.
+    qs = np.vstack(team.agents[0].qs)
+    assert not coincide(qs)
+    res = CeSolver(2, objective, "highspy").solve(qs)
+    if res.pure is not None:
+        assert pure_equilibria(qs)[res.pure].all()
+    again = _learn_own_rewards(objective, 4)  # deterministic through the LP path
+    assert all(
+        np.array_equal(x.theta, y.theta) for x, y in zip(team.agents, again.agents, strict=True)
+    )
