@@ -33,7 +33,7 @@ import os
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal, cast, get_args
+from typing import Any, Literal, get_args
 
 from rosbags.highlevel import AnyReader
 from rosbags.interfaces import Connection, Nodetype
@@ -157,7 +157,7 @@ def check_format(fmt: str, source: str = "--bag-format") -> BagFormat:
     """``fmt`` as a :data:`BagFormat`, or a one-line :class:`InputError`."""
     if fmt not in BAG_FORMATS:
         raise InputError(f"{source}: {fmt!r}: expected one of {', '.join(BAG_FORMATS)}")
-    return cast(BagFormat, fmt)
+    return fmt  # narrowed to BagFormat by the membership test
 
 
 @dataclass(frozen=True)
