@@ -70,8 +70,13 @@ SILENCE_TOPIC = f"/{NODE_NAME}/silence_mocap"
 NAVDATA_HZ = 50.0
 # After SIGINT/SIGTERM or the end: at most this long (simulated) for the drones to land.
 LAND_TIMEOUT_S = 15.0
-# Behind the wall clock by more than this (seconds) counts as not keeping up.
+# Behind the wall clock by more than this (seconds) counts as not keeping up: the pace is
+# then re-anchored (the lag is dropped, as a simulator slower than real time runs slow)
+# instead of catching up in a burst of messages a lab's nodes would never see.
 KEEP_UP_LAG_S = 0.1
+# Simulated unpaced before serve reports ready: the first ticks compile the world's, the
+# emulator's and the recorder's kernels (seconds, once per process).
+WARMUP_S = 0.1
 # Sleep only when this far ahead of the wall clock (a sleep costs a system call).
 PACE_SLACK_S = 0.002
 PUBLISHER_QUEUE = 20
@@ -107,6 +112,8 @@ class ServeStats:
         sim_s: simulated seconds served.
         wall_s: wall seconds from the first tick to the last.
         max_lag_s: the most the simulation was behind its pace (wall clock / factor).
+        slipped_s: wall seconds dropped by re-anchoring after falling behind.
+        slips: how many times it fell behind by more than :data:`KEEP_UP_LAG_S`.
         published: messages published per topic.
         received: messages received per topic.
         crashes: one line per crash.
@@ -118,6 +125,8 @@ class ServeStats:
     sim_s: float = 0.0
     wall_s: float = 0.0
     max_lag_s: float = 0.0
+    slipped_s: float = 0.0
+    slips: int = 0
     published: dict[str, int] = field(default_factory=lambda: collections.defaultdict(int))
     received: dict[str, int] = field(default_factory=lambda: collections.defaultdict(int))
     crashes: list[str] = field(default_factory=list)
@@ -133,7 +142,9 @@ class ServeStats:
             "real_time_factor": factor,
             "achieved_real_time_factor": achieved,
             "max_lag_s": self.max_lag_s,
-            "kept_up": self.max_lag_s <= KEEP_UP_LAG_S,
+            "kept_up": self.slips == 0,
+            "slips": self.slips,
+            "slipped_s": self.slipped_s,
             "cpu_s": self.cpu_s,
             "cpu_share_of_one_core": self.cpu_s / self.wall_s if self.wall_s > 0 else math.nan,
             "published": dict(sorted(self.published.items())),
@@ -263,8 +274,7 @@ class DriverBridge:
             self.clock.publish(self.m_clock(clock=self.stamp(t_s)))
 
     def publish_frames(self, frames: FrameBatch, t0_s: float) -> int:
-        """Each frame as a PoseStamped (capture-time stamp) and all of them in one /tf."""
-        transforms = []
+        """Each frame as a PoseStamped (capture-time stamp) and a /tf world -> body."""
         idx = frames.body_index.tolist()
         cap = frames.capture_time_s.tolist()
         pos = frames.position_m.tolist()
@@ -286,9 +296,8 @@ class DriverBridge:
             tr = tfs.transform
             tr.translation.x, tr.translation.y, tr.translation.z = p
             tr.rotation = o
-            transforms.append(tfs)
-        if transforms:
-            self.tf.publish(self.m_tf(transforms=transforms))
+            # vrpn_client_ros sends each body's transform as it comes: one TFMessage each.
+            self.tf.publish(self.m_tf(transforms=[tfs]))
         return len(idx)
 
     def publish_telemetry(self, tel: Telemetry, t0_s: float) -> None:
@@ -463,29 +472,51 @@ class _Served:
         if w.is_tick("ground_truth"):
             self.rec.record_ground_truth(t, w.state())
 
+    def slip(self, sim_s: float) -> None:
+        """The pace dropped ``sim_s`` simulated seconds: wall-clock stamps move on by as much."""
+        if not self.options.sim_time:
+            self.t0 += sim_s
+
     def all_down(self) -> bool:
         modes = self.world.firmware.mode
         return bool(np.isin(modes, (int(Mode.LANDED), int(Mode.EMERGENCY))).all())
 
 
 class _Pacer:
-    """Sleeps so that simulated time runs at ``factor`` times the wall clock."""
+    """Sleeps so that simulated time runs at ``factor`` times the wall clock; falling behind
+    by more than :data:`KEEP_UP_LAG_S` re-anchors it (and ``on_slip`` shifts the stamps)."""
 
-    def __init__(self, factor: float, stats: ServeStats, t0_s: float = 0.0) -> None:
+    def __init__(
+        self,
+        factor: float,
+        stats: ServeStats,
+        t0_s: float = 0.0,
+        on_slip: Callable[[float], None] | None = None,
+    ) -> None:
         self.factor = factor
         self.stats = stats
         self.t0_s = t0_s
+        self.on_slip = on_slip
         self.wall0 = time.perf_counter()
 
     def wait(self, t_s: float) -> None:
         ahead = (t_s - self.t0_s) / self.factor - (time.perf_counter() - self.wall0)
         if ahead > PACE_SLACK_S:
             time.sleep(ahead)
-        elif -ahead > self.stats.max_lag_s:
-            self.stats.max_lag_s = -ahead
+            return
+        lag = -ahead
+        if lag > self.stats.max_lag_s:
+            self.stats.max_lag_s = lag
+        if lag > KEEP_UP_LAG_S:
+            self.wall0 += lag
+            self.stats.slips += 1
+            self.stats.slipped_s += lag
+            if self.on_slip is not None:
+                self.on_slip(lag * self.factor)
+            log.warning("t=%.2f s: %.2f s behind the wall clock; pace re-anchored", t_s, lag)
 
     def elapsed(self) -> float:
-        return time.perf_counter() - self.wall0
+        return time.perf_counter() - self.wall0 + self.stats.slipped_s
 
 
 def serve(
@@ -533,9 +564,12 @@ def _run(
     # The first tick compiles the world's and the emulator's kernels (seconds, once per
     # process): done before the pacing starts, so the clock does not begin behind.
     served.bridge.publish_clock(0.0)
-    served.tick()
+    while served.world.t_s < WARMUP_S:
+        served.tick()
     cpu0 = _cpu_s()
-    pacer = _Pacer(options.real_time_factor, stats, served.world.t_s)
+    pacer = _Pacer(options.real_time_factor, stats, served.world.t_s, served.slip)
+    if not options.sim_time:
+        served.t0 = time.time() - served.world.t_s  # stamps: the wall clock from here on
     served.bridge.set_ready(True)
     if on_ready is not None:
         on_ready()
