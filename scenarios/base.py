@@ -6,8 +6,11 @@ from pydantic import BaseModel, ConfigDict
 
 
 class Section(BaseModel):
-    """A frozen scenario section. Unknown keys are errors, values are not coerced from strings,
-    and every float is finite (TOML's ``inf`` and ``nan`` are refused)."""
+    """A frozen scenario section.
+
+    Unknown keys are errors, values are not coerced from strings, and every float is finite
+    (TOML's ``inf`` and ``nan`` are refused).
+    """
 
     model_config = ConfigDict(
         extra="forbid", frozen=True, strict=True, validate_default=True, allow_inf_nan=False

@@ -10,8 +10,11 @@ from scenarios.base import Section
 
 
 class Learner(Section):
-    """Learning settings. Paper values: alpha 0.1, gamma 0.9, epsilon 0.9 diminishing,
-    r = 0.1, fb = all field points, at most 2000 steps per episode."""
+    """Learning settings.
+
+    Paper values: alpha 0.1, gamma 0.9, epsilon 0.9 diminishing, r = 0.1, fb = all field points,
+    at most 2000 steps per episode.
+    """
 
     approx: Literal["fsr", "rbf", "baseline"] = "fsr"
     episodes: int = Field(300, ge=1)

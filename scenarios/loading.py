@@ -238,9 +238,11 @@ def check_consistency(s: Scenario, source: str) -> None:
 
 
 def theta_bytes(s: Scenario) -> int:
-    """Bytes of the whole team's thetas for the scenario's learner: per agent a float64
-    (n_features, n_columns) matrix, n_features = m x (nx + ny + nz) for FSR or
-    m x ``rbf_centres`` for RBF, n_columns = 6**m joint actions (6 for the baseline)."""
+    """Bytes of the whole team's thetas for the scenario's learner.
+
+    Per agent a float64 (n_features, n_columns) matrix, n_features = m x (nx + ny + nz) for FSR
+    or m x ``rbf_centres`` for RBF, n_columns = 6**m joint actions (6 for the baseline).
+    """
     m, g, lr = len(s.uavs), s.grid, s.learner
     per_uav = lr.rbf_centres if lr.approx == "rbf" else g.nx + g.ny + g.nz
     columns = N_ACTIONS if lr.approx == "baseline" else N_ACTIONS**m

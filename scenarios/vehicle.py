@@ -1,5 +1,7 @@
-"""The AR.Drone 2.0 sections: airframe and firmware ([drone]), physics ([physics]), the lab
-world ([world]) and the command link ([link]).
+"""The AR.Drone 2.0 sections.
+
+Airframe and firmware ([drone]), physics ([physics]), the lab world ([world]) and the command
+link ([link]).
 
 Defaults come from ``shared/reference/ardrone2-and-lab.md``; each names its source.
 """
