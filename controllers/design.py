@@ -149,8 +149,10 @@ def evaluate(
 
 
 def _step_metrics(p: DiscretePlant, kp: Array, kd: Array, kw: dict[str, Any]) -> Metrics:
-    """Step metrics of every candidate (NaN where the closed loop is unstable); ``kw``:
-    ``step``, ``duration_s``, ``ki``, ``filter_tau_s`` as for :func:`evaluate`."""
+    """Step metrics of every candidate (NaN where the closed loop is unstable).
+
+    ``kw``: ``step``, ``duration_s``, ``ki``, ``filter_tau_s`` as for :func:`evaluate`.
+    """
     stable = closed_loop_stable(p, kp, kd, ki=kw["ki"], filter_tau_s=kw["filter_tau_s"])
     with np.errstate(all="ignore"):
         batch = simulate_steps(p, kp, kd, **kw)
