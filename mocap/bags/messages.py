@@ -128,8 +128,11 @@ _ROW_BYTES = 8 * 85  # one Odometry row of 85 doubles (ODOM_VALUES)
 
 
 def pose_group_payload(batch: FrameBatch) -> tuple[Any, ...]:
-    """The ``pose`` group of ``batch``: (body index list, capture and arrival times in
-    seconds, (m, 3) positions and (m, 4) quaternions as float64 bytes)."""
+    """The ``pose`` group of ``batch``.
+
+    (body index list, capture and arrival times in seconds, (m, 3) positions and (m, 4)
+    quaternions as float64 bytes).
+    """
     return (
         batch.body_index.tolist(),
         batch.capture_time_s.tolist(),
@@ -158,8 +161,11 @@ def _pose_group(
 def _odometry_group(
     encoding: str, stamp_ns: int, bodies: tuple[str, ...], rows: list[int], values: bytes
 ) -> GroupMessages:
-    """Odometry of ``bodies[i]`` (child frame) for ``i`` in ``rows``; ``values`` (n, 85)
-    float64 bytes (:func:`odometry_values` / :func:`estimate_values` rows, all bodies)."""
+    """Odometry of ``bodies[i]`` (child frame) for ``i`` in ``rows``.
+
+    ``values`` (n, 85) float64 bytes (:func:`odometry_values` / :func:`estimate_values` rows,
+    all bodies).
+    """
     stamp, before, _ = wire.odometry_parts(encoding, WORLD_FRAME, "")
     head = before + stamp.pack(*divmod(stamp_ns, NS_PER_S))
     return [
@@ -350,7 +356,8 @@ def odometry_values(
     twist_covariance: FloatArray | None = None,
 ) -> FloatArray:
     """(n, 85) Odometry values of n states (arrays (n, 3), (n, 4), (n, 3), (n, 3), (n, 6, 6)),
-    by :func:`odometry_row`, with the covariances when given."""
+    by :func:`odometry_row`, with the covariances when given.
+    """
     p = np.asarray(position_m, dtype=np.float64).reshape(-1, 3)
     n = len(p)
     rows = [

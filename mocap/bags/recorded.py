@@ -1,5 +1,6 @@
-"""What a bag recorded, per body: mocap frames, commands, requests, estimates, ground truth,
-decisions.
+"""What a bag recorded, per body.
+
+Mocap frames, commands, requests, estimates, ground truth, decisions.
 
 The topic names are mapped by a :class:`TopicMap`: by default the lab's conventions
 (vrpn_client_ros poses, ardrone_autonomy ``cmd_vel`` and ``ardrone/takeoff|land|reset``,
@@ -196,8 +197,10 @@ class Series:
 
 @dataclass(frozen=True)
 class Requests:
-    """ardrone_autonomy requests of one body, by send time: ``t_ns`` (k,) int64 and
-    ``kinds`` (k,) each ``takeoff``, ``land`` or ``reset``."""
+    """ardrone_autonomy requests of one body, by send time.
+
+    ``t_ns`` (k,) int64 and ``kinds`` (k,) each ``takeoff``, ``land`` or ``reset``.
+    """
 
     t_ns: IntArray
     kinds: tuple[str, ...]

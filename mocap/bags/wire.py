@@ -92,8 +92,10 @@ def odometry(
     child_frame_id: str,
     values: list[float],
 ) -> bytes:
-    """Odometry bytes; ``values`` the 85 doubles: pose (7), pose covariance (36), twist (6),
-    twist covariance (36), in message order."""
+    """Odometry bytes; ``values`` the 85 doubles.
+
+    Pose (7), pose covariance (36), twist (6), twist covariance (36), in message order.
+    """
     sec, nsec = divmod(stamp_ns, NS_PER_S)
     lay = odometry_layout(encoding, frame_id, child_frame_id)
     a, b = frame_id.encode(), child_frame_id.encode()
@@ -105,7 +107,8 @@ def odometry(
 def _parts(encoding: str, message: bytes, values: int) -> tuple[struct.Struct, bytes, bytes]:
     """``(stamp, before, between)`` of a message packed with a zero stamp and ``values``
     zero doubles at its end: in both encodings the stamp (sec, nsec) is bytes 4 to 12, after
-    the CDR header or ROS 1's Header.seq."""
+    the CDR header or ROS 1's Header.seq.
+    """
     stamp = struct.Struct("<iI" if encoding == "cdr" else "<II")
     return stamp, message[:4], message[12 : len(message) - 8 * values]
 
@@ -114,8 +117,10 @@ def _parts(encoding: str, message: bytes, values: int) -> tuple[struct.Struct, b
 def odometry_parts(
     encoding: str, frame_id: str, child_frame_id: str
 ) -> tuple[struct.Struct, bytes, bytes]:
-    """``(stamp, before, between)``: Odometry bytes are ``before + stamp.pack(sec, nsec) +
-    between`` followed by the 85 values as little-endian doubles (``row.tobytes()``).
+    """``(stamp, before, between)``.
+
+    Odometry bytes are ``before + stamp.pack(sec, nsec) + between`` followed by the 85 values as
+    little-endian doubles (``row.tobytes()``).
 
     Cut from :func:`odometry`'s own bytes, where they vary: the stamp and values.
     """
@@ -124,8 +129,10 @@ def odometry_parts(
 
 @cache
 def pose_stamped_parts(encoding: str, frame_id: str) -> tuple[struct.Struct, bytes, bytes]:
-    """``(stamp, before, between)``: PoseStamped bytes are ``before + stamp.pack(sec, nsec) +
-    between`` followed by position (3) and orientation (4) as little-endian doubles.
+    """``(stamp, before, between)``.
+
+    PoseStamped bytes are ``before + stamp.pack(sec, nsec) + between`` followed by position (3)
+    and orientation (4) as little-endian doubles.
 
     Cut from :func:`pose_stamped`'s own bytes, where they vary.
     """

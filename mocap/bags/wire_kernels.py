@@ -58,8 +58,11 @@ def odometry_values(
     velocity_world_m_s: FloatArray,
     body_rates_rad_s: FloatArray,
 ) -> FloatArray:
-    """(n, 85) values of n true states: (n, 3) ENU positions, (n, 4) body-to-world
-    quaternions, (n, 3) world velocities m/s, (n, 3) body rates rad/s; covariances zero."""
+    """(n, 85) values of n true states.
+
+    (n, 3) ENU positions, (n, 4) body-to-world quaternions, (n, 3) world velocities m/s, (n, 3)
+    body rates rad/s; covariances zero.
+    """
     n = position_m.shape[0]
     out = np.empty((n, ODOM_VALUES))
     for i in range(n):

@@ -53,9 +53,12 @@ MAX_QUEUED_BATCHES = 64
 
 
 def _yield_to_the_recorder() -> None:
-    """Batch scheduling (Linux): this process, woken by each batch it is sent, does not
-    preempt the recording process on its core (it runs when a core is free), which would
-    otherwise wait in its send for the batch to be written."""
+    """Batch scheduling (Linux).
+
+    This process, woken by each batch it is sent, does not preempt the recording process on its
+    core (it runs when a core is free), which would otherwise wait in its send for the batch to
+    be written.
+    """
     if hasattr(os, "SCHED_BATCH"):
         with contextlib.suppress(OSError):
             os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))

@@ -349,8 +349,10 @@ class ProcessBagWriter:
         which: Sequence[int],
         payload: tuple[Any, ...],
     ) -> None:
-        """Hand over a group of messages as its payload; the child expands it
-        (:func:`mocap.bags.messages.expand_group`, as :meth:`BagWriter.write_group` does).
+        """Hand over a group of messages as its payload.
+
+        The child expands it (:func:`mocap.bags.messages.expand_group`, as
+        :meth:`BagWriter.write_group` does).
 
         ``which``: the topic index of each message, in order (counted here).
         """
