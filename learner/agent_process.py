@@ -52,7 +52,8 @@ NO_JOINT = -1
 
 class CountingStream:
     """Wraps an agent's shared stream to count its draws, so a failed round can still
-    consume exactly one step of draws and keep every agent's stream in step."""
+    consume exactly one step of draws and keep every agent's stream in step.
+    """
 
     def __init__(self, stream: Any) -> None:
         self._stream = stream
@@ -98,7 +99,8 @@ def setup_payload(
     """The set-up message's payload (plain values only, as the wire needs).
 
     ``draws_done``: steps of the shared stream an in-process team already used (a team moved
-    into processes after training continues its stream where it was)."""
+    into processes after training continues its stream where it was).
+    """
     payload: dict[str, Any] = {
         "scenario_toml": scenario_toml,
         "approx": approx,
@@ -255,12 +257,14 @@ class AgentServer:
             self.t.round_deadline = None
 
     def finish(self, k: int, cell: np.ndarray) -> dict[str, Any]:
-        """The bootstrap round of an episode cut at the step limit; never raises for a
-        missing or late peer message (the update is then dropped).
+        """The bootstrap round of an episode cut at the step limit.
+
+        Never raises for a missing or late peer message (the update is then dropped).
 
         It replies, like ``act``: the driver waits for every agent, so none moves on to the
         next round (forgetting what it sent in this one) while a peer still asks for a
-        lost message of this one."""
+        lost message of this one.
+        """
         a = self.agent
         self._discard_before(k)
         before = self._draws()

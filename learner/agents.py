@@ -1,5 +1,7 @@
-"""The distributed learners: one agent object per UAV, each with its own theta, talking only
-through a :class:`~learner.messaging.Transport`.
+"""The distributed learners.
+
+One agent object per UAV, each with its own theta, talking only through a
+:class:`~learner.messaging.Transport`.
 
 One discrete step ``k`` of the team is four phases; a driver runs each phase on every agent
 before the next (:class:`Team` does this in one process; with one process per agent each
@@ -40,8 +42,11 @@ _MAX = np.maximum.reduce
 
 
 def masked(q: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """Q with the inadmissible joint actions set below every admissible one: the stage game
-    on the admissible joint actions (deviating to an inadmissible action never pays)."""
+    """Q with the inadmissible joint actions set below every admissible one.
+
+    The stage game on the admissible joint actions (deviating to an inadmissible action never
+    pays).
+    """
     if mask.all():
         return q
     adm = q[mask]
@@ -71,8 +76,11 @@ class SharedStream:
 
 
 class _Learner:
-    """What both kinds of agent share: identity, transport, ``theta`` of shape
-    (n_features, ``n_columns``), the TD update and the transition kept for the next step."""
+    """What both kinds of agent share.
+
+    Identity, transport, ``theta`` of shape (n_features, ``n_columns``), the TD update and the
+    transition kept for the next step.
+    """
 
     kind = ""
 
@@ -133,7 +141,8 @@ class _Learner:
     # -- learning --------------------------------------------------------------------------
     def _apply_pending(self, bootstrap: Callable[[], float]) -> None:
         """The kept transition's update with target r + gamma * ``bootstrap()`` (called only
-        when learning)."""
+        when learning).
+        """
         if self.pending is None:
             return
         enc, a, r = self.pending
@@ -292,8 +301,11 @@ class CeqAgent(_Learner):
 
     # -- phase 4 ---------------------------------------------------------------------------
     def agreed_joint(self, step: int) -> int:
-        """The joint action A_k of ``step``: the own action and every other agent's
-        announcement (those not yet received are received now and kept in ``announced``)."""
+        """The joint action A_k of ``step``.
+
+        The own action and every other agent's announcement (those not yet received are received
+        now and kept in ``announced``).
+        """
         ann = self.announced
         joint = 0
         # The joint index of game.joint_index, accumulated while receiving.
@@ -315,9 +327,12 @@ class CeqAgent(_Learner):
 
 
 class BaselineAgent(_Learner):
-    """The paper's baseline: an independent Q-learner over its own six actions (FSR of the
-    joint state), maximising its own reward (own coverage minus a penalty per overlapping
-    cell), exploring with its own random stream; it exchanges states only."""
+    """The paper's baseline.
+
+    An independent Q-learner over its own six actions (FSR of the joint state), maximising its
+    own reward (own coverage minus a penalty per overlapping cell), exploring with its own
+    random stream; it exchanges states only.
+    """
 
     kind = "baseline"
 

@@ -131,8 +131,11 @@ def ce_constraints(qs: np.ndarray) -> np.ndarray:
 
 
 class CscPattern:
-    """The fixed sparsity of [G; 1] in column order for m agents: each joint action's column
-    has 5 deviation rows per agent and the row of sum sigma = 1. Values are one gather."""
+    """The fixed sparsity of [G; 1] in column order for m agents.
+
+    Each joint action's column has 5 deviation rows per agent and the row of sum sigma = 1.
+    Values are one gather.
+    """
 
     _cache: ClassVar[dict[int, CscPattern]] = {}
 
@@ -247,8 +250,11 @@ class HighsLp:
         self.h.setOptionValue("presolve", "off")
 
     def solve_q(self, qs: np.ndarray, c: np.ndarray) -> np.ndarray:
-        """max c.sigma over the CEs of ``qs``: the constraint matrix straight from its fixed
-        column pattern (:class:`CscPattern`), no dense G."""
+        """max c.sigma over the CEs of ``qs``.
+
+        The constraint matrix straight from its fixed column pattern (:class:`CscPattern`), no
+        dense G.
+        """
         m, n = qs.shape
         pat = CscPattern.get(m)
         lo = np.zeros(pat.n_rows)
@@ -290,7 +296,8 @@ class HighsLp:
     ) -> np.ndarray:
         """Maximise over the LP given as ``cols`` (cost, lower, upper), ``rows`` (lower,
         upper) and the column-wise ``matrix`` (start, index, value); sigma, the first ``n``
-        columns of the solution, cleaned."""
+        columns of the solution, cleaned.
+        """
         hs = self._hs
         cost, col_lo, col_up = cols
         start, index, value = matrix
@@ -452,13 +459,16 @@ class CeSolver:
         return b
 
     def solve_rows(self, rows: list[np.ndarray], best: float | None = None) -> CeResult:
-        """Like :meth:`solve` for the agents' Q vectors as a list; checks exact equality of
-        the raw bytes first (the common case with a shared reward costs no matrix).
+        """Like :meth:`solve` for the agents' Q vectors as a list.
+
+        Checks exact equality of the raw bytes first (the common case with a shared reward costs
+        no matrix).
 
         ``best``: the max of its own row when the caller has it already (used only when
         the rows coincide, so it is then the max of every row). With a shared
         ``memo`` the agents of one process that see the same Q bytes get the first one's
-        closed form (the identical result; ``counts`` still count one closed solve each)."""
+        closed form (the identical result; ``counts`` still count one closed solve each).
+        """
         if self.solver == "auto":
             b = rows[0].tobytes()
             same = True
@@ -563,7 +573,8 @@ def closed_form_one(
     q: np.ndarray, m: int, objective: str = "uCE", best: float | None = None
 ) -> CeResult:
     """The closed form from the one Q vector (n,) all m agents share (``best``: its max, if
-    known already)."""
+    known already).
+    """
     if best is None:
         best = float(np.maximum.reduce(q))
     pure = (q >= best - TIE_TOL * (1.0 + abs(best))).nonzero()[0]

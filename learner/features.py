@@ -65,9 +65,11 @@ class Fsr:
 
     @staticmethod
     def q_all(theta: np.ndarray, enc: np.ndarray) -> np.ndarray:
-        """Q(S, A) for every column A of ``theta``: the active rows (3 m, n_actions) summed
-        row after row (``take`` is the same gather as ``theta[enc]``, without the fancy-index
-        dispatch: the same sums, bit for bit)."""
+        """Q(S, A) for every column A of ``theta``.
+
+        The active rows (3 m, n_actions) summed row after row (``take`` is the same gather as
+        ``theta[enc]``, without the fancy-index dispatch: the same sums, bit for bit).
+        """
         return np.add.reduce(theta.take(enc, axis=0), axis=0)
 
     @staticmethod
@@ -81,9 +83,11 @@ class Fsr:
 
     @staticmethod
     def td_update(theta: np.ndarray, enc: np.ndarray, a: int, target: float, alpha: float) -> None:
-        """One TD step toward ``target`` for joint action ``a`` (Algorithm 1's update): the
-        active entries of column ``a`` gathered once, moved, written back (the same sums as
-        ``col[enc] += ...``, one gather fewer)."""
+        """One TD step toward ``target`` for joint action ``a`` (Algorithm 1's update).
+
+        The active entries of column ``a`` gathered once, moved, written back (the same sums as
+        ``col[enc] += ...``, one gather fewer).
+        """
         col = theta[:, a]
         v = col[enc]
         # np.add.reduce is what ndarray.sum runs, without its Python wrapper: the same sum.

@@ -216,9 +216,11 @@ class CoverageGame:
         return (x, y, z)
 
     def step_cells(self, state: np.ndarray, actions: np.ndarray | list[int]) -> np.ndarray:
-        """The next joint state: UAVs move in rank order; a UAV whose target is occupied
-        (by a UAV that moved already or one that has not moved yet) stays. Two UAVs never
-        share a cell, and two UAVs cannot swap cells."""
+        """The next joint state: UAVs move in rank order.
+
+        A UAV whose target is occupied (by a UAV that moved already or one that has not moved
+        yet) stays. Two UAVs never share a cell, and two UAVs cannot swap cells.
+        """
         cur = []
         for c in np.asarray(state).tolist():
             cur.append(tuple(c))
@@ -233,8 +235,10 @@ class CoverageGame:
         return np.array(nxt, dtype=np.int64)
 
     def admissible(self, state: ArrayLike) -> np.ndarray:
-        """(6**m,) bool: the joint actions that execute as intended from ``state``: every UAV
-        stays inside the space, and no two UAVs end in one cell or swap cells. Cached."""
+        """(6**m,) bool: the joint actions that execute as intended from ``state``.
+
+        Every UAV stays inside the space, and no two UAVs end in one cell or swap cells. Cached.
+        """
         key = tuple(np.asarray(state).ravel().tolist())
         hit = self._admissible.get(key)
         if hit is not None:
@@ -315,25 +319,33 @@ class CoverageGame:
         return self.reward if self.success(state) else 0.0
 
     def baseline_rewards(self, state: np.ndarray, penalty: float) -> np.ndarray:
-        """The baseline's individual rewards: own coverage (in units of ``reward`` per whole
-        field) minus ``penalty`` per overlapping cell."""
+        """The baseline's individual rewards.
+
+        Own coverage (in units of ``reward`` per whole field) minus ``penalty`` per overlapping
+        cell.
+        """
         f, o = self.counts(state)
         return self.reward * f / max(self.n_points, 1) - penalty * o
 
     def rewards(self, nxt: np.ndarray, done: bool, own: bool = False) -> np.ndarray | float:
-        """The rewards of reaching ``nxt`` (m, 3): with ``own`` the baseline's individual
-        rewards (m,) (the scenario's ``baseline_overlap_penalty``), else the shared GR
-        (``reward`` when ``done``, the goal, else 0)."""
+        """The rewards of reaching ``nxt`` (m, 3).
+
+        With ``own`` the baseline's individual rewards (m,) (the scenario's
+        ``baseline_overlap_penalty``), else the shared GR (``reward`` when ``done``, the goal,
+        else 0).
+        """
         if own:
             return self.baseline_rewards(nxt, self.scenario.learner.baseline_overlap_penalty)
         return self.reward if done else 0.0
 
     # -- brute force ----------------------------------------------------------------------
     def full_cover_configurations(self, limit: int | None = None) -> list[tuple[int, ...]]:
-        """Every set of m distinct cells (flat indices, sorted) that reaches the goal: the
-        whole field covered (``sum f_i >= fb``) with no overlap. Exhaustive; fast because
-        per-cell coverage is a bit mask, overlap-free covers are disjoint, and the last UAV
-        of a full cover must cover exactly the points still uncovered (a table look-up)."""
+        """Every set of m distinct cells (flat indices, sorted) that reaches the goal.
+
+        The whole field covered (``sum f_i >= fb``) with no overlap. Exhaustive; fast because
+        per-cell coverage is a bit mask, overlap-free covers are disjoint, and the last UAV of a
+        full cover must cover exactly the points still uncovered (a table look-up).
+        """
         m = self.m
         found: list[tuple[int, ...]] = []
         obits = self.overlap_bits

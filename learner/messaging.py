@@ -144,8 +144,11 @@ class Transport(Protocol):
         ...
 
     def receive(self, kind: str, sender: str, step: int, timeout: float | None = None) -> Message:
-        """The message of ``kind`` from ``sender`` for ``step``; :class:`MessageTimeout` if
-        it does not arrive within ``timeout`` seconds (None: the transport's default)."""
+        """The message of ``kind`` from ``sender`` for ``step``.
+
+        :class:`MessageTimeout` if it does not arrive within ``timeout`` seconds (None: the
+        transport's default).
+        """
         ...
 
     def close(self) -> None:

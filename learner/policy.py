@@ -99,7 +99,8 @@ class TeamPolicy:
     # -- one discrete step -------------------------------------------------------------------
     def decide(self, cells: np.ndarray, epsilon: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
         """The agreed joint action (m,) at joint state ``cells`` (m, 3) and the target cells
-        the discrete game gives for it (moves out of the space stay, no shared cells)."""
+        the discrete game gives for it (moves out of the space stay, no shared cells).
+        """
         cells = np.asarray(cells, dtype=np.int64).reshape(self.game.m, 3)
         if self._pending:
             raise RuntimeError("decide() twice without observe() in between")
@@ -114,8 +115,11 @@ class TeamPolicy:
         reward: float | np.ndarray | None = None,
         done: bool | None = None,
     ) -> tuple[float | np.ndarray, bool]:
-        """After the step: the joint state reached; ``reward`` and ``done`` default to the
-        discrete game's (GR, or the baseline's own rewards). Updates theta when learning."""
+        """After the step: the joint state reached.
+
+        ``reward`` and ``done`` default to the discrete game's (GR, or the baseline's own
+        rewards). Updates theta when learning.
+        """
         if not self._pending:
             raise RuntimeError("observe() without decide()")
         nxt = np.asarray(next_cells, dtype=np.int64).reshape(self.game.m, 3)

@@ -96,7 +96,8 @@ class AgentView:
 class StayOnFallback:
     """The game's moves, except that a round that fell back leaves every UAV where it is.
 
-    Give it to a loop that turns actions into cells (the trial's ``rules``)."""
+    Give it to a loop that turns actions into cells (the trial's ``rules``).
+    """
 
     def __init__(self, game: CoverageGame, team: ProcessTeam) -> None:
         self.game = game
@@ -186,10 +187,12 @@ class ProcessTeam:
 
     @classmethod
     def from_team(cls, team: Team, *, log_dir: Path | str | None = None) -> ProcessTeam:
-        """An in-process CE-Q team moved into processes: same thetas, same shared stream
-        position, so it decides exactly as ``team`` would from here on (the trial trains
-        in-process, fast, then flies with agent processes). Pending updates are not carried:
-        call it between episodes."""
+        """An in-process CE-Q team moved into processes.
+
+        Same thetas, same shared stream position, so it decides exactly as ``team`` would from
+        here on (the trial trains in-process, fast, then flies with agent processes). Pending
+        updates are not carried: call it between episodes.
+        """
         lr = team.game.scenario.learner
         agent = team.agents[0]
         pt = cls(
@@ -497,7 +500,8 @@ class ProcessTeam:
     # -- shutdown -----------------------------------------------------------------------
     def close(self) -> None:
         """Keep the final parameters (``thetas`` and ``agents`` still answer), say bye, wait
-        for the agents to exit (terminate them if they do not), release all."""
+        for the agents to exit (terminate them if they do not), release all.
+        """
         if self._closed:
             return
         alive = getattr(self, "t", None) is not None and bool(self.t.peers)
@@ -565,8 +569,11 @@ def team_for(
 
 
 def in_agents_mode(team: Team, log_dir: Path | str | None = None) -> Team | ProcessTeam:
-    """``team`` in its scenario's ``[agents] mode``: itself in-process, or moved into agent
-    processes (:meth:`ProcessTeam.from_team`: the same decisions from here on)."""
+    """``team`` in its scenario's ``[agents] mode``.
+
+    Itself in-process, or moved into agent processes (:meth:`ProcessTeam.from_team`: the same
+    decisions from here on).
+    """
     if team.game.scenario.agents.mode == "processes":
         return ProcessTeam.from_team(team, log_dir=log_dir)
     return team

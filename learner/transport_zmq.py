@@ -195,8 +195,11 @@ class ZmqTransport:
     def _push_frames(
         self, to: str, frames: list[bytes], ident: tuple[bool, str, int, int, int] | None = None
     ) -> None:
-        """Send on the link to ``to``; ``ident`` (nack, kind, step, nth, attempt) identifies
-        the message for its injected loss (None: a link without faults)."""
+        """Send on the link to ``to``.
+
+        ``ident`` (nack, kind, step, nth, attempt) identifies the message for its injected loss
+        (None: a link without faults).
+        """
         p = self.faults.loss_prob
         if ident is not None and p > 0:
             nack, kind, step, nth, attempt = ident
@@ -347,7 +350,8 @@ class ZmqTransport:
 
     def discard_before(self, step: int, senders: Iterable[str] | None = None) -> int:
         """Forget messages of steps before ``step`` (late ones after a fallback) from
-        ``senders`` (default: every peer), and what was kept for repeats; their count."""
+        ``senders`` (default: every peer), and what was kept for repeats; their count.
+        """
         self._drain()
         keep = None if senders is None else set(senders)
         stale = [k for k in self._inbox if k[2] < step and (keep is None or k[1] in keep)]
