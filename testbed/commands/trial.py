@@ -18,6 +18,16 @@ sqlite3), ``footprints.png``, ``trajectories.png``, ``tracking_error.png``,
 see ``goal_reached``), 1 after a crash (or a dead agent, or when no safe path exists), 2 for
 a bad flag or scenario, 130 when interrupted. Drones over each other fly back over their
 pads before they land (at the end and after an interruption).
+
+``--plant ros [--topics MAP.toml] [--root-namespace] [--dry-run]``: the same trial, but the
+plant is the ROS graph at ``ROS_MASTER_URI`` (:mod:`testbed.ros.plant`): poses from the
+mocap topics, commands and requests out on ardrone_autonomy's topics, time from the wall
+clock or ``/clock`` (``/use_sim_time``); against ``testbed serve`` a rehearsal, on a lab's
+master the lab's drones. Before any command the graph is checked (no master, a topic missing
+or of the wrong type, a body not seen on the mocap: one line, exit 2). Safety
+(:mod:`testbed.ros.safety`) ends the trial as failed (exit 1) and lands every drone; so does
+a plant that stops answering. ``--dry-run`` checks every topic, type and rate without
+sending anything, prints one line per check and exits (2 when one fails).
 """
 
 from __future__ import annotations
@@ -49,6 +59,7 @@ from testbed.recorder import add_bag_format, open_recorder
 from testbed.runs import DISK_FULL, Interrupted, RunFolder, open_run
 from testbed.trial.flight import DroneCrashError, FlightLoop
 from testbed.trial.paths import NoSafePathError
+from testbed.trial.plant import Plant, PlantLostError, SafetyStopError
 from testbed.trial.plots import plot_all
 from testbed.trial.run import (
     EpisodeRecord,
@@ -104,11 +115,74 @@ def register(parser: argparse.ArgumentParser) -> None:
         help="fly the learned policy only (epsilon 0, no exploratory decisions), learning or not",
     )  # fmt: skip
     parser.add_argument("--gui", action="store_true", help="PyBullet GUI, paced to real time")
+    _register_plant(parser)
     add_agents(parser, AGENT_MODES)
     add_seed(parser)
     add_out(parser)
     add_quiet(parser)
     add_bag_format(parser)
+
+
+def _register_plant(parser: argparse.ArgumentParser) -> None:
+    """``--plant``, and the ROS plant's flags (the topic map as ``testbed serve`` takes it)."""
+    parser.add_argument(
+        "--plant", choices=("sim", "ros"), default="sim",
+        help="sim: the simulated lab in-process (default); ros: the drones on ROS_MASTER_URI's "
+        "graph (testbed serve, or a lab's ardrone_autonomy and vrpn_client_ros)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--topics", type=Path, default=None, metavar="MAP.toml",
+        help="with --plant ros: topic map (the format replay and serve take)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--root-namespace", action="store_true",
+        help="with --plant ros: one drone in ardrone_autonomy's root namespace (/cmd_vel, ...)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--dry-run", action="store_true",
+        help="with --plant ros: check every topic, type and rate, send nothing, report and exit",
+    )  # fmt: skip
+
+
+def _ros_topics(args: argparse.Namespace, scenario: Scenario) -> Any:
+    """The ROS plant's topics (None with ``--plant sim``); refuses ROS flags without it."""
+    if getattr(args, "plant", "sim") != "ros":
+        for flag, given in (
+            ("--dry-run", args.dry_run),
+            ("--topics", args.topics is not None),
+            ("--root-namespace", args.root_namespace),
+        ):
+            if given:
+                raise InputError(f"{flag}: a flag of the ROS plant; expected --plant ros with it")
+        return None
+    if args.gui:
+        raise InputError("--gui: the simulated lab's window; expected no --gui with --plant ros")
+    from testbed.ros.topics import driver_topics, load_ros_topic_map
+
+    tmap = load_ros_topic_map(args.topics)
+    names = [u.name for u in scenario.uavs]
+    return driver_topics(tmap, names, root_namespace=args.root_namespace)
+
+
+def _dry_run(args: argparse.Namespace, scenario: Scenario, topics: Any) -> int:
+    """``--dry-run``: every check on one line, into the summary; exit 2 when one fails."""
+    from testbed.ros.plant import DRY_RUN_S, dry_run
+
+    with open_run(args.out, NAME, scenario) as run_folder:
+        checks = dry_run(scenario, topics, DRY_RUN_S)
+        failed = [c for c in checks if not c.ok]
+        run_folder.summary.update(
+            dry_run=True,
+            plant="ros",
+            checks=[c.as_dict() for c in checks],
+            checks_failed=len(failed),
+        )
+        for c in checks:
+            print(c.line())
+        if failed:
+            run_folder.fail(f"dry run: {len(failed)} of {len(checks)} checks failed")
+        print(f"run folder: {run_folder.path}")
+    return 2 if failed else 0
 
 
 def resolve(args: argparse.Namespace) -> Scenario:
@@ -150,6 +224,15 @@ def _progress(
 
 def run(args: argparse.Namespace) -> int:
     scenario = resolve(args)
+    topics = _ros_topics(args, scenario)
+    if topics is not None and args.dry_run:
+        return _dry_run(args, scenario, topics)
+    plant: Plant | None = None
+    if topics is not None:
+        from testbed.ros.plant import connect
+
+        # Before any work: the graph checked, every drone heard (one line, exit 2, else).
+        plant = connect(scenario, topics)
     # The field check before any work: refuses an uncoverable field, warns when fewer UAVs
     # than the team can cover it.
     cover = cover_check(CoverageGame(scenario), str(args.scenario))
@@ -176,7 +259,11 @@ def run(args: argparse.Namespace) -> int:
         )
         with (
             open_recorder(run_folder.path, scenario, fmt=args.bag_format) as rec,
-            FlightLoop.create(scenario, rec, gui=args.gui) as loop,
+            (
+                FlightLoop.create(scenario, rec, gui=args.gui)
+                if plant is None
+                else FlightLoop.around(scenario, plant, rec)
+            ) as loop,
             closing_team(team),
         ):
             summary["bag"] = rec.path.name if rec.path is not None else None
@@ -201,6 +288,14 @@ def run(args: argparse.Namespace) -> int:
                 run_folder.fail(f"no safe path: {blocked}")
                 result.landed = loop.land(ignore_crashes=True)
                 status = EXIT_CRASH
+            except SafetyStopError as stop:
+                run_folder.fail(f"safety: {stop}")
+                result.landed = _land_after_stop(loop)
+                status = EXIT_CRASH
+            except PlantLostError as lost:
+                run_folder.fail(f"plant lost: {lost}")
+                loop.plant.land()  # whoever still listens lands; nobody answers to wait for
+                status = EXIT_CRASH
             except DiskFullError as full:
                 # As rosbag record --min-space: the bag stopped with room left to close it.
                 run_folder.fail(DISK_FULL)
@@ -210,9 +305,12 @@ def run(args: argparse.Namespace) -> int:
             except (KeyboardInterrupt, Interrupted):
                 try:
                     result.landed = land_safely(loop, game, INTERRUPT_LANDING_S)
-                except (DroneCrashError, NoSafePathError) as exc:
+                except (DroneCrashError, NoSafePathError, SafetyStopError) as exc:
                     log.warning("landing after the interruption: %s", exc)
-                    result.landed = loop.land(INTERRUPT_LANDING_S, ignore_crashes=True)
+                    result.landed = _land_after_stop(loop, INTERRUPT_LANDING_S)
+                except PlantLostError as exc:
+                    log.warning("landing after the interruption: %s", exc)
+                    loop.plant.land()
                 raise
             finally:
                 pbar.close()
@@ -225,6 +323,16 @@ def run(args: argparse.Namespace) -> int:
     return status
 
 
+def _land_after_stop(loop: FlightLoop, max_s: float | None = None) -> bool:
+    """Land every drone where it is after a stop; a plant lost meanwhile is logged (False)."""
+    try:
+        return loop.land(max_s, ignore_crashes=True)
+    except (PlantLostError, SafetyStopError) as exc:
+        log.warning("landing: %s", exc)
+        loop.plant.land()
+        return False
+
+
 def _save_learned(
     run_folder: RunFolder,
     scenario: Scenario,
@@ -232,8 +340,11 @@ def _save_learned(
     options: TrialOptions,
     result: TrialResult,
 ) -> None:
-    """``policy_after_trial.npz``: the team's theta after the episodes flown (also those of
-    an interrupted or failed trial); a failure to save is logged, never hides the ending."""
+    """``policy_after_trial.npz``.
+
+    The team's theta after the episodes flown (also those of an interrupted or failed trial); a
+    failure to save is logged, never hides the ending.
+    """
     try:
         save_policy(
             run_folder.path / "policy_after_trial.npz",
@@ -252,7 +363,8 @@ def _finish(
 ) -> None:
     """The summary's figures and the plots, whatever ended the trial (no plots on a full
     disk: the room left is the summary's). The goal is reached only when all ``planned``
-    episodes were flown and each reached it."""
+    episodes were flown and each reached it.
+    """
     summary = run_folder.summary
     summary.update(trial_figures(loop, result))
     summary["goal_reached"] = bool(summary["goal_reached"]) and len(result.episodes) == planned

@@ -23,7 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from controllers import PositionController
-from mocap import Estimate, FilterBank
+from mocap import Estimate, FilterBank, FrameBatch
 from scenarios import Scenario
 from testbed.drone import LabWorld, Mode
 from testbed.recorder import Recorder
@@ -48,8 +48,11 @@ TAKEOFF_TIMEOUT_S = 10.0
 
 @dataclass
 class FlightLog:
-    """Per control tick, for plots: time (k,), true and estimated positions and the controllers'
-    references (the moving point of a move, then its waypoint), (k, n, 3)."""
+    """Per control tick, for plots.
+
+    Time (k,), true and estimated positions and the controllers' references (the moving point of
+    a move, then its waypoint), (k, n, 3).
+    """
 
     t_s: list[float] = field(default_factory=list)
     true_m: list[FloatArray] = field(default_factory=list)
@@ -70,7 +73,8 @@ class FlightLog:
 
     def estimate_rmse_m(self) -> float:
         """RMS of the estimated positions' error against the truth (m), over the ticks where
-        every drone has an estimate; NaN without one."""
+        every drone has an estimate; NaN without one.
+        """
         _, true, est, _ = self.arrays()
         if not len(est):
             return math.nan
@@ -96,9 +100,11 @@ class Leg:
 
 @dataclass(frozen=True)
 class Ramp:
-    """The controllers' moving reference of one leg: straight lines from ``start_m`` to
-    ``goal_m`` (n, 3), drone i taking ``duration_s[i]`` seconds from ``t0_s`` (0: at the goal
-    at once). Build with :meth:`line` or :meth:`hold`; :meth:`at` is called every control tick.
+    """The controllers' moving reference of one leg.
+
+    Straight lines from ``start_m`` to ``goal_m`` (n, 3), drone i taking ``duration_s[i]``
+    seconds from ``t0_s`` (0: at the goal at once). Build with :meth:`line` or :meth:`hold`;
+    :meth:`at` is called every control tick.
     """
 
     start_m: FloatArray
@@ -136,6 +142,23 @@ class Ramp:
         return self.start_m + frac[:, None] * (self.goal_m - self.start_m)
 
 
+def _warm_up(scenario: Scenario, names: tuple[str, ...]) -> None:
+    """One filter update, estimate and PD command on throwaway instances, so that the
+    compiled kernels are loaded (or compiled) before the plant's clock runs: on a real-time
+    plant the first control tick must not stall for seconds.
+    """
+    n = len(names)
+    bank = FilterBank.from_scenario(scenario, bodies=list(names))
+    pos = np.zeros((n, 3))
+    quat = np.zeros((n, 4))
+    quat[:, 3] = 1.0
+    zero = np.zeros(n)
+    bank.update(FrameBatch.of_arrays(names, np.arange(n), zero, zero, pos, quat))
+    est = bank.estimate(0.01)
+    ctl = PositionController.from_scenario(scenario, n)
+    ctl.command(0.01, est.position_m, est.velocity_m_s, est.yaw_rad, est.yaw_rate_rad_s, pos)
+
+
 class FlightLoop:
     """The continuous loop of a trial around one :class:`Plant` (see the module doc).
 
@@ -151,6 +174,8 @@ class FlightLoop:
         controller: PositionController,
         recorder: Recorder,
     ) -> None:
+        _warm_up(scenario, plant.names)
+        plant.start()
         self.s = scenario
         self.plant = plant
         self.bank = bank
@@ -176,7 +201,8 @@ class FlightLoop:
     @classmethod
     def create(cls, scenario: Scenario, recorder: Recorder, *, gui: bool = False) -> FlightLoop:
         """The simulated lab (:class:`SimPlant`: the UAVs on their pads, the trial's mocap)
-        with the trial's filters and PD control."""
+        with the trial's filters and PD control.
+        """
         record_gt = recorder.enabled and scenario.recording.ground_truth
         plant = SimPlant.create(
             scenario, gui=gui, on_truth=recorder.record_ground_truth if record_gt else None
@@ -228,7 +254,8 @@ class FlightLoop:
     # -- one event -------------------------------------------------------------------------
     def _event(self) -> bool:
         """The plant's work due at its current event, and the control tick if one is due
-        there (before the plant advances); True at a control tick."""
+        there (before the plant advances); True at a control tick.
+        """
         p = self.plant
         if p.event == self._done_event:  # a leg ended on this event: its work is done
             return self._done_control
@@ -386,16 +413,20 @@ class FlightLoop:
 
     # -- figures ---------------------------------------------------------------------------
     def tracking_rmse_m(self) -> float:
-        """RMS over legs and drones of the distance to the waypoint at each leg's end (m):
-        the true distance in simulation, the mocap's on a real lab."""
+        """RMS over legs and drones of the distance to the waypoint at each leg's end (m).
+
+        The true distance in simulation, the mocap's on a real lab.
+        """
         if not self.leg_errors:
             return math.nan
         e = np.concatenate(self.leg_errors)
         return float(np.sqrt(np.mean(e**2)))
 
     def estimate_rmse_m(self) -> float:
-        """RMS of the filter estimate's position error against the truth at control ticks
-        (m); NaN without ground truth."""
+        """RMS of the filter estimate's position error against the truth at control ticks (m).
+
+        NaN without ground truth.
+        """
         return self.log.estimate_rmse_m()
 
     def mocap_counts(self) -> dict[str, int]:

@@ -57,8 +57,10 @@ class PlantLostError(RuntimeError):
 
 
 class SafetyStopError(RuntimeError):
-    """A safety rule landed drones (mocap silence, low battery, geofence, no take-off);
-    the message is the rule and the drones."""
+    """A safety rule landed drones (mocap silence, low battery, geofence, no take-off).
+
+    The message is the rule and the drones.
+    """
 
 
 @dataclass(frozen=True)
@@ -75,8 +77,11 @@ class Navdata:
 
 
 class Plant(Protocol):
-    """The lab as the trial sees it (see the module doc); times in seconds on the plant's
-    clock (simulation time, or the ROS clock since the plant started)."""
+    """The lab as the trial sees it (see the module doc).
+
+    Times in seconds on the plant's clock (simulation time, or the ROS clock since the plant
+    started).
+    """
 
     names: tuple[str, ...]
     # The smallest distance between two drones seen so far (m; inf for one drone); settable,
@@ -100,6 +105,10 @@ class Plant(Protocol):
 
     def deadline_s(self, seconds: float) -> float:
         """The plant time ``seconds`` from now, on the plant's own time grid."""
+        ...
+
+    def start(self) -> None:
+        """Begin the plant's events now (after any setup, e.g. training the team)."""
         ...
 
     def sense(self) -> float | None:
@@ -165,7 +174,7 @@ class Plant(Protocol):
         ...
 
     def figures(self) -> dict[str, object]:
-        """The plant's own figures for the trial summary (empty when it has none)."""
+        """The plant's own figures for the trial summary (``plant``: its kind, and more)."""
         ...
 
     def close(self) -> None:
@@ -263,6 +272,9 @@ class SimPlant:
     def deadline_s(self, seconds: float) -> float:
         # On the tick grid, so that "before the deadline" counts whole physics ticks.
         return (self.world.tick + round(seconds * self._rate)) * self._dt
+
+    def start(self) -> None:
+        pass  # simulated time stands still while nothing steps it
 
     def _ticks_to_next_event(self, tick: int) -> int:
         nxt = min(
@@ -362,4 +374,4 @@ class SimPlant:
         return {"sent": int(self.world.link.sent), "lost": int(self.world.link.lost)}
 
     def figures(self) -> dict[str, object]:
-        return {}
+        return {"plant": "sim"}

@@ -62,8 +62,11 @@ class GameLike(Protocol):
 
 @dataclass(frozen=True)
 class TrialOptions:
-    """How to run the trial: episodes, online learning, the episodes already learnt, and
-    ``greedy`` (every flown decision is the learned policy's: epsilon 0, even while learning)."""
+    """How to run the trial.
+
+    Episodes, online learning, the episodes already learnt, and ``greedy`` (every flown decision
+    is the learned policy's: epsilon 0, even while learning).
+    """
 
     episodes: int
     learn: bool
@@ -71,8 +74,11 @@ class TrialOptions:
     greedy: bool = False
 
     def epsilon(self, s: Scenario, episode: int) -> float:
-        """The exploration probability of trial episode ``episode`` (0-based): the training
-        schedule's, at least ``trial.explore_epsilon``, while learning and not greedy; else 0."""
+        """The exploration probability of trial episode ``episode`` (0-based).
+
+        The training schedule's, at least ``trial.explore_epsilon``, while learning and not
+        greedy; else 0.
+        """
         if self.greedy or not self.learn:
             return 0.0
         return max(epsilon_at(s, self.first_episode + episode), s.trial.explore_epsilon)
@@ -107,7 +113,8 @@ class StepRecord:
 @dataclass
 class EpisodeRecord:
     """One episode: its start cells, its exploration probability and its steps, and whether
-    the team goal held at the end."""
+    the team goal held at the end.
+    """
 
     episode: int
     start_cells: IntArray
@@ -117,8 +124,10 @@ class EpisodeRecord:
     epsilon: float = 0.0
 
     def summary(self, names: tuple[str, ...] | list[str] = ()) -> dict[str, Any]:
-        """The episode's entry in the trial summary; ``names`` (team order) key
-        ``coverage_by_uav``, the field points each UAV covers at the end (from the estimates).
+        """The episode's entry in the trial summary.
+
+        ``names`` (team order) key ``coverage_by_uav``, the field points each UAV covers at the
+        end (from the estimates).
 
         ``explored_steps`` are the steps (1-based) whose decision was exploratory; null
         when the team cannot tell (the baseline).
@@ -158,10 +167,12 @@ class TrialResult:
 
 # ------------------------------------------------------------------------------ scenario
 def check_flyable(s: Scenario, source: str) -> None:
-    """Refuse (one line, :class:`scenarios.ScenarioError`) a scenario the drones cannot fly:
-    the grid's waypoints inside the capture volume (the geofence) with half a hull of margin,
+    """Refuse (one line, :class:`scenarios.ScenarioError`) a scenario the drones cannot fly.
+
+    The grid's waypoints inside the capture volume (the geofence) with half a hull of margin,
     the top level below the firmware's ceiling, cells wider than a hull (neighbours would
-    touch), the pads inside the volume."""
+    touch), the pads inside the volume.
+    """
     g, hull = s.grid, s.drone.hull_size_m
     lo = np.asarray(s.world.capture_volume.min_m)
     hi = np.asarray(s.world.capture_volume.max_m)
@@ -332,7 +343,8 @@ def fly_moves(
 def where_drones_are(loop: FlightLoop) -> FloatArray:
     """(m, 3) m: each drone's waypoint when its estimate is within twice the settle
     tolerance of it (a settled drone: planning from the exact cell centre keeps the paths'
-    clearances from flipping with centimetres of error), else its estimate."""
+    clearances from flipping with centimetres of error), else its estimate.
+    """
     est = loop.estimate
     far = np.linalg.norm(est.position_m - loop.waypoints, axis=1) > (
         2.0 * loop.s.trial.settle_position_tol_m
@@ -349,7 +361,8 @@ def fly_to_cells(loop: FlightLoop, game: CoverageGame, cells: IntArray, timeout_
 def land_safely(loop: FlightLoop, game: CoverageGame, max_s: float | None = None) -> bool:
     """Land every drone; when two are over each other (floor distance under the path
     clearance), first fly all back over their pads in safe waves, so that none lands onto
-    another. True when all are down within ``max_s`` of landing."""
+    another. True when all are down within ``max_s`` of landing.
+    """
     pos = where_drones_are(loop)
     a, b = np.triu_indices(len(pos), 1)
     floor_gap = np.linalg.norm(pos[a, :2] - pos[b, :2], axis=1)
@@ -364,7 +377,8 @@ def land_safely(loop: FlightLoop, game: CoverageGame, max_s: float | None = None
 def dwell(loop: FlightLoop, dwell_s: float, max_s: float) -> bool:
     """Hold the waypoints until every drone has stayed within the ``[trial]`` settle
     tolerances for ``dwell_s`` seconds without a break (as a lab reads its cameras once the
-    team hovers); True when that happened within ``max_s`` seconds of simulation."""
+    team hovers); True when that happened within ``max_s`` seconds of simulation.
+    """
     if dwell_s <= 0.0:
         return True
     tick_s = 1.0 / loop.s.controller.rate_hz
@@ -384,7 +398,8 @@ def dwell(loop: FlightLoop, dwell_s: float, max_s: float) -> bool:
 def decision_explored(team: TeamLike) -> bool | None:
     """Whether the team's last decision was its exploratory (random joint) action, from the
     agents' decision paths (in-process agents, or the agent processes' last replies); None
-    when the team cannot tell (the baseline's independent learners explore each on its own)."""
+    when the team cannot tell (the baseline's independent learners explore each on its own).
+    """
     if team.approx == "baseline":
         return None
     paths = getattr(team, "last_paths", None)
@@ -512,4 +527,6 @@ def trial_figures(loop: FlightLoop, result: TrialResult) -> dict[str, Any]:
         "min_separation_m": loop.min_separation_m,
         "mocap": loop.mocap_counts(),
         "link": loop.link_counts(),
+        # The plant's kind and its own figures (on ROS: the mocap-to-command latency).
+        **loop.plant.figures(),
     }
