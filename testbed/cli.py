@@ -39,8 +39,11 @@ class CommandInfo:
 
 
 def command_infos() -> list[CommandInfo]:
-    """Every command, in name order. Reading ``NAME``/``HELP`` from the source keeps
-    ``testbed --help`` and every command's start-up free of the other commands' imports."""
+    """Every command, in name order.
+
+    Reading ``NAME``/``HELP`` from the source keeps ``testbed --help`` and every command's
+    start-up free of the other commands' imports.
+    """
     infos = []
     for info in pkgutil.iter_modules(commands.__path__):
         if info.name.startswith("_"):

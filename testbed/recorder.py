@@ -164,9 +164,11 @@ class Recorder:
         w.write_group("twist", msgs.TWIST, topics, _rows(n), (_to_ns(t_s), raw))
 
     def record_request(self, t_s: float, names: Sequence[str], kind: str) -> None:
-        """Requests sent at ``t_s`` to the drones ``names``: ``kind`` ``takeoff``, ``land`` or
-        ``reset`` (ardrone_autonomy's emergency toggle); one ``std_msgs/Empty`` on
-        ``/<name>/ardrone/<kind>`` per drone (``shared/reference/ardrone2-and-lab.md``).
+        """Requests sent at ``t_s`` to the drones ``names``.
+
+        ``kind`` ``takeoff``, ``land`` or ``reset`` (ardrone_autonomy's emergency toggle); one
+        ``std_msgs/Empty`` on ``/<name>/ardrone/<kind>`` per drone
+        (``shared/reference/ardrone2-and-lab.md``).
         """
         if kind not in msgs.REQUEST_KINDS:
             raise ValueError(

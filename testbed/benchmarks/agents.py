@@ -1,5 +1,7 @@
-"""``testbed bench agents``: decision rounds per second, agents in-process against one OS
-process per agent over ZeroMQ, on the same training run (same seed, same decisions).
+"""``testbed bench agents``.
+
+Decision rounds per second, agents in-process against one OS process per agent over ZeroMQ, on
+the same training run (same seed, same decisions).
 
 Figures:
 

@@ -64,7 +64,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 class _Timed:
     """Wraps a :class:`Recorder`, summing the time spent in its calls (wall and thread CPU),
-    in all and per method (``by_method``: CPU seconds)."""
+    in all and per method (``by_method``: CPU seconds).
+    """
 
     def __init__(self, rec: Any) -> None:
         self.rec = rec
@@ -219,7 +220,8 @@ def _read_rates(path: Path) -> tuple[float, float, int]:
 
 def _inline_vs_process(tmp: Path, seconds: float, rounds: int) -> dict[str, Any]:
     """The recorder's cost to the recording process, bag written inline against by a writer
-    process, in alternating runs of the stand-in loop (mcap): medians and [min, max]."""
+    process, in alternating runs of the stand-in loop (mcap): medians and [min, max].
+    """
     runs: dict[str, list[dict[str, Any]]] = {"inline": [], "process": []}
     _trial_loop(tmp / "warm_process", 0.5, True, "mcap", "process")
     for k in range(rounds):

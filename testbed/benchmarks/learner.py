@@ -43,7 +43,8 @@ def _train_rate(
     scenario: str, approx: str, episodes: int, seed: int = 1
 ) -> tuple[float, float, int]:
     """Training steps per wall second and per CPU second (steadier on a shared machine) over
-    ``episodes`` episodes of at most 300 steps."""
+    ``episodes`` episodes of at most 300 steps.
+    """
     s = load_scenario(scenario)
     g = CoverageGame(s)
     team = Team(g, approx, seed)

@@ -112,8 +112,11 @@ def _children_cpu_s() -> float:
 def fly(
     s: Scenario, policy: Path, folder: Path, episodes: int
 ) -> tuple[float, float, float, float]:
-    """One trial flown with ``policy``: (simulated s, flight wall s, flight CPU s, CPU s of the
-    bag writer process from its start to its end, 0 without one)."""
+    """One trial flown with ``policy``.
+
+    (simulated s, flight wall s, flight CPU s, CPU s of the bag writer process from its start to
+    its end, 0 without one).
+    """
     team, game, info = prepare_team(s, policy, folder)
     options = TrialOptions(episodes, learn=True, first_episode=int(info["episodes_done"]))
     result = TrialResult()

@@ -53,8 +53,10 @@ def register(parser: argparse.ArgumentParser) -> None:
 
 
 def cli_launcher() -> Launcher:
-    """The ``testbed`` command line as a sweep's runs start it: its ``main``, with the CLI and
-    every command module preloaded (its parser imports them all)."""
+    """The ``testbed`` command line as a sweep's runs start it.
+
+    Its ``main``, with the CLI and every command module preloaded (its parser imports them all).
+    """
     return Launcher(main, ("testbed.cli", *(c.module for c in command_infos())))
 
 

@@ -115,7 +115,10 @@ class Airframe:
         return thrust_n @ self.mix.T
 
     def drag_force(self, velocity_m_s: FloatArray) -> FloatArray:
-        """World-frame body drag (n, 3): linear on the horizontal velocity (tum_ardrone's c1)
-        plus quadratic on the whole velocity (paparazzi's Cd*A)."""
+        """World-frame body drag (n, 3).
+
+        Linear on the horizontal velocity (tum_ardrone's c1) plus quadratic on the whole
+        velocity (paparazzi's Cd*A).
+        """
         speed = np.sqrt((velocity_m_s * velocity_m_s) @ _ONES_3)
         return velocity_m_s * (self.linear_drag_vector - self.quadratic_drag_kg_m * speed)

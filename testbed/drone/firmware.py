@@ -377,8 +377,10 @@ class FirmwareEmulator:
     def _hover_targets(
         self, velocity_m_s: FloatArray, rot: FloatArray, z: FloatArray
     ) -> FloatArray:
-        """Targets of the drones not flying a command: hover brake (tilt against the body-frame
-        horizontal velocity), altitude hold, take-off climb, landing descent.
+        """Targets of the drones not flying a command.
+
+        Hover brake (tilt against the body-frame horizontal velocity), altitude hold, take-off
+        climb, landing descent.
 
         One matrix product maps (v_body_x, v_body_y, altitude error) to the four channels.
         """

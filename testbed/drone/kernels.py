@@ -121,7 +121,8 @@ def euler_and_body_rates(
 ) -> None:  # pragma: no cover
     """ZYX Euler angles (roll, pitch, yaw) and body rates (p, q, r) into ``out`` (n, 6), rad
     and rad/s, from rotation matrices (n, 3, 3) and the world angular velocity in ``rows``
-    (n, 13), columns 10 to 12 (body rates = R^T omega)."""
+    (n, 13), columns 10 to 12 (body rates = R^T omega).
+    """
     for i in range(rows.shape[0]):
         out[i, 0] = math.atan2(rot[i, 2, 1], rot[i, 2, 2])
         s = -rot[i, 2, 0]
@@ -148,8 +149,10 @@ def firmware_inner_loops(
     motor_command_n: FloatArray,
     yaw_torque_n_m: FloatArray,
 ) -> None:  # pragma: no cover - compiled
-    """One firmware tick after the targets are known: reference models, inner loops, lag
-    inversion and thrust limits (:meth:`testbed.drone.firmware.FirmwareEmulator.update`).
+    """One firmware tick after the targets are known.
+
+    Reference models, inner loops, lag inversion and thrust limits
+    (:meth:`testbed.drone.firmware.FirmwareEmulator.update`).
 
     Args:
         target: (n, 4) reference targets (roll, pitch rad; vz m/s; yaw rate rad/s).

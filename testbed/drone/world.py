@@ -595,8 +595,10 @@ class LabWorld:
         )
 
     def poses(self) -> tuple[FloatArray, FloatArray]:
-        """(positions (n, 3) m, quaternions (n, 4) xyzw) after the last tick: read-only copies,
-        the part of :meth:`state` a mocap tick needs, without the rest."""
+        """(positions (n, 3) m, quaternions (n, 4) xyzw) after the last tick.
+
+        Read-only copies, the part of :meth:`state` a mocap tick needs, without the rest.
+        """
         rows = self._rows.copy()
         rows.setflags(write=False)
         return rows[:, 0:3], rows[:, 3:7]

@@ -121,8 +121,10 @@ def series_from_record(
     source: str = "<bag>",
     span_s: tuple[float, float] | None = None,
 ) -> FitSeries:
-    """The fit's series of one body (see the module doc), within ``span_s`` (s) if given;
-    InputError naming ``source`` (the bag) when there is too little."""
+    """The fit's series of one body (see the module doc), within ``span_s`` (s) if given.
+
+    InputError naming ``source`` (the bag) when there is too little.
+    """
     f = b.frames
     if len(b.commands) < 2 or len(f) < 3 * SG_WINDOW:
         raise InputError(
@@ -191,8 +193,11 @@ def _best_delay(t: FloatArray, u: FloatArray, y: FloatArray) -> AxisFit:
 
 @dataclass(frozen=True)
 class Excitation:
-    """How much one axis's command moved: ``command_std`` (fraction of the firmware's limit)
-    and ``excited_s``, seconds with ``|command| > EXCITED_ABOVE``."""
+    """How much one axis's command moved.
+
+    ``command_std`` (fraction of the firmware's limit) and ``excited_s``, seconds with
+    ``|command| > EXCITED_ABOVE``.
+    """
 
     command_std: float
     excited_s: float
@@ -220,7 +225,8 @@ class Verdict:
 
 def judge_axes(exc: Mapping[str, Excitation], fits: Mapping[str, AxisFit]) -> dict[str, Verdict]:
     """Per axis: identified only if excited enough (``MIN_COMMAND_STD``, ``MIN_EXCITED_S``)
-    and fitted with R^2 >= ``MIN_R2``."""
+    and fitted with R^2 >= ``MIN_R2``.
+    """
     out: dict[str, Verdict] = {}
     for axis, e in exc.items():
         reason: str | None = None
@@ -310,9 +316,11 @@ def fit_summary(
     verdicts: Mapping[str, Verdict] | None = None,
     exc: Mapping[str, Excitation] | None = None,
 ) -> dict[str, dict[str, Any]]:
-    """Per axis: the fit beside tum_ardrone's reference (``compare_to_reference``), its delay;
-    with ``verdicts`` also ``identified`` and ``reason`` for every judged axis (fitted or not),
-    with ``exc`` its ``command_std`` and ``excited_s``."""
+    """Per axis: the fit beside tum_ardrone's reference (``compare_to_reference``), its delay.
+
+    With ``verdicts`` also ``identified`` and ``reason`` for every judged axis (fitted or not),
+    with ``exc`` its ``command_std`` and ``excited_s``.
+    """
     out: dict[str, dict[str, Any]] = {
         k: dict(v)
         for k, v in compare_to_reference({a: f.fit for a, f in axis_fits.items()}).items()

@@ -178,8 +178,10 @@ def fit_first_order(
 def _sse_gain_reference(
     uu: FloatArray, yy: FloatArray, a: float, n_delay: int
 ) -> tuple[float, float]:
-    """(sse, gain) of the best gain at pole ``a``, in numpy: the readable reference of the
-    compiled :func:`testbed.identification.kernels.sse_gain`."""
+    """(sse, gain) of the best gain at pole ``a``, in numpy.
+
+    The readable reference of the compiled :func:`testbed.identification.kernels.sse_gain`.
+    """
     forced, free = _response(uu, float(yy[0]), a, n_delay)
     resid = yy - free
     denom = float(forced @ forced)
@@ -294,7 +296,8 @@ def compare_to_reference(
 ) -> dict[str, dict[str, object]]:
     """Per axis: fitted tau, gain and delay, tum_ardrone's reference values beside them and the
     fitted / reference ratios; with ``targets`` ({axis: (tau_s, gain)}, e.g. the scenario's
-    requested response) also those and the fitted / target ratios."""
+    requested response) also those and the fitted / target ratios.
+    """
     out: dict[str, dict[str, object]] = {}
     for axis, fit in fits.items():
         ref = REFERENCE[axis]

@@ -87,7 +87,8 @@ class MasterClient:
 
     def node_alive(self, node: str) -> bool:
         """Whether ``node`` is registered and its own XML-RPC server answers (a node killed
-        hard leaves its registrations behind: those are stale, not alive)."""
+        hard leaves its registrations behind: those are stale, not alive).
+        """
         uri = self.node_uri(node)
         if uri is None:
             return False

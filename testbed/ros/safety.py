@@ -111,7 +111,8 @@ class SafetyMonitor:
     ) -> Verdict:
         """The verdict at ``t_s`` from each drone's last pose time (n,) (-inf when none),
         last mocap position (n, 3), navdata mode (n,) (:class:`Mode` values) and battery (n,)
-        (NaN when unknown)."""
+        (NaN when unknown).
+        """
         r = self.rules
         n = len(self.names)
         airborne = np.isin(mode, _AIRBORNE)

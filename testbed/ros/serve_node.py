@@ -483,8 +483,11 @@ class _Served:
 
 
 class _Pacer:
-    """Sleeps so that simulated time runs at ``factor`` times the wall clock; falling behind
-    by more than :data:`KEEP_UP_LAG_S` re-anchors it (and ``on_slip`` shifts the stamps)."""
+    """Sleeps so that simulated time runs at ``factor`` times the wall clock.
+
+    Falling behind by more than :data:`KEEP_UP_LAG_S` re-anchors it (and ``on_slip`` shifts the
+    stamps).
+    """
 
     def __init__(
         self,

@@ -1,5 +1,6 @@
-"""What an AR.Drone 2.0's driver reports, computed from the simulated world: navdata values,
-IMU and odometry, and an emulated battery.
+"""What an AR.Drone 2.0's driver reports, computed from the simulated world.
+
+Navdata values, IMU and odometry, and an emulated battery.
 
 Conventions are ardrone_autonomy's (``src/ardrone_driver.cpp``, ``PublishNavdata`` and
 ``PublishOdometry``; see :mod:`testbed.ros.navdata` for the units): angles in degrees,

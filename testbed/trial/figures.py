@@ -1,5 +1,7 @@
-"""The trial's flight figures from its flight log: tracking error in flight and settled, and
-how hard the drones flew (largest tilt, speed and climb rate).
+"""The trial's flight figures from its flight log.
+
+Tracking error in flight and settled, and how hard the drones flew (largest tilt, speed and
+climb rate).
 
 Only the mission counts: from the end of the take-off (every drone hovering) to the landing
 request. The take-off and landing are the firmware's own manoeuvres, flown without the
@@ -30,8 +32,11 @@ FloatArray = NDArray[np.float64]
 
 @dataclass(frozen=True)
 class MissionSpan:
-    """Simulation times (s) of the mission: from the end of the take-off to the landing
-    request (``end_s`` = inf while the mission runs)."""
+    """Simulation times (s) of the mission.
+
+    From the end of the take-off to the landing request (``end_s`` = inf while the mission
+    runs).
+    """
 
     start_s: float = math.inf
     end_s: float = math.inf
@@ -43,7 +48,8 @@ class MissionSpan:
 
 def tilt_deg(quaternion_xyzw: FloatArray) -> FloatArray:
     """(..., ) degrees: the angle between the body's z axis and the world's (from (..., 4)
-    quaternions x, y, z, w): ``acos(1 - 2 (qx^2 + qy^2))``."""
+    quaternions x, y, z, w): ``acos(1 - 2 (qx^2 + qy^2))``.
+    """
     q = np.asarray(quaternion_xyzw, dtype=float)
     cos_tilt = 1.0 - 2.0 * (q[..., 0] ** 2 + q[..., 1] ** 2) / np.sum(q**2, axis=-1)
     return np.degrees(np.arccos(np.clip(cos_tilt, -1.0, 1.0)))

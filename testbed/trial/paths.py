@@ -83,7 +83,8 @@ def _clear_of_still(
     a0: FloatArray, a1: FloatArray, still: FloatArray, clearance_m: float, floor_m: float
 ) -> bool:
     """The path a0-a1 passes a hovering drone no closer than ``clearance_m`` or its own ends do,
-    and never closer than ``floor_m``."""
+    and never closer than ``floor_m``.
+    """
     need = min(clearance_m, float(np.linalg.norm(a0 - still)), float(np.linalg.norm(a1 - still)))
     return segment_distance(a0, a1, still, still) >= max(need, floor_m) - EPS_M
 
@@ -189,7 +190,8 @@ def _untangle(
 ) -> dict[int, list[FloatArray]] | None:
     """A new route for one waiting drone when none can move, re-planned to its final goal
     (its planned corners may be what blocks): the first drone in rank order with a clear
-    detour, else the first that can step aside; None when no drone can do either."""
+    detour, else the first that can step aside; None when no drone can do either.
+    """
     waiting = [i for i in rank_order if i in legs]
     plans = {i: _candidates(cur[i], legs[i][-1], via_points_m) for i in waiting}
     for i in waiting:
@@ -205,14 +207,19 @@ def _untangle(
 
 
 def _route(a: FloatArray, b: FloatArray, split_vertical: bool) -> list[FloatArray]:
-    """The points after ``a`` on the way to ``b``: ``[b]``, or with ``split_vertical`` a slanted
-    move as ``[corner, b]``, climbing first or descending last."""
+    """The points after ``a`` on the way to ``b``.
+
+    ``[b]``, or with ``split_vertical`` a slanted move as ``[corner, b]``, climbing first or
+    descending last.
+    """
     return _routes(a, b, split_vertical)[0]
 
 
 def _routes(a: FloatArray, b: FloatArray, split_vertical: bool) -> list[list[FloatArray]]:
-    """The ways from ``a`` to ``b``, preferred first: straight, or a slanted move split at
-    either corner (with ``split_vertical``)."""
+    """The ways from ``a`` to ``b``, preferred first.
+
+    Straight, or a slanted move split at either corner (with ``split_vertical``).
+    """
     b = np.asarray(b)
     if split_vertical and np.linalg.norm(b[:2] - a[:2]) > STILL_M and abs(b[2] - a[2]) > STILL_M:
         over = np.array([a[0], a[1], b[2]])  # vertical leg first
@@ -232,7 +239,8 @@ def _detour(
 ) -> list[FloatArray] | None:
     """The shortest route of drone ``i`` through one candidate point to ``goal`` whose every
     leg passes the other drones, where they are now, as a move past a hovering drone may;
-    None if there is none."""
+    None if there is none.
+    """
     start = cur[i]
     others = [cur[j] for j in range(cur.shape[0]) if j != i]
 
@@ -259,9 +267,12 @@ def _step_aside(
     clearance_m: float,
     floor_m: float,
 ) -> FloatArray | None:
-    """Where drone ``i`` waits out of the way: the nearest candidate it can reach past the
-    hovering drones that keeps ``clearance_m`` from every other drone, its next target and
-    the straight path between them; None if there is none."""
+    """Where drone ``i`` waits out of the way.
+
+    The nearest candidate it can reach past the hovering drones that keeps ``clearance_m`` from
+    every other drone, its next target and the straight path between them; None if there is
+    none.
+    """
     start = cur[i]
     others = [j for j in range(cur.shape[0]) if j != i]
     paths = [(cur[j], legs[j][0] if j in legs else cur[j]) for j in others]

@@ -80,7 +80,8 @@ class LegReference:
     """Drone i moves from ``start_m[i]`` along ``direction[i]`` (unit, (n, 3)) over
     ``length_m[i]`` with a trapezoidal speed profile: acceleration ``accel[i]`` (m/s^2) for
     ``t_acc_s[i]``, cruise at ``peak_m_s[i]``, the same braking, at rest on ``goal_m[i]`` from
-    ``t0_s + duration_i[i]``. Build with :meth:`line` or :meth:`hold`."""
+    ``t0_s + duration_i[i]``. Build with :meth:`line` or :meth:`hold`.
+    """
 
     start_m: FloatArray
     goal_m: FloatArray
@@ -151,8 +152,10 @@ class LegReference:
         return np.where(done, self.length_m, s), np.where(done, 0.0, v), np.where(done, 0.0, acc)
 
     def at(self, t_s: float) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """(position, velocity, acceleration) (n, 3) each, ENU, at ``t_s``; at rest on the
-        goals once every drone is there."""
+        """(position, velocity, acceleration) (n, 3) each, ENU, at ``t_s``.
+
+        At rest on the goals once every drone is there.
+        """
         if t_s >= self.end_s:
             zero = np.zeros_like(self.goal_m)
             return self.goal_m, zero, zero
@@ -196,7 +199,8 @@ class Feedforward:
 
     def command(self, vel: FloatArray, acc: FloatArray) -> FloatArray:
         """(n, 3) the feedforward commands (fractions, before the PD law's clip) for a
-        reference moving at ``vel`` with ``acc`` (n, 3), world frame."""
+        reference moving at ``vel`` with ``acc`` (n, 3), world frame.
+        """
         speed = np.linalg.norm(vel[:, :2], axis=1, keepdims=True)
         push = (
             acc[:, :2]
@@ -210,7 +214,8 @@ class Feedforward:
 
     def lead_point(self, ref: LegReference, t_s: float) -> FloatArray:
         """(n, 3) m: the point handed to the PD law at ``t_s`` (the reference plus the
-        feedforward over kp); the reference itself when it is at rest."""
+        feedforward over kp); the reference itself when it is at rest.
+        """
         pos, vel, _ = ref.at(t_s)
         if t_s >= ref.end_s:
             return pos

@@ -280,7 +280,8 @@ def _fly_job(job: tuple[Scenario, list[Flight]]) -> list[FlownStep]:
 
 def _warm(hold_s: float) -> int:
     """Make a worker ready: its imports done (unpickling this function did them) and one
-    PyBullet client opened and closed; holding a moment makes every worker take one."""
+    PyBullet client opened and closed; holding a moment makes every worker take one.
+    """
     scene.pb.disconnect(physicsClientId=scene.connect(False))
     time.sleep(hold_s)
     return os.getpid()
