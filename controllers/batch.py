@@ -1,6 +1,6 @@
 """Many candidate gains at once: step responses, step metrics and margins in numpy.
 
-One python-control ``step_info`` costs about 16 ms (``shared/reference/ardrone2-and-lab.md``);
+One python-control ``step_info`` costs about 16 ms (python-control 0.10, Python 3.11);
 a design search or a sweep evaluates thousands of (kp, kd) pairs, so they are simulated
 together, one array row per candidate. The metrics follow ``control.step_info``'s
 definitions (2 % settling band, 10-90 % rise, overshoot in % of the final value).

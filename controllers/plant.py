@@ -2,8 +2,9 @@
 
 The ground station does not fly motors: it sends a normalised command ``u`` in [-1, 1] per
 axis and the firmware closes the attitude, vertical-speed and yaw-rate loops. What the
-position controller sees per axis is therefore (reference: tum_ardrone
-``DroneKalmanFilter.cpp``, ``shared/reference/ardrone2-and-lab.md``):
+position controller sees per axis is therefore (reference: tum_ardrone's identified model,
+``src/stateestimation/DroneKalmanFilter.cpp`` with ``cfg/StateestimationParams.cfg``; limits
+from ARDroneLib's ``config_keys.h``):
 
 * lateral (x and y alike, body frame): tilt' = (euler_max u - tilt) / tilt_tau,
   v' = g tilt - linear_drag v, x' = v (tilt small, so g tan(tilt) ~ g tilt);

@@ -3,8 +3,9 @@
 The caller (the trial) feeds the true poses of all bodies at each capture tick; the emulator
 returns the frames that will arrive (with their arrival times) and keeps them queued until
 :meth:`MocapEmulator.arrived` collects those that have arrived by a given time. It knows
-nothing of PyBullet. Numbers: ``shared/reference/ardrone2-and-lab.md`` (defaults in
-:class:`scenarios.sensing.Mocap`).
+nothing of PyBullet. Numbers: :class:`scenarios.sensing.Mocap`'s defaults, each with its
+source (Vicon's error from Merriaux et al., Sensors 17(7):1591, 2017; Qualisys's latency test;
+vrpn_client_ros's rate).
 
 Effects, in the order a real system produces them, each off when its setting is zero:
 marker swap (the body reports another body's pose, or with one body a pose turned half way

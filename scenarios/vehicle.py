@@ -3,7 +3,8 @@
 Airframe and firmware ([drone]), physics ([physics]), the lab world ([world]) and the command
 link ([link]).
 
-Defaults come from ``shared/reference/ardrone2-and-lab.md``; each names its source.
+Each default names its source (OpenMAS ``objects/ARdrone.m``, paparazzi's AR.Drone 2 airframe
+files, ARDroneLib's ``config_keys.h``, tum_ardrone's identified model).
 """
 
 from __future__ import annotations

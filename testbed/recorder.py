@@ -167,8 +167,7 @@ class Recorder:
         """Requests sent at ``t_s`` to the drones ``names``.
 
         ``kind`` ``takeoff``, ``land`` or ``reset`` (ardrone_autonomy's emergency toggle); one
-        ``std_msgs/Empty`` on ``/<name>/ardrone/<kind>`` per drone
-        (``shared/reference/ardrone2-and-lab.md``).
+        ``std_msgs/Empty`` on ``/<name>/ardrone/<kind>`` per drone (ardrone_autonomy's topics).
         """
         if kind not in msgs.REQUEST_KINDS:
             raise ValueError(

@@ -1,6 +1,7 @@
 """The testbed's ROS messages other than mocap poses, on the typestore of :mod:`mocap.bags.rosmsg`.
 
-Topics (``shared/reference/ardrone2-and-lab.md``, ROS conventions a lab bag follows):
+Topics (the ROS conventions a lab bag follows: vrpn_client_ros for mocap, ardrone_autonomy for
+the drones, REP 103 frames and units):
 
 =============================== ============================== =====================================
 topic                           type                           content
@@ -51,7 +52,7 @@ EMPTY = "std_msgs/msg/Empty"
 DECISION = "covertestbed_msgs/msg/Decision"
 
 SCENARIO_TOPIC = "/testbed/scenario"
-# ardrone_autonomy's request topics (shared/reference/ardrone2-and-lab.md): std_msgs/Empty on
+# ardrone_autonomy's request topics (its README): std_msgs/Empty on
 # /<ns>/ardrone/takeoff, /<ns>/ardrone/land and /<ns>/ardrone/reset (emergency toggle).
 REQUEST_KINDS = ("takeoff", "land", "reset")
 DECISION_TOPIC = "/testbed/decision"

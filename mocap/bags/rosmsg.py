@@ -1,6 +1,6 @@
 """THE conversion between :class:`~mocap.frames.Frame` and ROS ``geometry_msgs/PoseStamped``.
 
-As vrpn_client_ros publishes it (``shared/reference/ardrone2-and-lab.md``): topic
+As vrpn_client_ros publishes it (``src/vrpn_client_ros.cpp``): topic
 ``/vrpn_client_node/<body>/pose``, ``header.frame_id = "world"``, ``header.stamp`` = the
 capture time in whole nanoseconds. The arrival time is not in the message: it is the bag's
 log time (``log_time_ns``), as when a lab bag records the stream. Both directions are

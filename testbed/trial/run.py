@@ -1,6 +1,6 @@
 """The hardware-in-the-loop trial: the learner's discrete steps flown by emulated AR.Drones.
 
-One discrete step, as ``shared/design/architecture.md`` draws it::
+One discrete step, as ``docs/architecture.md`` draws it::
 
     filter estimates --snap--> joint state S_k --team.act--> joint action A_k
         --game.step_cells--> target cells --cell_to_m--> waypoints (cell centres, level altitude)
