@@ -159,6 +159,14 @@ def match_topics(bag: BagReader, tmap: TopicMap) -> tuple[list[BodyTopics], dict
         for b, t in sorted(found.items())
         if "pose" in t
     ]
+    seen: dict[str, str] = {}
+    for b in bodies:
+        if b.body in seen:
+            raise TopicMapError(
+                f"{tmap.source}: bodies: the bag's bodies {seen[b.body]!r} and {b.bag_name!r} "
+                f"both map to UAV {b.body!r}; expected one bag body per UAV"
+            )
+        seen[b.body] = b.bag_name
     if not bodies:
         raise NoPoseTopicsError(
             f"{bag.path}: no pose topics (expected {tmap.pose}); the bag has: {listing}"

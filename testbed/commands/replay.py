@@ -12,12 +12,14 @@ from testbed.commands._bag_input import add_bag_input, read_bag
 from testbed.commands._common import add_out, add_quiet
 from testbed.replay.pipeline import (
     check_decisions,
+    checked_frames,
     plot_resim,
     plot_tracks,
     resimulate,
     resolve_scenario,
     run_filters,
     stream_gaps,
+    uav_mismatch,
 )
 from testbed.runs import open_run
 
@@ -38,7 +40,10 @@ def run(args: argparse.Namespace) -> int:
         scenario, source = resolve_scenario(rec, args.scenario, args.bag)
         s["scenario"] = scenario.name
         s["scenario_source"] = source
-        run.file("scenario.toml").write_text(to_toml(scenario))
+        s["scenario_mismatch"] = uav_mismatch(scenario, rec)
+        run.write_text("scenario.toml", to_toml(scenario))
+        # Frames with NaN poses are dropped (counted); stamps going back are counted.
+        rec, checks = checked_frames(rec)
         tracks = run_filters(scenario, rec, quiet=args.quiet)
         bodies: dict[str, dict[str, Any]] = {}
         for b in rec.bodies:
@@ -51,6 +56,8 @@ def run(args: argparse.Namespace) -> int:
                 "duration_s": duration,
                 "frames": len(f),
                 "lost_frames": lost,
+                "invalid_frames": checks[b.body].invalid,
+                "backwards_stamps": checks[b.body].backwards,
                 "mocap_rate_hz": rate_hz,
                 "rejected_frames": tr.rejected,
                 "commands": len(b.commands),
@@ -75,8 +82,17 @@ def run(args: argparse.Namespace) -> int:
                 if rmse is None
                 else "  resim RMSE x/y/z " + "/".join(f"{v:.3f}" for v in rmse) + " m"
             )
+            flagged = "".join(
+                f", {info[key]} {label}"
+                for key, label in (
+                    ("invalid_frames", "invalid (NaN pose, dropped)"),
+                    ("backwards_stamps", "stamps going back"),
+                )
+                if info[key]
+            )
             print(
-                f"{name}: {info['frames']} frames, {info['lost_frames']} lost, {info['duration_s']:.1f} s{shown}"
+                f"{name}: {info['frames']} frames, {info['lost_frames']} lost{flagged}, "
+                f"{info['duration_s']:.1f} s{shown}"
             )
         if decisions:
             print(f"decisions: {decisions['count']}, mismatches {decisions['mismatches']}")

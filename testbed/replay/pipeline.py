@@ -19,6 +19,7 @@ position is compared with the recorded one (ground truth, else mocap) at the rec
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import tomllib
 from dataclasses import dataclass
@@ -44,7 +45,9 @@ DEFAULT_SCENARIO = "lab_2drone"
 def resolve_scenario(rec: Recorded, name_or_path: str | None, bag: Path) -> tuple[Scenario, str]:
     """The scenario to replay with: ``--scenario``, else the bag's own, else ``lab_2drone``."""
     if name_or_path is not None:
-        return load_scenario(name_or_path), str(name_or_path)
+        scenario = load_scenario(name_or_path)
+        _say_mismatch(scenario, rec, str(name_or_path))
+        return scenario, str(name_or_path)
     if rec.scenario_text is not None:
         try:
             data = tomllib.loads(rec.scenario_text)
@@ -52,6 +55,71 @@ def resolve_scenario(rec: Recorded, name_or_path: str | None, bag: Path) -> tupl
             raise InputError(f"{bag}: /testbed/scenario: not valid TOML ({exc})") from None
         return scenario_from_dict(data, f"{bag}:/testbed/scenario"), "bag"
     return load_scenario(DEFAULT_SCENARIO), DEFAULT_SCENARIO
+
+
+def uav_mismatch(scenario: Scenario, rec: Recorded) -> str | None:
+    """How the scenario's UAVs differ from the bag's bodies (None when they are the same)."""
+    uavs = sorted(u.name for u in scenario.uavs)
+    bodies = sorted(rec.names)
+    if uavs == bodies:
+        return None
+    return (
+        f"{scenario.name} flies {len(uavs)} UAVs {uavs}; the bag records {len(bodies)} bodies "
+        f"{bodies}: the bodies fly with its [drone] and filters"
+    )
+
+
+def _say_mismatch(scenario: Scenario, rec: Recorded, source: str) -> None:
+    mismatch = uav_mismatch(scenario, rec)
+    if mismatch is not None:
+        log.warning("--scenario %s: %s", source, mismatch)
+
+
+# -- frame checks ----------------------------------------------------------------------------
+@dataclass(frozen=True)
+class FrameChecks:
+    """What was wrong with one body's recorded frames.
+
+    Attributes:
+        invalid: frames with a non-finite position or orientation, or a zero quaternion
+            (dropped before the filters, as a mocap driver drops an untracked body's frame).
+        backwards: frames whose capture stamp is earlier than the previous frame's
+            (arrival order): a clock that jumped back, or frames replayed twice.
+    """
+
+    invalid: int
+    backwards: int
+
+
+def invalid_frame_mask(frames: FrameBatch) -> NDArray[np.bool_]:
+    """(m,) True for frames whose pose cannot be used: any NaN or infinity, or |q| = 0."""
+    finite = np.isfinite(frames.position_m).all(axis=1) & np.isfinite(frames.quaternion_xyzw).all(
+        axis=1
+    )
+    norm = np.linalg.norm(
+        np.where(np.isfinite(frames.quaternion_xyzw), frames.quaternion_xyzw, 0), axis=1
+    )
+    return ~finite | (norm < 1e-9)
+
+
+def backwards_stamps(capture_time_s: FloatArray) -> int:
+    """How many frames (in arrival order) carry a capture stamp before the previous one's."""
+    t = np.asarray(capture_time_s, dtype=np.float64)
+    return int((np.diff(t) < 0).sum()) if len(t) > 1 else 0
+
+
+def checked_frames(rec: Recorded) -> tuple[Recorded, dict[str, FrameChecks]]:
+    """``rec`` without its invalid frames, and per body what the checks found."""
+    checks: dict[str, FrameChecks] = {}
+    bodies = []
+    for b in rec.bodies:
+        f = b.frames
+        bad = invalid_frame_mask(f)
+        checks[b.body] = FrameChecks(int(bad.sum()), backwards_stamps(f.capture_time_s))
+        if bad.any():
+            b = dataclasses.replace(b, frames=f.select(np.flatnonzero(~bad)))
+        bodies.append(b)
+    return dataclasses.replace(rec, bodies=tuple(bodies)), checks
 
 
 # -- filters ---------------------------------------------------------------------------------
@@ -108,12 +176,19 @@ def stream_gaps(capture_time_s: FloatArray) -> tuple[float, int]:
     """(nominal rate in Hz, frames lost) of one body's stream, from its own capture times.
 
     The nominal period is the median interval (a lab's stream need not run at the scenario's
-    rate); a gap of k periods counts k - 1 lost frames.
+    rate); a gap of k periods counts k - 1 lost frames. Intervals are taken in arrival order
+    and only forward ones count: a stamp that jumps back (:func:`backwards_stamps`) is not a
+    gap, nor is the stretch it repeats.
     """
-    t = np.sort(np.asarray(capture_time_s, dtype=np.float64))
+    t = np.asarray(capture_time_s, dtype=np.float64)
     if len(t) < 2:
         return 0.0, 0
-    dt = np.diff(t)
+    # Forward intervals from the latest stamp seen so far (a jump back repeats a span).
+    latest = np.maximum.accumulate(t)
+    dt = np.diff(latest)
+    dt = dt[dt > 0]
+    if not len(dt):
+        return 0.0, 0
     period = float(np.median(dt))
     if period <= 0:
         return 0.0, 0

@@ -155,7 +155,8 @@ def test_replay_with_topic_map(tmp_path):
 
 # -- bad input: one line, exit 2, what could be read is in the summary --------------------------
 def _fails(tmp_path, argv, capsys, *needles):
-    out = tmp_path / "out"
+    # A fresh run folder each time: a failed run's folder is never reused.
+    out = tmp_path / f"out{len(list(tmp_path.glob('out*')))}"
     assert main([*argv, "--out", str(out), "--quiet"]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1, err
