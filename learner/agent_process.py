@@ -51,7 +51,9 @@ NO_JOINT = -1
 
 
 class CountingStream:
-    """Wraps an agent's shared stream to count its draws, so a failed round can still
+    """An agent's shared stream that counts its draws.
+
+    Wraps an agent's shared stream to count its draws, so a failed round can still
     consume exactly one step of draws and keep every agent's stream in step.
     """
 

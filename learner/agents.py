@@ -140,7 +140,9 @@ class _Learner:
 
     # -- learning --------------------------------------------------------------------------
     def _apply_pending(self, bootstrap: Callable[[], float]) -> None:
-        """The kept transition's update with target r + gamma * ``bootstrap()`` (called only
+        """Apply the kept transition's update, bootstrapped from ``bootstrap()``.
+
+        The kept transition's update with target r + gamma * ``bootstrap()`` (called only
         when learning).
         """
         if self.pending is None:
@@ -384,7 +386,9 @@ class BaselineAgent(_Learner):
 
 
 class Team:
-    """The m agents of a scenario in one process, connected by an :class:`InProcessHub`,
+    """The m agents of a scenario in one process, stepped phase by phase.
+
+    The m agents of a scenario in one process, connected by an :class:`InProcessHub`,
     stepped phase by phase. The game itself (moves, rewards) stays outside the agents.
 
     ``approx``: ``fsr``, ``rbf`` or ``baseline`` (default: the scenario's). ``thetas``: one

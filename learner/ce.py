@@ -294,7 +294,9 @@ class HighsLp:
         rows: tuple[np.ndarray, np.ndarray],
         matrix: tuple[np.ndarray, np.ndarray, np.ndarray],
     ) -> np.ndarray:
-        """Maximise over the LP given as ``cols`` (cost, lower, upper), ``rows`` (lower,
+        """Solve the LP given column by column; returns sigma, cleaned.
+
+        Maximise over the LP given as ``cols`` (cost, lower, upper), ``rows`` (lower,
         upper) and the column-wise ``matrix`` (start, index, value); sigma, the first ``n``
         columns of the solution, cleaned.
         """
@@ -572,7 +574,9 @@ def closed_form(qs: np.ndarray, objective: str = "uCE") -> CeResult:
 def closed_form_one(
     q: np.ndarray, m: int, objective: str = "uCE", best: float | None = None
 ) -> CeResult:
-    """The closed form from the one Q vector (n,) all m agents share (``best``: its max, if
+    """The closed-form CE from the one Q vector all agents share.
+
+    The closed form from the one Q vector (n,) all m agents share (``best``: its max, if
     known already).
     """
     if best is None:

@@ -1,4 +1,6 @@
-"""The field check: can the team cover the field fully without overlap, and does it need all
+"""The field check, by brute force.
+
+The field check: can the team cover the field fully without overlap, and does it need all
 of its UAVs to? By brute force.
 
 A field no configuration covers can never give the global reward, so training on it would
@@ -39,7 +41,9 @@ def solo_cover_cells(game: CoverageGame) -> list[tuple[int, int, int]]:
 
 
 def can_cover_with(game: CoverageGame, k: int) -> bool:
-    """Whether ``k`` UAVs in distinct cells cover ``fb`` field points with no overlap (on
+    """Whether ``k`` UAVs cover the field without overlap.
+
+    Whether ``k`` UAVs in distinct cells cover ``fb`` field points with no overlap (on
     ``game.overlap_on``) among them; the other UAVs of the team are not counted (absent).
 
     Exhaustive with pruning: overlap-free FOVs are disjoint bit masks, and no branch is

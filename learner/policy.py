@@ -98,7 +98,9 @@ class TeamPolicy:
 
     # -- one discrete step -------------------------------------------------------------------
     def decide(self, cells: np.ndarray, epsilon: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-        """The agreed joint action (m,) at joint state ``cells`` (m, 3) and the target cells
+        """The agreed joint action at ``cells`` and the target cells it gives.
+
+        The agreed joint action (m,) at joint state ``cells`` (m, 3) and the target cells
         the discrete game gives for it (moves out of the space stay, no shared cells).
         """
         cells = np.asarray(cells, dtype=np.int64).reshape(self.game.m, 3)

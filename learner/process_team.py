@@ -499,7 +499,9 @@ class ProcessTeam:
 
     # -- shutdown -----------------------------------------------------------------------
     def close(self) -> None:
-        """Keep the final parameters (``thetas`` and ``agents`` still answer), say bye, wait
+        """Keep the final parameters, say bye, wait for the agents, release all.
+
+        Keep the final parameters (``thetas`` and ``agents`` still answer), say bye, wait
         for the agents to exit (terminate them if they do not), release all.
         """
         if self._closed:

@@ -349,7 +349,9 @@ class ZmqTransport:
             self._pull.poll(max(0, int(np.ceil((until - now) * 1000))))
 
     def discard_before(self, step: int, senders: Iterable[str] | None = None) -> int:
-        """Forget messages of steps before ``step`` (late ones after a fallback) from
+        """Forget messages of steps before ``step``; returns their count.
+
+        Forget messages of steps before ``step`` (late ones after a fallback) from
         ``senders`` (default: every peer), and what was kept for repeats; their count.
         """
         self._drain()
