@@ -101,7 +101,9 @@ _Decision = _T[DECISION]
 
 
 def pose_records_bytes(encoding: str, batch: FrameBatch) -> list[tuple[str, int, bytes]]:
-    """``(topic, log_time_ns, bytes)`` of every frame, as :func:`mocap.bags.rosmsg.batch_to_records`
+    """Every frame as ``(topic, log_time_ns, bytes)``, serialised.
+
+    ``(topic, log_time_ns, bytes)`` of every frame, as :func:`mocap.bags.rosmsg.batch_to_records`
     gives them but already serialised (``cdr`` or ``ros1``): capture time in the header,
     frame ``world``, arrival time as the log time.
     """
@@ -333,7 +335,9 @@ _ZEROS36 = [0.0] * 36
 def odometry_row(
     p: list[float], q: list[float], v_world: list[float], w_body: list[float]
 ) -> list[float]:
-    """The 85 Odometry values of one state, covariances zero (plain floats: the recorder's
+    """The 85 Odometry values of one state, covariances zero.
+
+    The 85 Odometry values of one state, covariances zero (plain floats: the recorder's
     hot path, where numpy's per-call cost on 3-vectors would dominate).
 
     The one definition of the mapping: pose in ``world``, the twist's linear velocity rotated
@@ -356,7 +360,9 @@ def odometry_values(
     pose_covariance: FloatArray | None = None,
     twist_covariance: FloatArray | None = None,
 ) -> FloatArray:
-    """(n, 85) Odometry values of n states (arrays (n, 3), (n, 4), (n, 3), (n, 3), (n, 6, 6)),
+    """(n, 85) Odometry values of n states.
+
+    (n, 85) Odometry values of n states (arrays (n, 3), (n, 4), (n, 3), (n, 3), (n, 6, 6)),
     by :func:`odometry_row`, with the covariances when given.
     """
     p = np.asarray(position_m, dtype=np.float64).reshape(-1, 3)

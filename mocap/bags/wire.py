@@ -105,7 +105,9 @@ def odometry(
 
 
 def _parts(encoding: str, message: bytes, values: int) -> tuple[struct.Struct, bytes, bytes]:
-    """``(stamp, before, between)`` of a message packed with a zero stamp and ``values``
+    """Where the stamp sits in a packed message.
+
+    ``(stamp, before, between)`` of a message packed with a zero stamp and ``values``
     zero doubles at its end: in both encodings the stamp (sec, nsec) is bytes 4 to 12, after
     the CDR header or ROS 1's Header.seq.
     """
