@@ -262,7 +262,9 @@ def open_run(
     resume: bool = False,
     out_flag: str = "--out",
 ) -> Iterator[RunFolder]:
-    """Check and lock the run folder, write the resolved scenario and a ``running`` summary,
+    """Open a run folder for one command.
+
+    Check and lock the run folder, write the resolved scenario and a ``running`` summary,
     and always write the final summary (see the module doc).
 
     Args:

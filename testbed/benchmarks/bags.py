@@ -63,7 +63,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 class _Timed:
-    """Wraps a :class:`Recorder`, summing the time spent in its calls (wall and thread CPU),
+    """A recorder wrapper that sums the time spent in its calls.
+
+    Wraps a :class:`Recorder`, summing the time spent in its calls (wall and thread CPU),
     in all and per method (``by_method``: CPU seconds).
     """
 
@@ -219,7 +221,9 @@ def _read_rates(path: Path) -> tuple[float, float, int]:
 
 
 def _inline_vs_process(tmp: Path, seconds: float, rounds: int) -> dict[str, Any]:
-    """The recorder's cost to the recording process, bag written inline against by a writer
+    """The recorder's cost to the recording process, inline against a writer process.
+
+    The recorder's cost to the recording process, bag written inline against by a writer
     process, in alternating runs of the stand-in loop (mcap): medians and [min, max].
     """
     runs: dict[str, list[dict[str, Any]]] = {"inline": [], "process": []}

@@ -42,7 +42,9 @@ HELP = "learner steps/s (closed form vs highspy vs cvxpy) and CE solve times"
 def _train_rate(
     scenario: str, approx: str, episodes: int, seed: int = 1
 ) -> tuple[float, float, int]:
-    """Training steps per wall second and per CPU second (steadier on a shared machine) over
+    """Training steps per wall second and per CPU second.
+
+    Training steps per wall second and per CPU second (steadier on a shared machine) over
     ``episodes`` episodes of at most 300 steps.
     """
     s = load_scenario(scenario)

@@ -24,7 +24,9 @@ def add_seed(parser: argparse.ArgumentParser) -> None:
 
 
 def add_agents(parser: argparse.ArgumentParser, modes: tuple[str, ...]) -> None:
-    """``--agents MODE``, one of ``modes`` (``learner.process_team.AGENT_MODES``; passed in so
+    """Add ``--agents MODE``.
+
+    ``--agents MODE``, one of ``modes`` (``learner.process_team.AGENT_MODES``; passed in so
     that this module does not import the learner).
     """
     parser.add_argument(

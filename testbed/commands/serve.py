@@ -1,4 +1,6 @@
-"""``testbed serve SCENARIO [--real-time-factor X] [--topics MAP.toml] [--root-namespace]
+"""``testbed serve``: the simulated lab on ROS 1.
+
+``testbed serve SCENARIO [--real-time-factor X] [--topics MAP.toml] [--root-namespace]
 [--duration S] [--start-master] [--silence-mocap BODY@S] [--battery PERCENT] [--seed N]
 [--bag-format F] [--out DIR] [--quiet]``: the simulated lab on ROS 1.
 

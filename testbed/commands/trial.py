@@ -1,4 +1,6 @@
-"""``testbed trial SCENARIO [--policy FILE] [--episodes N] [--learn | --no-learn] [--greedy]
+"""``testbed trial``: the hardware-in-the-loop trial.
+
+``testbed trial SCENARIO [--policy FILE] [--episodes N] [--learn | --no-learn] [--greedy]
 [--gui] [--seed S] [--out DIR] [--quiet] [--bag-format F]``: the hardware-in-the-loop trial.
 
 Two (or more) emulated AR.Drones take off from their pads, fly each episode from random
@@ -361,7 +363,9 @@ def _save_learned(
 def _finish(
     run_folder: RunFolder, loop: FlightLoop, result: TrialResult, t_start: float, planned: int
 ) -> None:
-    """The summary's figures and the plots, whatever ended the trial (no plots on a full
+    """The summary's figures and the plots, whatever ended the trial.
+
+    The summary's figures and the plots, whatever ended the trial (no plots on a full
     disk: the room left is the summary's). The goal is reached only when all ``planned``
     episodes were flown and each reached it.
     """

@@ -119,7 +119,9 @@ def motor_forces(
 def euler_and_body_rates(
     rows: FloatArray, rot: FloatArray, out: FloatArray
 ) -> None:  # pragma: no cover
-    """ZYX Euler angles (roll, pitch, yaw) and body rates (p, q, r) into ``out`` (n, 6), rad
+    """ZYX Euler angles and body rates from rotation matrices and angular velocities.
+
+    ZYX Euler angles (roll, pitch, yaw) and body rates (p, q, r) into ``out`` (n, 6), rad
     and rad/s, from rotation matrices (n, 3, 3) and the world angular velocity in ``rows``
     (n, 13), columns 10 to 12 (body rates = R^T omega).
     """

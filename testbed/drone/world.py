@@ -373,7 +373,9 @@ class LabWorld:
         yaw_rad: ArrayLike | None = None,
         velocity_m_s: ArrayLike | None = None,
     ) -> None:
-        """Place every drone: positions (n, 3), level with heading ``yaw_rad`` (n,), moving at
+        """Place every drone at a pose and velocity.
+
+        Place every drone: positions (n, 3), level with heading ``yaw_rad`` (n,), moving at
         ``velocity_m_s`` (n, 3) world frame, not rotating; hovering drones hold the new altitude.
         """
         pos = np.asarray(position_m, dtype=float).reshape(self.n, 3)

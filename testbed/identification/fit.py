@@ -224,7 +224,9 @@ class Verdict:
 
 
 def judge_axes(exc: Mapping[str, Excitation], fits: Mapping[str, AxisFit]) -> dict[str, Verdict]:
-    """Per axis: identified only if excited enough (``MIN_COMMAND_STD``, ``MIN_EXCITED_S``)
+    """Judge each axis: identified or not, and why.
+
+    Per axis: identified only if excited enough (``MIN_COMMAND_STD``, ``MIN_EXCITED_S``)
     and fitted with R^2 >= ``MIN_R2``.
     """
     out: dict[str, Verdict] = {}
@@ -252,7 +254,9 @@ def identified_fits(
 def fit_series(
     s: FitSeries, fit_delay: bool = True, on_axis: Callable[[str], None] | None = None
 ) -> dict[str, AxisFit]:
-    """Every axis of :mod:`testbed.identification.model` that the flight excites (commands that
+    """Fit every axis the flight excites.
+
+    Every axis of :mod:`testbed.identification.model` that the flight excites (commands that
     barely moved, see :func:`excitation`, are not fitted).
 
     With ``fit_delay`` each axis also gets the input delay that fits best (else 0).

@@ -265,7 +265,9 @@ def fit_axes(
     axes: Sequence[str] | None = None,
     delay_s: float | None = 0.0,
 ) -> dict[str, FirstOrderFit]:
-    """Fit each of ``axes`` (default: the axes of ``windows``, or else every axis present in
+    """Fit each of ``axes``.
+
+    Fit each of ``axes`` (default: the axes of ``windows``, or else every axis present in
     both ``inputs`` and ``responses``).
 
     Args:
@@ -294,7 +296,9 @@ def compare_to_reference(
     fits: Mapping[str, FirstOrderFit],
     targets: Mapping[str, tuple[float, float]] | None = None,
 ) -> dict[str, dict[str, object]]:
-    """Per axis: fitted tau, gain and delay, tum_ardrone's reference values beside them and the
+    """Per axis: the fit beside tum_ardrone's reference (and the targets).
+
+    Per axis: fitted tau, gain and delay, tum_ardrone's reference values beside them and the
     fitted / reference ratios; with ``targets`` ({axis: (tau_s, gain)}, e.g. the scenario's
     requested response) also those and the fitted / target ratios.
     """

@@ -86,7 +86,9 @@ class MasterClient:
         return uri
 
     def node_alive(self, node: str) -> bool:
-        """Whether ``node`` is registered and its own XML-RPC server answers (a node killed
+        """Whether ``node`` is registered and answers.
+
+        Whether ``node`` is registered and its own XML-RPC server answers (a node killed
         hard leaves its registrations behind: those are stale, not alive).
         """
         uri = self.node_uri(node)

@@ -121,8 +121,11 @@ def master_check(master: MasterClient) -> TopicCheck:
 
 
 def check_graph(master: MasterClient, topics: Sequence[DriverTopics]) -> list[TopicCheck]:
-    """Every topic the trial reads has a publisher, every one it writes a subscriber (the
-    driver), each of the driver's type (the master's registrations; nothing is sent)."""
+    """Check the graph's topics and types without sending anything.
+
+    Every topic the trial reads has a publisher, every one it writes a subscriber (the
+    driver), each of the driver's type (the master's registrations; nothing is sent).
+    """
     pubs, subs = master.system_state()
     types = master.topic_types()
     out = []
@@ -498,9 +501,12 @@ class RosPlant:
 def latency_figures(
     latency_ms: Sequence[float], latency_plant_s: Sequence[float], period_s: float
 ) -> dict[str, float]:
-    """p50 and p99 of the mocap-to-command latency: wall ms (``latency_ms_p50``,
+    """p50 and p99 of the mocap-to-command latency.
+
+    p50 and p99 of the mocap-to-command latency: wall ms (``latency_ms_p50``,
     ``latency_ms_p99``) and in control periods of plant time (``latency_periods_p99``);
-    NaN without samples."""
+    NaN without samples.
+    """
     if not len(latency_ms):
         return {
             "latency_ms_p50": math.nan,
@@ -562,7 +568,9 @@ def connect(
     master_uri: str | None = None,
     first_message_s: float = FIRST_MESSAGE_S,
 ) -> RosPlant:
-    """Check the graph, join it as a node, and wait until every drone is heard and every
+    """Check the graph, join it and wait for every drone and driver.
+
+    Check the graph, join it as a node, and wait until every drone is heard and every
     driver listens; nothing is sent before that.
 
     Raises:
@@ -597,8 +605,11 @@ def dry_run(
     *,
     master_uri: str | None = None,
 ) -> list[TopicCheck]:
-    """Every topic's publisher or subscriber and type, and the rates of what the drones
-    publish over ``window_s`` (plant s), without sending anything."""
+    """Report every topic, type and rate without sending anything.
+
+    Every topic's publisher or subscriber and type, and the rates of what the drones
+    publish over ``window_s`` (plant s), without sending anything.
+    """
     master = MasterClient(master_uri or master_uri_from_env())
     m = master_check(master)
     if not m.ok:
@@ -665,10 +676,13 @@ def measure_latency(
     *,
     master_uri: str | None = None,
 ) -> dict[str, float]:
-    """Mocap-to-command latency of the trial's control loop against a running lab (e.g.
+    """Measure the trial's mocap-to-command latency against a running lab.
+
+    Mocap-to-command latency of the trial's control loop against a running lab (e.g.
     ``testbed serve``), landed drones: the filters and PD run on every pose for ``seconds``
     (plant s) and zero commands (hover; a landed AR.Drone ignores cmd_vel) go out. Returns
-    :func:`latency_figures`."""
+    :func:`latency_figures`.
+    """
     from controllers import PositionController
     from mocap import FilterBank
 

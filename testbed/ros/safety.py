@@ -109,7 +109,9 @@ class SafetyMonitor:
         mode: NDArray[np.int8],
         battery_percent: FloatArray,
     ) -> Verdict:
-        """The verdict at ``t_s`` from each drone's last pose time (n,) (-inf when none),
+        """The safety verdict at ``t_s``.
+
+        The verdict at ``t_s`` from each drone's last pose time (n,) (-inf when none),
         last mocap position (n, 3), navdata mode (n,) (:class:`Mode` values) and battery (n,)
         (NaN when unknown).
         """

@@ -47,7 +47,9 @@ class MissionSpan:
 
 
 def tilt_deg(quaternion_xyzw: FloatArray) -> FloatArray:
-    """(..., ) degrees: the angle between the body's z axis and the world's (from (..., 4)
+    """Tilt angle (degrees) from quaternions.
+
+    (..., ) degrees: the angle between the body's z axis and the world's (from (..., 4)
     quaternions x, y, z, w): ``acos(1 - 2 (qx^2 + qy^2))``.
     """
     q = np.asarray(quaternion_xyzw, dtype=float)

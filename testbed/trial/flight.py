@@ -72,7 +72,9 @@ class FlightLog:
         )
 
     def estimate_rmse_m(self) -> float:
-        """RMS of the estimated positions' error against the truth (m), over the ticks where
+        """RMS of the estimated positions' error against the truth (m).
+
+        RMS of the estimated positions' error against the truth (m), over the ticks where
         every drone has an estimate; NaN without one.
         """
         _, true, est, _ = self.arrays()
@@ -143,7 +145,9 @@ class Ramp:
 
 
 def _warm_up(scenario: Scenario, names: tuple[str, ...]) -> None:
-    """One filter update, estimate and PD command on throwaway instances, so that the
+    """Load (or compile) the kernels before the plant's clock runs.
+
+    One filter update, estimate and PD command on throwaway instances, so that the
     compiled kernels are loaded (or compiled) before the plant's clock runs: on a real-time
     plant the first control tick must not stall for seconds.
     """
@@ -200,7 +204,9 @@ class FlightLoop:
 
     @classmethod
     def create(cls, scenario: Scenario, recorder: Recorder, *, gui: bool = False) -> FlightLoop:
-        """The simulated lab (:class:`SimPlant`: the UAVs on their pads, the trial's mocap)
+        """The simulated lab with the trial's filters and PD control.
+
+        The simulated lab (:class:`SimPlant`: the UAVs on their pads, the trial's mocap)
         with the trial's filters and PD control.
         """
         record_gt = recorder.enabled and scenario.recording.ground_truth
@@ -253,7 +259,9 @@ class FlightLoop:
 
     # -- one event -------------------------------------------------------------------------
     def _event(self) -> bool:
-        """The plant's work due at its current event, and the control tick if one is due
+        """Do the plant's work due at its current event; True at a control tick.
+
+        The plant's work due at its current event, and the control tick if one is due
         there (before the plant advances); True at a control tick.
         """
         p = self.plant

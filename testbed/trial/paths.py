@@ -82,7 +82,9 @@ def segment_distance(p0: FloatArray, p1: FloatArray, q0: FloatArray, q1: FloatAr
 def _clear_of_still(
     a0: FloatArray, a1: FloatArray, still: FloatArray, clearance_m: float, floor_m: float
 ) -> bool:
-    """The path a0-a1 passes a hovering drone no closer than ``clearance_m`` or its own ends do,
+    """Whether the path a0-a1 keeps clear of a hovering drone.
+
+    The path a0-a1 passes a hovering drone no closer than ``clearance_m`` or its own ends do,
     and never closer than ``floor_m``.
     """
     need = min(clearance_m, float(np.linalg.norm(a0 - still)), float(np.linalg.norm(a1 - still)))
@@ -188,7 +190,9 @@ def _untangle(
     via_points_m: FloatArray | None,
     split_vertical: bool,
 ) -> dict[int, list[FloatArray]] | None:
-    """A new route for one waiting drone when none can move, re-planned to its final goal
+    """A new route for one waiting drone when none can move.
+
+    A new route for one waiting drone when none can move, re-planned to its final goal
     (its planned corners may be what blocks): the first drone in rank order with a clear
     detour, else the first that can step aside; None when no drone can do either.
     """
@@ -237,7 +241,9 @@ def _detour(
     floor_m: float,
     split_vertical: bool,
 ) -> list[FloatArray] | None:
-    """The shortest route of drone ``i`` through one candidate point to ``goal`` whose every
+    """The shortest detour of drone ``i`` to ``goal``, or None.
+
+    The shortest route of drone ``i`` through one candidate point to ``goal`` whose every
     leg passes the other drones, where they are now, as a move past a hovering drone may;
     None if there is none.
     """

@@ -77,7 +77,9 @@ def _path_limit(share_xy: FloatArray, share_z: FloatArray, xy: float, z: float) 
 
 @dataclass(frozen=True)
 class LegReference:
-    """Drone i moves from ``start_m[i]`` along ``direction[i]`` (unit, (n, 3)) over
+    """The moving references of one leg: a trapezoidal speed profile per drone.
+
+    Drone i moves from ``start_m[i]`` along ``direction[i]`` (unit, (n, 3)) over
     ``length_m[i]`` with a trapezoidal speed profile: acceleration ``accel[i]`` (m/s^2) for
     ``t_acc_s[i]``, cruise at ``peak_m_s[i]``, the same braking, at rest on ``goal_m[i]`` from
     ``t0_s + duration_i[i]``. Build with :meth:`line` or :meth:`hold`.
@@ -198,7 +200,9 @@ class Feedforward:
         )
 
     def command(self, vel: FloatArray, acc: FloatArray) -> FloatArray:
-        """(n, 3) the feedforward commands (fractions, before the PD law's clip) for a
+        """(n, 3) feedforward commands for a moving reference.
+
+        (n, 3) the feedforward commands (fractions, before the PD law's clip) for a
         reference moving at ``vel`` with ``acc`` (n, 3), world frame.
         """
         speed = np.linalg.norm(vel[:, :2], axis=1, keepdims=True)
@@ -213,7 +217,9 @@ class Feedforward:
         return out + self.kd[None, :] * vel
 
     def lead_point(self, ref: LegReference, t_s: float) -> FloatArray:
-        """(n, 3) m: the point handed to the PD law at ``t_s`` (the reference plus the
+        """(n, 3) m: the point handed to the PD law at ``t_s``.
+
+        (n, 3) m: the point handed to the PD law at ``t_s`` (the reference plus the
         feedforward over kp); the reference itself when it is at rest.
         """
         pos, vel, _ = ref.at(t_s)

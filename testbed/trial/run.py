@@ -112,7 +112,9 @@ class StepRecord:
 
 @dataclass
 class EpisodeRecord:
-    """One episode: its start cells, its exploration probability and its steps, and whether
+    """One episode of the trial.
+
+    One episode: its start cells, its exploration probability and its steps, and whether
     the team goal held at the end.
     """
 
@@ -341,7 +343,9 @@ def fly_moves(
 
 
 def where_drones_are(loop: FlightLoop) -> FloatArray:
-    """(m, 3) m: each drone's waypoint when its estimate is within twice the settle
+    """(m, 3) m: where to plan each drone's next path from.
+
+    (m, 3) m: each drone's waypoint when its estimate is within twice the settle
     tolerance of it (a settled drone: planning from the exact cell centre keeps the paths'
     clearances from flipping with centimetres of error), else its estimate.
     """
@@ -359,7 +363,9 @@ def fly_to_cells(loop: FlightLoop, game: CoverageGame, cells: IntArray, timeout_
 
 
 def land_safely(loop: FlightLoop, game: CoverageGame, max_s: float | None = None) -> bool:
-    """Land every drone; when two are over each other (floor distance under the path
+    """Land every drone, none onto another.
+
+    Land every drone; when two are over each other (floor distance under the path
     clearance), first fly all back over their pads in safe waves, so that none lands onto
     another. True when all are down within ``max_s`` of landing.
     """
@@ -375,7 +381,9 @@ def land_safely(loop: FlightLoop, game: CoverageGame, max_s: float | None = None
 
 
 def dwell(loop: FlightLoop, dwell_s: float, max_s: float) -> bool:
-    """Hold the waypoints until every drone has stayed within the ``[trial]`` settle
+    """Hold the waypoints until every drone has settled for ``dwell_s``.
+
+    Hold the waypoints until every drone has stayed within the ``[trial]`` settle
     tolerances for ``dwell_s`` seconds without a break (as a lab reads its cameras once the
     team hovers); True when that happened within ``max_s`` seconds of simulation.
     """
@@ -396,7 +404,9 @@ def dwell(loop: FlightLoop, dwell_s: float, max_s: float) -> bool:
 
 
 def decision_explored(team: TeamLike) -> bool | None:
-    """Whether the team's last decision was its exploratory (random joint) action, from the
+    """Whether the team's last decision was exploratory.
+
+    Whether the team's last decision was its exploratory (random joint) action, from the
     agents' decision paths (in-process agents, or the agent processes' last replies); None
     when the team cannot tell (the baseline's independent learners explore each on its own).
     """

@@ -279,7 +279,9 @@ def _fly_job(job: tuple[Scenario, list[Flight]]) -> list[FlownStep]:
 
 
 def _warm(hold_s: float) -> int:
-    """Make a worker ready: its imports done (unpickling this function did them) and one
+    """Make a worker ready.
+
+    Make a worker ready: its imports done (unpickling this function did them) and one
     PyBullet client opened and closed; holding a moment makes every worker take one.
     """
     scene.pb.disconnect(physicsClientId=scene.connect(False))
