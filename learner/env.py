@@ -31,6 +31,16 @@ StepResult = tuple[
 
 
 class CoverageParallelEnv(ParallelEnv):
+    """The coverage game of one scenario as a PettingZoo parallel environment (module doc).
+
+    Args:
+        scenario: a scenario or the name of a shipped one.
+        max_steps: steps before an episode is truncated (default: ``learner.max_steps``).
+        reward: ``global`` (the shared GR) or ``individual`` (the baseline's own rewards).
+        overlap_on: where overlap counts (default: the scenario's).
+        render_mode: ``ansi`` or None.
+    """
+
     metadata: ClassVar[dict[str, Any]] = {
         "name": "coverage_v0",
         "render_modes": ["ansi"],
@@ -63,10 +73,12 @@ class CoverageParallelEnv(ParallelEnv):
 
     @functools.cache  # noqa: B019 (spaces must be the same objects each call)
     def observation_space(self, agent: str) -> spaces.Space:
+        """The joint state's cells, flattened: one ``MultiDiscrete`` for every agent."""
         return spaces.MultiDiscrete(self._nvec)
 
     @functools.cache  # noqa: B019
     def action_space(self, agent: str) -> spaces.Space:
+        """``Discrete(6)``: the six moves of :data:`learner.game.ACTIONS`."""
         return spaces.Discrete(N_ACTIONS)
 
     def _obs(self) -> dict[str, np.ndarray]:
@@ -81,6 +93,11 @@ class CoverageParallelEnv(ParallelEnv):
     def reset(
         self, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, np.ndarray], dict[str, dict[str, Any]]]:
+        """Start an episode: random distinct cells, or ``options["cells"]`` (m, 3).
+
+        Returns:
+            The observations and infos (``covered`` and ``overlap`` per agent).
+        """
         if seed is not None:
             self._rng = np.random.default_rng(seed)
         self.agents = list(self.possible_agents)
@@ -93,6 +110,14 @@ class CoverageParallelEnv(ParallelEnv):
         return self._obs(), self._info()
 
     def step(self, actions: dict[str, int]) -> StepResult:
+        """One move of every UAV (an agent missing from ``actions`` takes action 0, ``N``).
+
+        Returns:
+            See :data:`StepResult`.
+
+        Raises:
+            RuntimeError: after the episode ended (call :meth:`reset`).
+        """
         if not self.agents:
             raise RuntimeError("step() after the episode ended; call reset()")
         acts = [int(actions.get(a, 0)) if a in self.agents else 0 for a in self.possible_agents]
@@ -115,6 +140,7 @@ class CoverageParallelEnv(ParallelEnv):
         return obs, rewards, terminations, truncations, infos
 
     def render(self) -> str | None:
+        """The field and the UAVs' cells as text (``ansi``), else None."""
         if self.render_mode != "ansi":
             return None
         nx, ny, _ = self.game.shape
@@ -132,6 +158,7 @@ class CoverageParallelEnv(ParallelEnv):
         return "\n".join(lines)
 
     def close(self) -> None:
+        """Nothing to release (no renderer, no resources)."""
         pass
 
 

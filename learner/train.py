@@ -29,6 +29,16 @@ POLICY_FORMAT = 1
 
 @dataclass
 class TrainResult:
+    """What a training run did.
+
+    Attributes:
+        steps_per_episode: steps of each episode, in order.
+        successes: whether each episode reached the goal.
+        wall_s: wall-clock seconds of the whole run.
+        total_steps: steps over all episodes.
+        ce_paths: stage games solved, by path (``closed``, ``highspy``, ...).
+    """
+
     steps_per_episode: list[int] = field(default_factory=list)
     successes: list[bool] = field(default_factory=list)
     wall_s: float = 0.0
@@ -37,10 +47,12 @@ class TrainResult:
 
     @property
     def steps_per_s(self) -> float:
+        """Steps per wall-clock second (0 before any time passed)."""
         return self.total_steps / self.wall_s if self.wall_s > 0 else 0.0
 
 
 def epsilon_at(scenario: Scenario, episode: int) -> float:
+    """The exploration probability of training episode ``episode`` (0-based; see module doc)."""
     lr = scenario.learner
     return max(lr.epsilon_min, lr.epsilon_start * lr.epsilon_decay**episode)
 
@@ -173,12 +185,21 @@ def save_policy(
 
 @dataclass
 class Checkpoint:
+    """A ``policy.npz`` read back.
+
+    Attributes:
+        scenario: the resolved scenario it was trained on.
+        thetas: one parameter array per agent, in team order.
+        meta: ``format``, ``approx``, ``seed``, ``episodes_done``, ``names``, ``overlap_on``.
+    """
+
     scenario: Scenario
     thetas: list[np.ndarray]
     meta: dict
 
     @property
     def approx(self) -> str:
+        """The approximation the policy was trained with."""
         return str(self.meta["approx"])
 
 

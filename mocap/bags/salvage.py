@@ -1,4 +1,4 @@
-"""What a truncated bag still holds: topics and message counts of its complete chunks.
+r"""What a truncated bag still holds: topics and message counts of its complete chunks.
 
 A bag cut short (a recorder killed by SIGKILL, a copy interrupted, a full disk) has no index
 or summary, so rosbags refuses it. Both formats write self-describing records in order, so a
@@ -7,7 +7,7 @@ forward scan recovers the topics and counts of everything before the damage:
 - MCAP (ROS 2): magic, then records ``opcode u8, length u64, content``; rosbags writes the
   schemas and channels inside the chunks (``0x06``), whose records are schema ``0x03``,
   channel ``0x04`` (id u16, schema u16, topic string, ...) and message ``0x05`` (channel u16).
-- ROS 1: ``#ROSBAG V2.0\\n``, then records ``header_len u32, header, data_len u32, data`` with
+- ROS 1: ``#ROSBAG V2.0\n``, then records ``header_len u32, header, data_len u32, data`` with
   header fields ``len u32, name=value``; chunks (``op=0x05``, uncompressed, bz2 or lz4) hold
   connection (``op=0x07``: conn, topic) and message records (``op=0x02``: conn).
 
