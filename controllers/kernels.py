@@ -50,13 +50,25 @@ def pd_tick(
     """One PD(+I) tick of every drone, into ``cmd`` (n, 4) [left, forward, climb, yaw rate].
 
     Args:
-        position, velocity, waypoint: (n, 3) world ENU, m and m/s; yaw, yaw_rate, yaw_ref: (n,).
-        dt: the integral's step (s); a: the derivative filter's pole (0 = no filter).
-        kp, kd, ki, int_limit: (n, 4) per drone and channel (world x, y, z, yaw).
-        rate_f, integral: (n, 4) the filtered rates and integrals, updated in place.
+        position: (n, 3) estimated positions, world ENU, m.
+        velocity: (n, 3) estimated velocities, world ENU, m/s.
+        yaw: (n,) estimated yaw, rad.
+        yaw_rate: (n,) estimated yaw rate, rad/s.
+        waypoint: (n, 3) the position references, world ENU, m.
+        yaw_ref: (n,) the yaw references, rad.
+        dt: the integral's step (s).
+        a: the derivative filter's pole (0 = no filter).
+        kp: (n, 4) proportional gains per drone and channel (world x, y, z, yaw).
+        kd: (n, 4) derivative gains, likewise.
+        ki: (n, 4) integral gains, likewise.
+        int_limit: (n, 4) the integrals' limits, likewise.
+        rate_f: (n, 4) the filtered rates, updated in place.
+        integral: (n, 4) the integrals, updated in place.
         primed: (n,) drones whose filter has started (set True here).
-        integrate: any ki > 0; anti_windup: conditional integration (see the module doc).
+        integrate: any ki > 0.
+        anti_windup: conditional integration (see the module doc).
         limit: the command limit (1.0).
+        cmd: (n, 4) out: the commands [left, forward, climb, yaw rate], each in [-limit, limit].
     """
     err = np.empty(4)
     u = np.empty(4)

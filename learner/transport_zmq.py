@@ -447,8 +447,10 @@ def loss_draw(
 
     Args:
         seed: the loss seed (the scenario seed).
-        sender, receiver: the link's endpoints (for a request: the one asking, the one asked).
-        kind, step: the message's kind and discrete step.
+        sender: the link's sending endpoint (for a request: the one asking).
+        receiver: the link's receiving endpoint (for a request: the one asked).
+        kind: the message's kind.
+        step: the message's discrete step.
         nth: its index among the sender's messages of ``kind`` and ``step`` to ``receiver``.
         attempt: 0 the original, n the n-th repeat (for a request: the n-th request, from 0).
         nack: a request to send again (NACK), not the data.

@@ -356,7 +356,10 @@ def update_batch(
     """Apply m frames in the given (arrival) order; returns how many were accepted (or < 0).
 
     Args:
-        x, P, clock, count: the bank's state (module docstring), updated in place.
+        x: the bank's states (module docstring), updated in place.
+        P: the bank's covariances, updated in place.
+        clock: the bank's per-body times, updated in place.
+        count: the bank's per-body counters, updated in place.
         params: :func:`pack_params`.
         body_index: (m,) int64 index of each frame's body into the state's rows.
         capture_time_s: (m,) capture times, seconds.

@@ -215,8 +215,11 @@ def batch_step(
 
     Args:
         kin: the model's kinematics.
-        x: (n, d) states; P: (n, d, d) covariances; dt: (n,) intervals, seconds.
-        z: (n, 4) measurements (x, y, z, yaw); R: (4, 4) measurement covariance.
+        x: (n, d) states.
+        P: (n, d, d) covariances.
+        dt: (n,) intervals, seconds.
+        z: (n, 4) measurements (x, y, z, yaw).
+        R: (4, 4) measurement covariance.
         gate_chi2: NIS threshold.
 
     Returns:

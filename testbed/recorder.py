@@ -249,11 +249,14 @@ class Recorder:
 
         Args:
             t_s: simulation time of the decision, seconds.
-            step, episode: which step of which episode.
+            step: which step of the episode.
             joint_state: (m, 3) cells (x, y, level) the UAVs were in, S_k.
             joint_action: (m,) action indices taken, A_k.
             next_state: (m, 3) cells reached, S_{k+1}.
-            reward: GR of S_{k+1}; coverage, overlap: sum_i f_i and sum_i o_i of S_{k+1}.
+            reward: GR of S_{k+1}.
+            coverage: sum_i f_i of S_{k+1}.
+            overlap: sum_i o_i of S_{k+1}.
+            episode: which episode.
             uavs: UAV names in the order of the rows (default: none recorded).
         """
         w = self.writer

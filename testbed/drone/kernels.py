@@ -160,7 +160,8 @@ def firmware_inner_loops(
         target: (n, 4) reference targets (roll, pitch rad; vz m/s; yaw rate rad/s).
         ref: (n, 4) the reference models' states, advanced in place by one exact first-order
             step: ``ref += k_ref * (target - ref)``.
-        rows: (n, 13) state rows (velocity in columns 7 to 9); rot: (n, 3, 3).
+        rows: (n, 13) state rows (velocity in columns 7 to 9).
+        rot: (n, 3, 3) body-to-world rotation matrices.
         derived: (n, 6) Euler angles and body rates (:func:`euler_and_body_rates`).
         motor_n: (n, 4) current rotor thrusts, N.
         active: (n,) 1.0 where the motors run (not landed, not in emergency), else 0.0.

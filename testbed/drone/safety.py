@@ -57,6 +57,8 @@ def check(
     :func:`testbed.drone.kernels.geometry_screen` did not pass.
 
     Args:
+        limits: the scenario's safety limits.
+        names: the drones' names, for the reasons' wording.
         position_m: (n, 3) positions after the tick.
         rot: (n, 3, 3) body-to-world rotations after the tick.
         impact_velocity_m_s: (n, 3) velocities before the tick (a contact has already

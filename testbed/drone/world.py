@@ -235,7 +235,9 @@ class LabWorld:
         """Build the world: floor, field markers, one body per drone, firmware and link.
 
         Args:
+            scenario: the scenario (world, drone, firmware, link and physics sections).
             drones: None (the scenario's UAVs, by rank), a count, or names.
+            gui: open PyBullet's GUI instead of a headless (DIRECT) client.
             initial_positions: (n, 3) body positions in metres, or (n, 2) floor positions;
                 default the UAVs' ``pad_m`` (others in a row). z defaults to standing on the
                 floor, or ``firmware.takeoff_altitude_m`` when ``airborne``.

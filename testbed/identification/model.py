@@ -138,6 +138,7 @@ def fit_first_order(
         delay_s: known input delay (e.g. the link latency); None fits it too, on the sample
             grid in [0, max_delay_s] (tum_ardrone models a separate control latency of
             about 100 ms; a response with motor lag looks like a short dead time plus a lag).
+        max_delay_s: the largest delay tried when ``delay_s`` is None, seconds.
         tau_bounds_s: search interval for tau.
 
     The gain enters linearly and is solved in closed form for each tau; tau is found by a
@@ -272,7 +273,11 @@ def fit_axes(
 
     Args:
         t_s: (k,) times shared by all series.
+        inputs: per axis, the (k,) input (command) series.
+        responses: per axis, the (k,) measured response series.
         windows: per axis, the (start, end) time span to fit (default: everything).
+        axes: the axes to fit; an axis without both series is then an error.
+        delay_s: as for :func:`fit_first_order`.
     """
     t = np.asarray(t_s, dtype=float)
     out: dict[str, FirstOrderFit] = {}

@@ -104,7 +104,8 @@ def schedule_moves(
     """Waves that take every drone from ``start_m`` to ``goal_m`` (n, 3) without close passes.
 
     Args:
-        start_m, goal_m: (n, 3) positions, metres.
+        start_m: (n, 3) start positions, metres.
+        goal_m: (n, 3) goal positions, metres.
         rank_order: drone indices, highest rank first (the order of turns).
         clearance_m: the closest two moving paths may come (``world.min_separation_m`` plus
             the hull size).
