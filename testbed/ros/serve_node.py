@@ -35,6 +35,7 @@ import contextlib
 import logging
 import math
 import resource
+import signal
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -558,14 +559,42 @@ def serve(
     return stats
 
 
+class _SignalFlag:
+    """SIGINT/SIGTERM noted between ticks instead of raised inside one (a tick cut in half
+    would leave the world and the mocap out of step); a second signal raises at once."""
+
+    def __init__(self) -> None:
+        self.exc: BaseException | None = None
+        self._saved: dict[int, Any] = {}
+
+    def _handler(self, signum: int, _frame: Any) -> None:
+        exc: BaseException = (
+            KeyboardInterrupt()
+            if signum == signal.SIGINT
+            else Interrupted(f"signal {signal.Signals(signum).name}")
+        )
+        if self.exc is not None:
+            raise exc
+        self.exc = exc
+
+    def __enter__(self) -> _SignalFlag:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            self._saved[sig] = signal.signal(sig, self._handler)
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        for sig, handler in self._saved.items():
+            signal.signal(sig, handler)
+
+
 def _run(
     served: _Served,
     options: ServeOptions,
     stats: ServeStats,
     on_ready: Callable[[], None] | None,
 ) -> None:
-    # The first tick compiles the world's and the emulator's kernels (seconds, once per
-    # process): done before the pacing starts, so the clock does not begin behind.
+    # The first ticks compile the world's, the emulator's and the recorder's kernels
+    # (seconds, once per process): done before the pacing starts and before ready.
     served.bridge.publish_clock(0.0)
     while served.world.t_s < WARMUP_S:
         served.tick()
@@ -573,37 +602,34 @@ def _run(
     pacer = _Pacer(options.real_time_factor, stats, served.world.t_s, served.slip)
     if not options.sim_time:
         served.t0 = time.time() - served.world.t_s  # stamps: the wall clock from here on
-    served.bridge.set_ready(True)
-    if on_ready is not None:
-        on_ready()
     world = served.world
     end = math.inf if options.duration_s is None else options.duration_s
-    signal_exc: BaseException | None = None
-    try:
-        while world.t_s < end - 1e-9:
+    with _SignalFlag() as flag:
+        served.bridge.set_ready(True)
+        if on_ready is not None:
+            on_ready()
+        while world.t_s < end - 1e-9 and flag.exc is None:
             served.tick()
             pacer.wait(world.t_s)
-        stats.ended_by = "duration"
-    except (KeyboardInterrupt, Interrupted) as exc:
-        signal_exc = exc
-        stats.ended_by = str(exc) or "SIGINT"
-        log.warning("%s: landing every drone", stats.ended_by)
-    # Land: the drones come down on their own firmware, the graph still sees them.
-    served.accept_commands = False
-    world.land()
-    t_stop = world.t_s + LAND_TIMEOUT_S
-    try:
-        while not served.all_down() and world.t_s < t_stop:
-            served.tick()
-            pacer.wait(world.t_s)
-        # One more navdata period so subscribers see the landed state.
-        t_last = world.t_s + 2.0 / NAVDATA_HZ
-        while world.t_s < t_last:
-            served.tick()
-            pacer.wait(world.t_s)
-    except (KeyboardInterrupt, Interrupted) as exc:  # a second signal: stop now
-        signal_exc = signal_exc or exc
-        log.warning("second signal: stopping before every drone is down")
+        stats.ended_by = "duration" if flag.exc is None else (str(flag.exc) or "SIGINT")
+        if flag.exc is not None:
+            log.warning("%s: landing every drone", stats.ended_by)
+        # Land: the drones come down on their own firmware, the graph still sees them.
+        served.accept_commands = False
+        world.land()
+        t_stop = world.t_s + LAND_TIMEOUT_S
+        try:
+            while not served.all_down() and world.t_s < t_stop:
+                served.tick()
+                pacer.wait(world.t_s)
+            # Two more navdata periods so subscribers see the landed state.
+            t_last = world.t_s + 2.0 / NAVDATA_HZ
+            while world.t_s < t_last:
+                served.tick()
+                pacer.wait(world.t_s)
+        except (KeyboardInterrupt, Interrupted):
+            log.warning("second signal: stopping before every drone is down")
+        signal_exc = flag.exc
     stats.landed = served.all_down()
     stats.sim_s = world.t_s - pacer.t0_s
     stats.wall_s = pacer.elapsed()
