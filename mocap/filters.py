@@ -1,8 +1,8 @@
 """Kalman filters that turn mocap frames into state estimates: one filterpy filter per body.
 
 ``[filter] backend`` picks who does the arithmetic, with the same results and API: filterpy's
-``KalmanFilter`` per body (the reference), the same steps written out in numpy, or numba
-kernels over all bodies at once (``"compiled"``, :mod:`mocap.filter_kernel`).
+``KalmanFilter`` per body (``"filterpy"``, the reference), or numba kernels over all bodies
+at once (``"compiled"``, :mod:`mocap.filter_kernel`, equal to filterpy's within 1e-9).
 
 State per body, ENU world frame, yaw about +z: ``[x, y, z, yaw, vx, vy, vz, yaw_rate]`` for
 the constant-velocity model (``cv``), followed by ``[ax, ay, az, yaw_acc]`` for the
@@ -20,9 +20,9 @@ after :data:`REINIT_AFTER_REJECTIONS` rejections in a row (the filter locked ont
 pose, the body really jumped, or it out-manoeuvred the model): position and yaw from the
 frame, rates kept from the prediction with a widened covariance.
 
-filterpy 2.0.0 pitfalls (``shared/reference/ardrone2-and-lab.md``): ``kinematic_kf`` builds a
-wrong H, so H is built here by hand; a 1-D ``z`` broadcasts silently in ``update``, so ``z``
-is always passed as a (4, 1) column.
+filterpy 2.0.0 pitfalls (its ``common/kinematic.py`` and ``kalman/kalman_filter.py``):
+``kinematic_kf`` builds a wrong H, so H is built here by hand; a 1-D ``z`` broadcasts
+silently in ``update``, so ``z`` is always passed as a (4, 1) column.
 """
 
 from __future__ import annotations
@@ -51,8 +51,6 @@ MIN_POSITION_STD_M = 1e-5
 MIN_YAW_STD_RAD = 1e-5
 REINIT_AFTER_REJECTIONS = 5
 TWO_PI = 2.0 * pi
-_inv = np.linalg.inv
-_dot = np.dot
 
 
 @dataclass(frozen=True)
@@ -69,9 +67,8 @@ class NoiseModel:
         gate_chi2: NIS threshold (4 degrees of freedom).
         reinit_after_s: a gap without accepted frames longer than this re-initialises.
         rate_hz: the stream's nominal rate, to count lost frames from gaps.
-        backend: "filterpy" (filterpy's KalmanFilter methods), "numpy" (the same
-            arithmetic written out) or "compiled" (numba kernels over all bodies,
-            :mod:`mocap.filter_kernel`); see ``[filter] backend``.
+        backend: "filterpy" (filterpy's KalmanFilter methods) or "compiled" (numba kernels
+            over all bodies, :mod:`mocap.filter_kernel`); see ``[filter] backend``.
     """
 
     order: int
@@ -85,6 +82,7 @@ class NoiseModel:
 
     @property
     def dim_x(self) -> int:
+        """The state dimension: 4 axes times the model's order."""
         return AXES * self.order
 
     @staticmethod
@@ -164,12 +162,14 @@ class Kinematics:
         return hit
 
     def transition(self, dt: float) -> FloatArray:
+        """(d, d) state transition over ``dt`` seconds."""
         out = self._f_terms[0].copy()
         for k in range(1, self.order):
             out += dt**k * self._f_terms[k]
         return out
 
     def process_noise(self, dt: float) -> FloatArray:
+        """(d, d) process noise over ``dt`` seconds."""
         out = np.zeros_like(self._q_terms[0])
         for k in range(1, 2 * self.order):
             out += dt**k * self._q_terms[k]
@@ -210,8 +210,9 @@ def batch_step(
 ) -> tuple[FloatArray, FloatArray, FloatArray, np.ndarray]:
     """One predict + gated update for n filters at once, in numpy (the vectorised reference path).
 
-    The same arithmetic as :class:`BodyFilter` with filterpy (Joseph-form update), for the
-    benchmark's side-by-side figure and as a cross-check of the filterpy path.
+    The same arithmetic as :class:`BodyFilter` with filterpy (Joseph-form update), written
+    out independently of filterpy: the tests pin the filterpy bank to it, and ``testbed bench
+    mocap`` times it (``us_per_frame_batch_step_numpy``).
 
     Args:
         kin: the model's kinematics.
@@ -313,9 +314,9 @@ class BodyFilter:
         self.t_seen = -np.inf
         self.rejected_in_row = 0
         self.frames = self.lost = self.rejected = self.stale = self.reinits = 0
-        self._numpy = model.backend == "numpy"
 
     def initialise(self, t: float, z: FloatArray) -> None:
+        """Start the filter at time ``t`` on measurement ``z`` (4,); rates zero."""
         x = np.zeros((self.model.dim_x, 1))
         x[:DIM_Z, 0] = z
         self.kf.x = x
@@ -369,13 +370,7 @@ class BodyFilter:
             return float("nan"), True
         kf = self.kf
         F, Q = self.kin.matrices(t - self.t_state)
-        if self._numpy:
-            # filterpy's predict without its prior copies; np.dot as filterpy (cheaper than
-            # matmul's ufunc machinery on 8 x 8).
-            kf.x = _dot(F, kf.x)
-            kf.P = _dot(_dot(F, kf.P), F.T) + Q
-        else:
-            kf.predict(F=F, Q=Q)
+        kf.predict(F=F, Q=Q)
         self.t_state = t
         if self.rejected_in_row >= REINIT_AFTER_REJECTIONS:
             log.debug("re-acquired at %.3f s after %d rejections", t, self.rejected_in_row)
@@ -385,8 +380,6 @@ class BodyFilter:
         # The yaw measurement unwrapped next to the state's, so the innovation is wrapped.
         yaw = float(kf.x[3, 0])
         z[3] = yaw + _wrap(float(z[3]) - yaw)
-        if self._numpy:
-            return self._update_numpy(t, z)
         kf.update(z.reshape(DIM_Z, 1))
         # Gate on filterpy's own innovation and S^-1 (no second inversion); a rejected frame
         # is undone, which is cheaper than gating first since rejections are rare.
@@ -398,33 +391,6 @@ class BodyFilter:
             self.rejected_in_row += 1
             return nis, False
         kf.x[3, 0] = _wrap(float(kf.x[3, 0]))
-        self.t_accepted = t
-        self.rejected_in_row = 0
-        return nis, True
-
-    def _update_numpy(self, t: float, z: FloatArray) -> tuple[float, bool]:
-        """filterpy's ``KalmanFilter.update`` (Joseph form) on the filter's arrays, gated first.
-
-        H only selects (x, y, z, yaw), so ``H x``, ``P H^T`` and ``H P H^T`` are slices, exactly
-        as filterpy's products with H give them; S is inverted with numpy as filterpy does.
-        """
-        kf = self.kf
-        x, P = kf.x, kf.P
-        y = z - x[:DIM_Z, 0]
-        pht = P[:, :DIM_Z]
-        si = _inv(pht[:DIM_Z] + kf.R)
-        nis = float(_dot(_dot(y, si), y))
-        if nis > self.model.gate_chi2:
-            self.rejected += 1
-            self.rejected_in_row += 1
-            return nis, False
-        k = _dot(pht, si)
-        x = x + _dot(k, y[:, None])
-        i_kh = self.kin.identity.copy()
-        i_kh[:, :DIM_Z] -= k
-        kf.P = _dot(_dot(i_kh, P), i_kh.T) + _dot(_dot(k, kf.R), k.T)
-        x[3, 0] = _wrap(float(x[3, 0]))
-        kf.x = x
         self.t_accepted = t
         self.rejected_in_row = 0
         return nis, True

@@ -77,10 +77,7 @@ class Filter(Section):
     gate_chi2: float = Field(18.47, gt=0)  # chi-square, 4 dof, 0.999
     reinit_after_s: float = Field(0.5, gt=0)
     # "filterpy": one filterpy KalmanFilter per body does each predict and update (the
-    # mission's filters). "numpy": the same predict and Joseph-form update written out in
-    # numpy on the filter's arrays (H only selects x, y, z, yaw), equal to filterpy's to
-    # 1e-12 (tests/mocap/test_filter_backend.py) at about half the cost per frame.
-    # "compiled": the same filter for all bodies in numba kernels (mocap/filter_kernel.py),
-    # one call per batch of frames and one per estimate, equal to filterpy's within 1e-9
-    # with the same gating decisions (tests/mocap/test_filter_compiled.py).
-    backend: Literal["filterpy", "numpy", "compiled"] = "filterpy"
+    # mission's filters). "compiled": the same filter for all bodies in numba kernels
+    # (mocap/filter_kernel.py), one call per batch of frames and one per estimate, equal to
+    # filterpy's within 1e-9 with the same gating decisions (tests/mocap/test_filter_compiled.py).
+    backend: Literal["filterpy", "compiled"] = "filterpy"
