@@ -280,6 +280,7 @@ class AxisDesign:
     plant: DiscretePlant = field(repr=False)
 
     def as_dict(self) -> dict[str, Any]:
+        """The design as a flat dict: gains, pole-placement start, spec, candidates evaluated."""
         return {
             "kp": self.gains.kp,
             "kd": self.gains.kd,
@@ -360,6 +361,7 @@ class Design:
         return out
 
     def as_dict(self) -> dict[str, Any]:
+        """The rate, latency and every axis's design as a dict (for the run folder)."""
         return {
             "rate_hz": self.rate_hz,
             "latency_s": self.latency_s,
@@ -367,10 +369,12 @@ class Design:
         }
 
     def predicted(self) -> dict[str, Any]:
+        """Every axis's predicted step response as a dict."""
         return {axis: d.prediction.as_dict() for axis, d in self.axes.items()}
 
 
 def scenario_specs(s: Scenario) -> dict[Axis, Spec]:
+    """The scenario's requested step response per axis (``xy``, ``z``, ``yaw``)."""
     c = s.controller
     return {"xy": c.spec_xy, "z": c.spec_z, "yaw": c.spec_yaw}
 

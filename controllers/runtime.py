@@ -65,6 +65,7 @@ class PDGains:
 
     @classmethod
     def from_scenario(cls, s: Scenario) -> PDGains:
+        """The gains of the scenario's ``[controller]`` section."""
         c = s.controller
         return cls(
             kp_xy=c.kp_xy,
