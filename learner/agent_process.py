@@ -63,6 +63,7 @@ class CountingStream:
         self.count = 0
 
     def next(self) -> list[float]:
+        """The next step's draws, counted."""
         self.count += 1
         return self._stream.next()
 
@@ -123,6 +124,7 @@ def setup_payload(
 
 
 def decode_setup(payload: dict[str, Any]) -> Setup:
+    """The set-up message's payload as a :class:`Setup` (its scenario parsed from TOML)."""
     data = tomllib.loads(str(payload["scenario_toml"]))
     return Setup(
         scenario=scenario_from_dict(data, "<set-up from driver>"),
@@ -185,6 +187,7 @@ class AgentServer:
         self.failed_rounds = 0
 
     def serve(self) -> None:
+        """Answer the driver's commands until it says bye."""
         c = FIRST_COMMAND
         while True:
             try:
@@ -200,6 +203,7 @@ class AgentServer:
             c += 1
 
     def handle(self, op: str, p: dict[str, Any]) -> dict[str, Any] | None:
+        """One command ``op`` with payload ``p``: the reply's payload, or None for no reply."""
         a = self.agent
         if op == "act":
             return self.act(int(p["k"]), np.asarray(p["cell"]), float(p["epsilon"]))
@@ -317,6 +321,7 @@ def run_agent(name: str, driver: str, bind: str, advertise: str | None = None) -
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m learner.agent_process NAME --driver ADDRESS ...``; the exit status."""
     parser = argparse.ArgumentParser(
         prog="python -m learner.agent_process", description="one UAV's learner agent process"
     )

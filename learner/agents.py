@@ -215,6 +215,7 @@ class CeqAgent(_Learner):
 
     # -- phase 2 ---------------------------------------------------------------------------
     def share_q(self, step: int) -> None:
+        """Phase 2: the joint state from the received cells, its features and Q row, broadcast."""
         self.state = self._joint_state(step)
         self.enc = self.features.encode(self.state)
         self.q = self.features.q_all(self.theta, self.enc)
@@ -360,6 +361,7 @@ class BaselineAgent(_Learner):
         self.last_path = "independent"
 
     def share_q(self, step: int) -> None:
+        """Phase 2: the joint state's features and the own Q row (not shared: it learns alone)."""
         self.enc = self.features.encode(np.array(self._joint_state(step), dtype=np.int64))
         self.q = self.features.q_all(self.theta, self.enc)
         if self.admissible_only:
@@ -371,6 +373,7 @@ class BaselineAgent(_Learner):
             self.qv = self.q
 
     def decide(self, step: int, epsilon: float, act: bool = True) -> int:
+        """Phase 3: learn from the pending transition, then choose the own action."""
         self._apply_pending(lambda: float(self.qv.max()))
         if not act:
             return -1
@@ -382,6 +385,7 @@ class BaselineAgent(_Learner):
         return self.action
 
     def observe(self, step: int, reward: float, done: bool) -> None:
+        """Phase 4: keep the step's transition, or apply it at once when ``done``."""
         self._keep(self.action, reward, done)
 
 
@@ -455,9 +459,11 @@ class Team:
 
     @property
     def thetas(self) -> list[np.ndarray]:
+        """Each agent's parameters, in team order."""
         return [a.theta for a in self.agents]
 
     def set_learning(self, on: bool) -> None:
+        """Learning on or off (off: greedy evaluation, nothing updated)."""
         for a in self.agents:
             a.learning = on
             a.drop_pending()

@@ -78,6 +78,7 @@ class CeResult:
 
     @property
     def sigma(self) -> np.ndarray:
+        """The CE: (n,) probabilities over joint actions (uniform on a pure set)."""
         if self._sigma is None:
             assert self.pure is not None, "a result without sigma is built from its pure set"
             s = np.zeros(self._n)
@@ -87,6 +88,7 @@ class CeResult:
 
     @property
     def values(self) -> np.ndarray:
+        """(m,) each agent's expected Q under the CE."""
         if self._values is None:
             assert self._vfill is not None, "a result without values is built with value_fill"
             m, v = self._vfill
@@ -168,12 +170,14 @@ class CscPattern:
 
     @classmethod
     def get(cls, m: int) -> CscPattern:
+        """The pattern for ``m`` agents (built once, then cached)."""
         p = cls._cache.get(m)
         if p is None:
             p = cls._cache[m] = CscPattern(m)
         return p
 
     def values(self, qs: np.ndarray) -> np.ndarray:
+        """The nonzero values of [G; 1] for ``qs`` (m, n), in the pattern's column order."""
         dev = qs[self.agent, self.joint] - qs[self.agent, self.alt]
         out = np.empty((len(dev), self.per + 1))
         out[:, : self.per] = dev
@@ -353,6 +357,7 @@ class CvxpyLp:
         self._compiled = False
 
     def solve(self, G: np.ndarray, c: np.ndarray, egal: np.ndarray | None = None) -> np.ndarray:
+        """max c.sigma (or, with ``egal``, max t s.t. t <= egal_i.sigma) over CEs, with cvxpy."""
         self.G.value = G
         if self.E is not None:
             self.E.value = egal
@@ -372,6 +377,7 @@ class OsqpQp:
         self.lam = lam
 
     def solve(self, G: np.ndarray, c: np.ndarray, egal: np.ndarray | None = None) -> np.ndarray:
+        """max c.sigma - (lam / 2) abs(sigma)^2 (or the eCE's t) over CEs, with OSQP."""
         import osqp
 
         n = G.shape[1]
@@ -493,6 +499,7 @@ class CeSolver:
         return self.solve(np.vstack(rows))
 
     def solve(self, qs: np.ndarray) -> CeResult:
+        """The CE of the stage game ``qs`` (m, n) by this solver's objective and path."""
         qs = np.asarray(qs, dtype=float).reshape(self.m, self.n)
         path = self.solver
         if path in ("auto", "closed"):

@@ -74,6 +74,7 @@ class Fsr:
 
     @staticmethod
     def q_one(theta: np.ndarray, enc: np.ndarray, a: int) -> float:
+        """Q(S, A) for the one joint action ``a``."""
         return float(theta[enc, a].sum())
 
     @staticmethod
@@ -125,10 +126,12 @@ class Rbf:
 
     @staticmethod
     def update(theta: np.ndarray, enc: np.ndarray, a: int, step: float) -> None:
+        """theta += step * phi(S, A) in column ``a``."""
         theta[:, a] += step * enc
 
     @staticmethod
     def td_update(theta: np.ndarray, enc: np.ndarray, a: int, target: float, alpha: float) -> None:
+        """One TD step toward ``target`` for joint action ``a`` (Algorithm 1's update)."""
         col = theta[:, a]
         col += (alpha * (target - float(enc @ col))) * enc
 

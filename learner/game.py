@@ -93,11 +93,13 @@ class GridGeometry:
 
     @classmethod
     def from_scenario(cls, s: Scenario) -> GridGeometry:
+        """The geometry of the scenario's ``[grid]``."""
         g = s.grid
         return cls(g.nx, g.ny, g.nz, g.cell_size_m, g.level_height_m, g.origin_m)
 
     @property
     def shape(self) -> tuple[int, int, int]:
+        """(nx, ny, nz) cells."""
         return (self.nx, self.ny, self.nz)
 
     def cell_to_m(self, cells: np.ndarray) -> np.ndarray:
@@ -191,13 +193,16 @@ class CoverageGame:
 
     # -- cells --------------------------------------------------------------------------
     def flat(self, cell: tuple[int, int, int] | np.ndarray) -> int:
+        """The flat index ``(x * ny + y) * nz + z`` of one cell."""
         return (int(cell[0]) * self._ny + int(cell[1])) * self._nz + int(cell[2])
 
     def flat_many(self, cells: np.ndarray) -> np.ndarray:
+        """The flat indices of cells (..., 3)."""
         c = np.asarray(cells, dtype=np.int64)
         return (c[..., 0] * self.shape[1] + c[..., 1]) * self.shape[2] + c[..., 2]
 
     def in_grid(self, cell: np.ndarray) -> bool:
+        """Whether ``cell`` (3,) is inside the grid."""
         return bool(np.all(cell >= 0) and np.all(cell < np.array(self.shape)))
 
     def random_state(self, rng: np.random.Generator) -> np.ndarray:
@@ -271,12 +276,14 @@ class CoverageGame:
         return out
 
     def joint_index(self, actions: np.ndarray | list[int]) -> int:
+        """The joint index of one action per UAV (UAV 0's action the slowest digit)."""
         j = 0
         for a in actions:
             j = j * N_ACTIONS + int(a)
         return j
 
     def joint_actions(self, joint: int) -> list[int]:
+        """The actions per UAV of joint index ``joint`` (the inverse of :meth:`joint_index`)."""
         out = []
         for _ in range(self.m):
             out.append(joint % N_ACTIONS)
@@ -311,6 +318,7 @@ class CoverageGame:
         return total >= self.fb
 
     def success(self, state: np.ndarray) -> bool:
+        """Whether ``state`` is a goal: at least ``fb`` field points covered, no overlap."""
         f, o = self.counts(state)
         return bool(f.sum() >= self.fb and o.sum() <= 0)
 

@@ -180,11 +180,13 @@ class InProcessHub:
         }
 
     def endpoint(self, name: str) -> InProcessTransport:
+        """The transport of agent ``name``."""
         if name not in self._boxes:
             raise MessageError(f"no agent {name!r} in this hub ({self.names})")
         return InProcessTransport(self, name)
 
     def deliver(self, to: str, msg: Message) -> None:
+        """Put ``msg`` in the box of agent ``to`` (serialised and back when ``serialise``)."""
         box = self._boxes.get(to)
         if box is None:
             raise MessageError(f"no agent {to!r} in this hub ({self.names})")
@@ -201,6 +203,7 @@ class InProcessHub:
         self.count += 1
 
     def take(self, to: str, kind: str, sender: str, step: int) -> Message:
+        """Take the message of ``kind`` from ``sender`` for ``step`` out of the box of ``to``."""
         box = self._boxes[to]
         key = (kind, sender, step)
         got = box.pop(key, None)
@@ -219,6 +222,7 @@ class InProcessHub:
         return sum(len(v) if isinstance(v, list) else 1 for v in self._boxes[to].values())
 
     def clear(self) -> None:
+        """Empty every box."""
         for box in self._boxes.values():
             box.clear()
 
@@ -236,22 +240,27 @@ class InProcessTransport:
 
     @property
     def name(self) -> str:
+        """This agent's name (its UAV's name)."""
         return self._name
 
     @property
     def peers(self) -> tuple[str, ...]:
+        """The other agents' names."""
         return self._peers
 
     def send(self, to: str, msg: Message) -> None:
+        """Deliver ``msg`` to the agent ``to`` (in order per sender and receiver)."""
         self._hub.deliver(to, msg)
 
     def broadcast(self, msg: Message) -> None:
+        """Deliver ``msg`` to every peer."""
         for peer in self._peers:
             self._hub.deliver(peer, msg)
 
     def receive(self, kind: str, sender: str, step: int, timeout: float | None = None) -> Message:
         # The common case (one message under its key) straight from the own box; the rest
         # (not sent yet, or several under one key) as InProcessHub.take does it.
+        """The message of ``kind`` from ``sender`` for ``step``."""
         got = self._box.get((kind, sender, step))
         if got is None or isinstance(got, list):
             return self._hub.take(self._name, kind, sender, step)
@@ -259,6 +268,7 @@ class InProcessTransport:
         return got
 
     def close(self) -> None:
+        """Release the transport's resources."""
         pass
 
 

@@ -68,11 +68,13 @@ class TeamPolicy:
         )
 
     def save(self, path: Path | str) -> None:
+        """Write the policy as ``policy.npz`` (:func:`learner.train.save_policy`)."""
         save_policy(path, self.scenario, self.team, episodes_done=self.episodes_done)
 
     # -- geometry ----------------------------------------------------------------------------
     @property
     def names(self) -> tuple[str, ...]:
+        """The UAVs' names, in team order."""
         return self.game.names
 
     def cell_to_m(self, cells: np.ndarray) -> np.ndarray:

@@ -104,6 +104,7 @@ class StayOnFallback:
         self.team = team
 
     def step_cells(self, state: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """The game's next cells, or ``state`` unchanged when the round fell back."""
         if self.team.fell_back:
             return np.array(state, dtype=np.int64, copy=True)
         return self.game.step_cells(state, actions)
@@ -460,6 +461,7 @@ class ProcessTeam:
         self.step += 1
 
     def set_learning(self, on: bool) -> None:
+        """Learning on or off (off: greedy evaluation, nothing updated)."""
         self.learning = bool(on)
         self._pending = False
         self._command("learning", on=bool(on))
@@ -470,6 +472,7 @@ class ProcessTeam:
 
     @property
     def thetas(self) -> list[np.ndarray]:
+        """Each agent's parameters, in team order."""
         if self._closed:
             return [a.theta for a in self._closed_agents()]
         c = self._command("theta")
@@ -483,6 +486,7 @@ class ProcessTeam:
 
     @property
     def agents(self) -> list[AgentView]:
+        """One entry per UAV, in team order."""
         if self._closed:
             return self._closed_agents()
         thetas = self.thetas

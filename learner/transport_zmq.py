@@ -143,6 +143,7 @@ class ZmqTransport:
 
     @property
     def name(self) -> str:
+        """This agent's name (its UAV's name)."""
         return self._name
 
     def configure(self, liveness: Liveness, faults: LinkFaults, loss_seed: int) -> None:
@@ -154,6 +155,7 @@ class ZmqTransport:
 
     @property
     def peers(self) -> tuple[str, ...]:
+        """The other agents' names."""
         return tuple(self._push)
 
     def connect(self, addresses: Mapping[str, str]) -> None:
@@ -172,6 +174,7 @@ class ZmqTransport:
         self._beats.connect(self._addresses)
 
     def send(self, to: str, msg: Message) -> None:
+        """Deliver ``msg`` to the agent ``to`` (in order per sender and receiver)."""
         sock = self._push.get(to)
         if sock is None:
             raise MessageError(f"{self._name}: no peer {to!r} (peers: {self.peers})")
@@ -236,6 +239,7 @@ class ZmqTransport:
             self._push_frames(to, [DATA + tag + sent[0], *sent[1:]], ident)
 
     def broadcast(self, msg: Message) -> None:
+        """Deliver ``msg`` to every peer."""
         for peer in self._push:
             self.send(peer, msg)
 
@@ -370,6 +374,7 @@ class ZmqTransport:
         return n
 
     def close(self) -> None:
+        """Release the transport's resources."""
         if self._closed:
             return
         self._closed = True
