@@ -398,10 +398,12 @@ class MocapEmulator:
 
     @property
     def rate_hz(self) -> int:
+        """Capture rate, Hz."""
         return self.config.rate_hz
 
     @property
     def period_s(self) -> float:
+        """Capture period, s."""
         return 1.0 / self.config.rate_hz
 
     def capture_times(self, duration_s: float, start_s: float = 0.0) -> FloatArray:

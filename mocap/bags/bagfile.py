@@ -206,6 +206,7 @@ class BagWriter:
 
     @property
     def is_open(self) -> bool:
+        """Whether the bag is still open for writing."""
         return self._writer is not None
 
     def close(self) -> None:
@@ -504,17 +505,21 @@ class BagReader:
 
     @property
     def message_count(self) -> int:
+        """Messages in the bag, over all topics."""
         return sum(t.count for t in self.topics.values())
 
     @property
     def start_ns(self) -> int:
+        """The first message's log time, ns (0 for an empty bag)."""
         return int(self._reader.start_time) if self.message_count else 0
 
     @property
     def end_ns(self) -> int:
+        """The last message's log time, ns (0 for an empty bag)."""
         return int(self._reader.end_time) if self.message_count else 0
 
     def close(self) -> None:
+        """Close the reader (errors on closing a damaged bag are ignored)."""
         with contextlib.suppress(Exception):
             self._reader.close()
 

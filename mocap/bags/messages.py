@@ -215,6 +215,7 @@ def expand_group(encoding: str, kind: str, payload: tuple[Any, ...]) -> GroupMes
 
 
 def cmd_topic(body: str) -> str:
+    """``/<body>/cmd_vel``."""
     return f"/{body}/cmd_vel"
 
 
@@ -231,10 +232,12 @@ def empty_bytes(encoding: str) -> bytes:
 
 
 def estimate_topic(body: str) -> str:
+    """``/<body>/estimate``."""
     return f"/{body}/estimate"
 
 
 def ground_truth_topic(body: str) -> str:
+    """``/<body>/ground_truth``."""
     return f"/{body}/ground_truth"
 
 

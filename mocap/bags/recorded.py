@@ -83,6 +83,7 @@ class TopicMap:
     given: tuple[str, ...] = ()  # keys the map file set (checked against the bag)
 
     def pattern(self, kind: str) -> re.Pattern[str]:
+        """The topic pattern of ``kind`` as a regex capturing ``body``."""
         text: str = getattr(self, kind)
         parts = text.split("{body}")
         return re.compile("^" + "(?P<body>[^/]+)".join(re.escape(p) for p in parts) + "$")
@@ -197,6 +198,7 @@ class Series:
 
     @property
     def t_s(self) -> FloatArray:
+        """The times in seconds."""
         return from_ns(self.t_ns)
 
     def __len__(self) -> int:
@@ -215,10 +217,12 @@ class Requests:
 
     @classmethod
     def empty(cls) -> Requests:
+        """No requests."""
         return cls(np.zeros(0, dtype=np.int64), ())
 
     @property
     def t_s(self) -> FloatArray:
+        """The send times in seconds."""
         return from_ns(self.t_ns)
 
     def __len__(self) -> int:
@@ -260,10 +264,12 @@ class Recorded:
     single_topics: Mapping[str, str | None]
 
     def body(self, name: str) -> BodyRecord:
+        """The record of body ``name``."""
         return next(b for b in self.bodies if b.body == name)
 
     @property
     def names(self) -> tuple[str, ...]:
+        """The bodies' names, in the bag's order."""
         return tuple(b.body for b in self.bodies)
 
 

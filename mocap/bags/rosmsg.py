@@ -50,6 +50,7 @@ def body_from_topic(topic: str) -> str:
 
 
 def is_pose_topic(topic: str) -> bool:
+    """Whether ``topic`` is a mocap pose topic (``/vrpn_client_node/<body>/pose``)."""
     return _TOPIC_RE.match(topic) is not None
 
 

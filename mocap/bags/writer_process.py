@@ -228,6 +228,7 @@ class ProcessBagWriter:
 
     @property
     def is_open(self) -> bool:
+        """Whether the writer is still open."""
         return self._conn is not None
 
     @property
