@@ -103,10 +103,12 @@ class Recorder:
 
     @property
     def enabled(self) -> bool:
+        """Whether a bag is being written."""
         return self.writer is not None
 
     @property
     def path(self) -> Path | None:
+        """The bag's path (None when not recording)."""
         return None if self.writer is None else self.writer.path
 
     @property

@@ -216,6 +216,7 @@ class RunFolder:
 
     @property
     def failed(self) -> bool:
+        """Whether :meth:`fail` was called."""
         return self._failure is not None
 
     @property

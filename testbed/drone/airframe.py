@@ -79,6 +79,7 @@ class Airframe:
 
     @classmethod
     def from_section(cls, d: Drone) -> Airframe:
+        """The airframe of the scenario's ``[drone]`` section."""
         xy = d.arm_length_m * np.stack((np.cos(ROTOR_ANGLES_RAD), np.sin(ROTOR_ANGLES_RAD)))
         mix = np.vstack(
             (

@@ -110,6 +110,7 @@ class ReferenceModel:
 
     @property
     def tilt_max_rad(self) -> float:
+        """The largest tilt set-point, rad."""
         return float(self.scale[PITCH])
 
 

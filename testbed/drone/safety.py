@@ -31,6 +31,7 @@ class SafetyLimits:
 
     @classmethod
     def from_section(cls, w: World, geofence: bool = True) -> SafetyLimits:
+        """The limits of the scenario's ``[world]`` section."""
         return cls(
             volume_min_m=np.asarray(w.capture_volume.min_m, dtype=float),
             volume_max_m=np.asarray(w.capture_volume.max_m, dtype=float),

@@ -74,6 +74,7 @@ def connect(gui: bool) -> int:
 
 
 def configure(client: int, physics_hz: int, gravity_m_s2: float) -> None:
+    """Reset the client's simulation: gravity, the physics step and one substep per tick."""
     pb.resetSimulation(physicsClientId=client)
     pb.setGravity(0.0, 0.0, -gravity_m_s2, physicsClientId=client)
     pb.setTimeStep(1.0 / physics_hz, physicsClientId=client)

@@ -123,6 +123,7 @@ class WorldState:
 
     @property
     def n(self) -> int:
+        """The number of drones."""
         return len(self.names)
 
     def modes(self) -> tuple[Mode, ...]:

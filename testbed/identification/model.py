@@ -90,6 +90,7 @@ class FirstOrderFit:
     samples: int
 
     def as_dict(self) -> dict[str, float]:
+        """The fit as a flat dict."""
         return asdict(self)
 
 

@@ -27,6 +27,7 @@ log = logging.getLogger(__name__)
 
 
 def write_steps_csv(path: Path, steps: list[int], first_episode: int = 0) -> None:
+    """Write ``steps_per_episode.csv``: one row per episode (number, steps)."""
     with path.open("w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["episode", "steps"])

@@ -245,6 +245,7 @@ class RequestSchedule:
 
     @classmethod
     def of(cls, bodies: list[BodyRecord], t0: float, dt: float) -> RequestSchedule:
+        """The bodies' requests from ``t0`` on, as ticks of ``dt``, in time order."""
         rows = [
             (round((t - t0) / dt), i, kind)
             for i, b in enumerate(bodies)

@@ -57,6 +57,7 @@ class MasterClient:
         return self._call(self.uri, method, *args)
 
     def answers(self) -> bool:
+        """Whether the master answers."""
         try:
             self.call("getPid")
         except (OSError, xmlrpc.client.Error, MasterCallError):
@@ -72,6 +73,7 @@ class MasterClient:
         )
 
     def publishers(self, topic: str) -> tuple[str, ...]:
+        """The nodes publishing ``topic``."""
         return self.system_state()[0].get(topic, ())
 
     def topic_types(self) -> dict[str, str]:
@@ -79,6 +81,7 @@ class MasterClient:
         return {t: ty for t, ty in self.call("getTopicTypes")}
 
     def node_uri(self, node: str) -> str | None:
+        """The XML-RPC URI of ``node`` (None when the master does not know it)."""
         try:
             uri: str = self.call("lookupNode", node)
         except MasterCallError:
@@ -101,14 +104,17 @@ class MasterClient:
         return True
 
     def get_param(self, name: str, default: Any = None) -> Any:
+        """The parameter ``name`` on the master, or ``default``."""
         try:
             return self.call("getParam", name)
         except MasterCallError:
             return default
 
     def set_param(self, name: str, value: Any) -> None:
+        """Set the parameter ``name`` on the master."""
         self.call("setParam", name, value)
 
     def delete_param(self, name: str) -> None:
+        """Delete the parameter ``name`` (nothing if it is not set)."""
         with contextlib.suppress(MasterCallError):
             self.call("deleteParam", name)

@@ -329,29 +329,36 @@ class RosPlant:
     def start(self) -> None:
         # What arrived while the team trained is history: the filters start from the last
         # pose (kept in the mailbox), the events from now.
+        """Begin the plant's events now (after any setup, e.g. training the team)."""
         self.mail.poses.clear()
         self._t = self.clock.now()
         self._next = self._t
 
     @property
     def t_s(self) -> float:
+        """The plant's time now, seconds."""
         return self._t
 
     @property
     def event(self) -> int:
+        """An index of the current event, increasing with each :meth:`advance`."""
         return self._event
 
     @property
     def floor_z_m(self) -> float:
+        """A landed drone's body height above the floor, m."""
         return 0.5 * self.s.drone.hull_height_m
 
     def deadline_s(self, seconds: float) -> float:
+        """The plant time ``seconds`` from now, on the plant's own time grid."""
         return self._t + seconds
 
     def sense(self) -> float | None:
+        """Do the plant's own work due at the current event (once per event)."""
         return self._t  # every event is a control tick
 
     def advance(self) -> None:
+        """Run the plant to its next event."""
         self._next = max(self._next + self.period_s, self._t)
         self.clock.wait_until(self._next)
         self._t = self.clock.now()
@@ -391,6 +398,7 @@ class RosPlant:
 
     # -- Plant: sensing --------------------------------------------------------------------
     def arrived(self) -> FrameBatch:
+        """Mocap frames that arrived since the last call, in arrival order."""
         q = self.mail.poses
         rows = []
         while q:
@@ -418,13 +426,16 @@ class RosPlant:
         )
 
     def positions_m(self) -> FloatArray:
+        """(n, 3) m: each drone's last mocap position."""
         with self.mail.lock:
             return self.mail.position_m.copy()
 
     def truth(self) -> None:
+        """None: a lab has no ground truth."""
         return None
 
     def navdata(self) -> Navdata:
+        """Each drone's firmware state and battery at the current event."""
         with self.mail.lock:
             state = self.mail.state.copy()
             battery = self.mail.battery.copy()
@@ -433,6 +444,7 @@ class RosPlant:
 
     # -- Plant: commanding -----------------------------------------------------------------
     def send_command(self, command: FloatArray) -> None:
+        """Send (n, 4) normalised commands (cmd_vel: pitch, roll, climb, yaw rate in [-1, 1])."""
         cmd = np.minimum(np.maximum(np.asarray(command, dtype=float), -1.0), 1.0)
         cmd[self._hold] = 0.0  # a blind drone hovers on its own firmware
         for i in range(self.n):
@@ -456,27 +468,34 @@ class RosPlant:
         return m
 
     def takeoff(self, mask: ArrayLike | None = None) -> None:
+        """Ask the (masked, default all) drones to take off."""
         m = self._request("takeoff", mask)
         self.safety.takeoff_requested(self._t, m)
 
     def land(self, mask: ArrayLike | None = None) -> None:
+        """Ask the (masked, default all) drones to land."""
         self._request("land", mask)
 
     def reset(self, mask: ArrayLike | None = None) -> None:
+        """Ask the (masked, default all) drones to leave emergency."""
         self._request("reset", mask)
 
     def show_targets(self, points_m: FloatArray) -> None:
+        """Nothing to show: no GUI (the lab's own rviz shows /tf)."""
         pass  # no GUI: the lab's own rviz shows /tf
 
     # -- figures ---------------------------------------------------------------------------
     def mocap_counts(self) -> dict[str, int]:
         # A lab's mocap drops lost frames silently: only what arrived is known.
+        """Frames captured (or received), lost (or outside the volume) and occluded."""
         return {"captured": int(self.mail.counts["pose"]), "lost": 0, "occluded": 0}
 
     def link_counts(self) -> dict[str, int]:
+        """Command packets sent and lost on the link."""
         return {"sent": self.commands_sent, "lost": 0}
 
     def figures(self) -> dict[str, object]:
+        """The plant's own figures for the trial summary (``plant``: its kind, and more)."""
         return {
             "plant": "ros",
             "sim_time": self.clock.sim_time,
@@ -486,6 +505,7 @@ class RosPlant:
         }
 
     def close(self) -> None:
+        """Release the plant (idempotent)."""
         if self._closed:
             return
         self._closed = True

@@ -53,6 +53,7 @@ class SafetyRules:
 
     @classmethod
     def from_scenario(cls, s: Scenario) -> SafetyRules:
+        """The rules of the scenario's ``[world]`` capture volume and ``[trial]`` limits."""
         t = s.trial
         return cls(
             np.asarray(s.world.capture_volume.min_m, dtype=float),

@@ -136,6 +136,7 @@ class ServeStats:
     cpu_s: float = 0.0
 
     def as_summary(self, factor: float) -> dict[str, Any]:
+        """The serving figures for the run's summary, at real-time factor ``factor``."""
         achieved = self.sim_s / self.wall_s if self.wall_s > 0 else math.nan
         return {
             "sim_s": self.sim_s,
@@ -268,9 +269,11 @@ class DriverBridge:
         return callback
 
     def stamp(self, t_s: float) -> Any:
+        """``t_s`` (clamped at 0) as a rospy time."""
         return self.rospy.Time.from_sec(max(t_s, 0.0))
 
     def publish_clock(self, t_s: float) -> None:
+        """Publish ``/clock`` at ``t_s`` (with ``/use_sim_time`` only)."""
         if self.clock is not None:
             self.clock.publish(self.m_clock(clock=self.stamp(t_s)))
 
@@ -341,6 +344,7 @@ class DriverBridge:
             self.odom[i].publish(od)
 
     def set_ready(self, ready: bool) -> None:
+        """Set (or delete) the ready parameter."""
         if ready:
             self.rospy.set_param(READY_PARAM, True)
         else:

@@ -73,10 +73,12 @@ class Children:
     _lock: threading.Lock = field(default_factory=threading.Lock)
 
     def add(self, proc: multiprocessing.process.BaseProcess) -> None:
+        """Track a running process."""
         with self._lock:
             self._procs.add(proc)
 
     def discard(self, proc: multiprocessing.process.BaseProcess) -> None:
+        """Stop tracking a process."""
         with self._lock:
             self._procs.discard(proc)
 
@@ -92,6 +94,7 @@ class Children:
 
 
 def read_summary(run_dir: Path) -> dict[str, Any]:
+    """The run folder's ``summary.json`` ({} when missing or unreadable)."""
     try:
         data = json.loads((run_dir / "summary.json").read_text())
     except (OSError, json.JSONDecodeError):

@@ -244,6 +244,7 @@ class FlightLoop:
         self.plant.min_separation_m = value
 
     def close(self) -> None:
+        """Release the plant."""
         self.plant.close()
 
     def __enter__(self) -> FlightLoop:
@@ -255,6 +256,7 @@ class FlightLoop:
     # -- time ------------------------------------------------------------------------------
     @property
     def t_s(self) -> float:
+        """The plant's time now, seconds."""
         return self.plant.t_s
 
     # -- one event -------------------------------------------------------------------------

@@ -246,19 +246,23 @@ class SimPlant:
         return cls(scenario, world, emulator, on_truth=on_truth, pace=gui)
 
     def close(self) -> None:
+        """Release the plant (idempotent)."""
         self.world.close()
 
     # -- time ------------------------------------------------------------------------------
     @property
     def t_s(self) -> float:
+        """The plant's time now, seconds."""
         return self.world.t_s
 
     @property
     def event(self) -> int:
+        """An index of the current event, increasing with each :meth:`advance`."""
         return self.world.tick
 
     @property
     def min_separation_m(self) -> float:
+        """The closest two drones may come before the safety check calls it a crash, m."""
         return self._min_sep
 
     @min_separation_m.setter
@@ -267,13 +271,16 @@ class SimPlant:
 
     @property
     def floor_z_m(self) -> float:
+        """A landed drone's body height above the floor, m."""
         return self.world.airframe.hull_half_height_m
 
     def deadline_s(self, seconds: float) -> float:
         # On the tick grid, so that "before the deadline" counts whole physics ticks.
+        """The plant time ``seconds`` from now, on the plant's own time grid."""
         return (self.world.tick + round(seconds * self._rate)) * self._dt
 
     def start(self) -> None:
+        """Begin the plant's events now (after any setup, e.g. training the team)."""
         pass  # simulated time stands still while nothing steps it
 
     def _ticks_to_next_event(self, tick: int) -> int:
@@ -296,6 +303,7 @@ class SimPlant:
         return self._state
 
     def sense(self) -> float | None:
+        """Do the plant's own work due at the current event (once per event)."""
         w = self.world
         tick = w.tick
         t = tick / self._rate
@@ -323,35 +331,45 @@ class SimPlant:
         return t if control else None
 
     def arrived(self) -> FrameBatch:
+        """Mocap frames that arrived since the last call, in arrival order."""
         return self.emulator.arrived(self.world.tick / self._rate)
 
     def positions_m(self) -> FloatArray:
+        """(n, 3) m: the drones' true positions."""
         return self._current_state().position_m
 
     def truth(self) -> WorldState:
+        """The true state at the current event."""
         return self._current_state()
 
     def navdata(self) -> Navdata:
+        """Each drone's firmware state and battery at the current event."""
         st = self._current_state()
         return Navdata(st.mode, np.full(self.n, math.nan))
 
     # -- ground station --------------------------------------------------------------------
     def send_command(self, command: FloatArray) -> None:
+        """Send (n, 4) normalised commands (cmd_vel: pitch, roll, climb, yaw rate in [-1, 1])."""
         self.world.send_command(command)
 
     def takeoff(self, mask: ArrayLike | None = None) -> None:
+        """Ask the (masked, default all) drones to take off."""
         self.world.takeoff(mask)
 
     def land(self, mask: ArrayLike | None = None) -> None:
+        """Ask the (masked, default all) drones to land."""
         self.world.land(mask)
 
     def reset(self, mask: ArrayLike | None = None) -> None:
+        """Ask the (masked, default all) drones to leave emergency."""
         self.world.reset(mask)
 
     def show_targets(self, points_m: FloatArray) -> None:
+        """Show target points (k, 3) where the plant can (the simulation's GUI)."""
         self.world.show_targets(points_m)
 
     def advance(self) -> None:
+        """Run the plant to its next event."""
         w = self.world
         events = w.step(self._ticks_to_next_event(w.tick))
         if events:
@@ -363,6 +381,7 @@ class SimPlant:
 
     # -- figures ---------------------------------------------------------------------------
     def mocap_counts(self) -> dict[str, int]:
+        """Frames captured (or received), lost (or outside the volume) and occluded."""
         c = self.emulator.counts()
         return {
             "captured": int(c.captured.sum()),
@@ -371,7 +390,9 @@ class SimPlant:
         }
 
     def link_counts(self) -> dict[str, int]:
+        """Command packets sent and lost on the link."""
         return {"sent": int(self.world.link.sent), "lost": int(self.world.link.lost)}
 
     def figures(self) -> dict[str, object]:
+        """The plant's own figures for the trial summary (``plant``: its kind, and more)."""
         return {"plant": "sim"}

@@ -68,6 +68,7 @@ def _field(ax: plt.Axes, loop: FlightLoop, cover: np.ndarray | None = None) -> N
 
 
 def plot_footprints(path: Path, loop: FlightLoop, episode: EpisodeRecord) -> None:
+    """``footprints.png``: the FOV footprints of some steps of ``episode``."""
     s = loop.s
     tan = np.tan(np.radians(np.asarray(s.fov.half_angle_deg)))
     ks = footprint_steps(len(episode.steps))
@@ -103,6 +104,7 @@ def plot_footprints(path: Path, loop: FlightLoop, episode: EpisodeRecord) -> Non
 
 
 def plot_trajectories(path: Path, loop: FlightLoop) -> None:
+    """``trajectories.png``: the true 3-D paths over the field."""
     t, true, _, wp = loop.log.arrays()
     fig = plt.figure(figsize=(7, 6))
     ax = fig.add_subplot(projection="3d")
@@ -133,6 +135,7 @@ def plot_trajectories(path: Path, loop: FlightLoop) -> None:
 
 
 def plot_tracking(path: Path, loop: FlightLoop) -> None:
+    """``tracking_error.png``: each drone's distance to its waypoint and estimate error."""
     t, true, est, wp = loop.log.arrays()
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
     for i, name in enumerate(loop.names):

@@ -57,6 +57,7 @@ class Limits:
 
     @classmethod
     def from_scenario(cls, s: Scenario) -> Limits:
+        """The reference limits of the scenario's ``[trial]`` section."""
         tr = s.trial
         return cls(
             tr.reference_speed_xy_m_s,
@@ -186,6 +187,7 @@ class Feedforward:
 
     @classmethod
     def from_scenario(cls, s: Scenario) -> Feedforward:
+        """The feedforward of the scenario's gains, drag and gravity."""
         c, d = s.controller, s.drone
         return cls(
             kp=np.array([c.kp_xy, c.kp_xy, c.kp_z]),

@@ -57,7 +57,9 @@ START_TIMEOUT_STEPS = 3.0
 class GameLike(Protocol):
     """What the trial needs of the game (``CoverageGame``, or one with a fallback rule)."""
 
-    def step_cells(self, state: IntArray, actions: IntArray) -> IntArray: ...
+    def step_cells(self, state: IntArray, actions: IntArray) -> IntArray:
+        """The next joint state from ``state`` (m, 3) after ``actions`` (m,)."""
+        ...
 
 
 @dataclass(frozen=True)
@@ -164,6 +166,7 @@ class TrialResult:
 
     @property
     def goal_reached(self) -> bool:
+        """Whether there were episodes and every one reached the goal."""
         return bool(self.episodes) and all(e.goal_reached for e in self.episodes)
 
 

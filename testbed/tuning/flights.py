@@ -78,6 +78,7 @@ class FlownStep:
     cpu_s: float = 0.0
 
     def summary(self) -> dict[str, Any]:
+        """The flight's step metrics for the summary."""
         m = self.metrics
         return {
             "overshoot_pct": m.get("Overshoot", math.nan),
