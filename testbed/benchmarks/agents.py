@@ -38,6 +38,7 @@ def _rate(team: Any, game: CoverageGame, episodes: int, seed: int) -> tuple[floa
 
 
 def measure(scenario: str, episodes: int, max_steps: int, seed: int = 1) -> dict[str, float]:
+    """Decision rounds per second in-process and with agent processes, on one training run."""
     s = with_overrides(load_scenario(scenario), {"learner.max_steps": max_steps, "seed": seed})
     game = CoverageGame(s)
     inproc, ref = _rate(Team(game), game, episodes, seed)
@@ -54,6 +55,7 @@ def measure(scenario: str, episodes: int, max_steps: int, seed: int = 1) -> dict
 
 
 def run(args: argparse.Namespace) -> dict[str, float]:
+    """Measure (a short smoke run with ``--quick``); the figures, one flat dict."""
     quick = bool(getattr(args, "quick", False))
     lab = measure("lab_2drone", 4 if quick else 20, 100 if quick else 300)
     out = {

@@ -57,6 +57,7 @@ HELP = "bag write/read messages per second per format; recording's share of a tr
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add this benchmark's options to the ``testbed bench`` parser."""
     parser.add_argument(
         "--bags-seconds", type=float, default=None, help="simulated seconds of the trial loop"
     )
@@ -262,6 +263,7 @@ def _inline_vs_process(tmp: Path, seconds: float, rounds: int) -> dict[str, Any]
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
+    """Measure (a short smoke run with ``--quick``); the figures, one flat dict."""
     quick = bool(getattr(args, "quick", False))
     seconds = getattr(args, "bags_seconds", None) or (3.0 if quick else 20.0)
     out: dict[str, Any] = {}

@@ -140,10 +140,12 @@ def _ce_times(m: int, reps: int) -> dict[str, float]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add this benchmark's options to the ``testbed bench`` parser."""
     pass
 
 
 def run(args: argparse.Namespace) -> dict[str, float | int]:
+    """Measure (a short smoke run with ``--quick``); the figures, one flat dict."""
     quick = bool(getattr(args, "quick", False))
     fig: dict[str, float | int] = {}
     lab_rate, lab_cpu, lab_bytes = _train_rate("lab_2drone", "fsr", 60 if quick else 300)

@@ -254,6 +254,7 @@ def measure(bodies: int, seconds: float, repeats: int) -> dict[str, float]:
 
 
 def run(args: argparse.Namespace) -> dict[str, float | int | bool]:
+    """Measure (a short smoke run with ``--quick``); the figures, one flat dict."""
     quick = bool(getattr(args, "quick", False))
     seconds = 1.0 if quick else 10.0
     repeats = 1 if quick else 3

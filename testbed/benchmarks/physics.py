@@ -31,6 +31,7 @@ REPEATS = 3
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add this benchmark's options to the ``testbed bench`` parser."""
     parser.add_argument(
         "--physics-scenario", default="lab_2drone", help="scenario for bench physics"
     )
@@ -139,6 +140,7 @@ def _best(runs: list[tuple[float, float]]) -> tuple[float, float]:
 
 
 def run(args: argparse.Namespace) -> dict[str, float]:
+    """Measure (a short smoke run with ``--quick``); the figures, one flat dict."""
     s = load_scenario(getattr(args, "physics_scenario", "lab_2drone"))
     seconds = 2.0 if args.quick else 10.0
     repeats = 1 if args.quick else REPEATS

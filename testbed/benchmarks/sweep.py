@@ -70,6 +70,7 @@ def _sweep(spec_path: Path, out: Path, runner: str, workers: int) -> tuple[float
 
 
 def run(args: argparse.Namespace) -> dict[str, float | None]:
+    """Measure (a short smoke run with ``--quick``); the figures, one flat dict."""
     quick = bool(getattr(args, "quick", False))
     n = 4 if quick else 8
     with tempfile.TemporaryDirectory(prefix="bench-sweep-") as tmp:

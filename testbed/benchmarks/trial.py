@@ -73,6 +73,7 @@ PARTS: tuple[tuple[type, str, str], ...] = (
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add this benchmark's options to the ``testbed bench`` parser."""
     parser.add_argument(
         "--trial-scenario",
         default="lab_2drone",
@@ -129,6 +130,7 @@ def fly(
 
 
 def run(args: argparse.Namespace) -> dict[str, float]:
+    """Measure (a short smoke run with ``--quick``); the figures, one flat dict."""
     s = load_scenario(getattr(args, "trial_scenario", "lab_2drone"))
     episodes = 1 if args.quick else s.trial.episodes
     out: dict[str, float] = {}

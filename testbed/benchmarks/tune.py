@@ -32,6 +32,7 @@ HELP = "tuning sweep: candidates per second (PyBullet flights, batched numpy) an
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add this benchmark's options to the ``testbed bench`` parser."""
     parser.add_argument("--tune-scenario", default="lab_2drone", help="scenario for bench tune")
 
 
@@ -50,6 +51,7 @@ def _time_flights(
 
 
 def run(args: argparse.Namespace) -> dict[str, float]:
+    """Measure (a short smoke run with ``--quick``); the figures, one flat dict."""
     quick = bool(getattr(args, "quick", False))
     scenario = load_scenario(getattr(args, "tune_scenario", "lab_2drone"))
     design = design_scenario(scenario, axes=("xy", "z", "yaw"))

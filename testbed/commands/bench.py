@@ -20,6 +20,7 @@ HELP = "run a benchmark (or 'all') and print its figures side by side"
 
 
 def benchmark_modules() -> dict[str, ModuleType]:
+    """Every benchmark module of :mod:`testbed.benchmarks` (those with a ``run``), by name."""
     mods = {}
     for info in pkgutil.iter_modules(benchmarks.__path__):
         if info.name.startswith("_"):
@@ -31,6 +32,7 @@ def benchmark_modules() -> dict[str, ModuleType]:
 
 
 def register(parser: argparse.ArgumentParser) -> None:
+    """Add the command's arguments to ``parser``."""
     mods = benchmark_modules()
     parser.add_argument("name", choices=[*mods, "all"], help="which benchmark")
     parser.add_argument("--json", type=Path, default=None, help="write the figures as flat JSON")
@@ -42,6 +44,7 @@ def register(parser: argparse.ArgumentParser) -> None:
 
 
 def format_figures(figures: dict[str, object]) -> str:
+    """The figures as aligned ``name  value`` lines."""
     width = max((len(k) for k in figures), default=0)
     lines = []
     for key, value in figures.items():
@@ -59,6 +62,7 @@ def check_durations(args: argparse.Namespace) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run the command (see the module doc); the exit status."""
     mods = benchmark_modules()
     chosen = list(mods.values()) if args.name == "all" else [mods[args.name]]
     if args.json is not None:

@@ -38,6 +38,7 @@ TOLERANCE = 0.25  # issue 3: each fitted time constant and gain within 25 % of t
 
 
 def register(parser: argparse.ArgumentParser) -> None:
+    """Add the command's arguments to ``parser``."""
     parser.add_argument("--scenario", default="lab_2drone", help="shipped name or TOML path")
     parser.add_argument(
         "--axes", default=",".join(DOUBLETS), help=f"comma-separated subset of {list(DOUBLETS)}"
@@ -108,6 +109,7 @@ def _plot(path: str, flight: AxisFlight, fit: FirstOrderFit, u: np.ndarray, y: n
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run the command (see the module doc); the exit status."""
     scenario = load_scenario(args.scenario)
     axes = [a.strip() for a in args.axes.split(",") if a.strip()]
     bad = [a for a in axes if a not in DOUBLETS]

@@ -24,6 +24,7 @@ log = logging.getLogger(__name__)
 
 
 def register(parser: argparse.ArgumentParser) -> None:
+    """Add the command's arguments to ``parser``."""
     parser.add_argument("scenario", help="shipped scenario name or path to a .toml file")
     parser.add_argument("--approx", choices=["fsr", "rbf", "baseline"], default=None)
     parser.add_argument("--episodes", type=int, default=None, help="episodes (default: scenario)")
@@ -35,6 +36,7 @@ def register(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run the command (see the module doc); the exit status."""
     scenario = load_scenario(args.scenario)
     if args.seed is not None:
         scenario = with_overrides(scenario, {"seed": args.seed}, "--seed")

@@ -28,12 +28,14 @@ HELP = "read a ROS 1 or ROS 2 bag (lab or testbed): filter its poses, re-simulat
 
 
 def register(parser: argparse.ArgumentParser) -> None:
+    """Add the command's arguments to ``parser``."""
     add_bag_input(parser)
     add_out(parser)
     add_quiet(parser)
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run the command (see the module doc); the exit status."""
     with open_run(args.out, NAME) as run:
         s = run.summary
         rec = read_bag(run, args, listing=True)

@@ -56,6 +56,7 @@ def _percent(text: str) -> float:
 
 
 def register(parser: argparse.ArgumentParser) -> None:
+    """Add the command's arguments to ``parser``."""
     parser.add_argument("scenario", help="shipped scenario name or path to a .toml file")
     parser.add_argument(
         "--real-time-factor",
@@ -124,6 +125,7 @@ def _master(start: bool, folder: Path) -> Iterator[str]:
 
 def run(args: argparse.Namespace) -> int:
     # Everything a user can get wrong is checked before the run folder or a node exists.
+    """Run the command (see the module doc); the exit status."""
     from testbed.ros import navdata
     from testbed.ros.environment import import_rospy
     from testbed.ros.graph import MasterClient

@@ -36,6 +36,7 @@ HELP = "run a command over a grid or list of scenario parameters and seeds, loca
 
 
 def register(parser: argparse.ArgumentParser) -> None:
+    """Add the command's arguments to ``parser``."""
     parser.add_argument("spec", type=Path, help="the sweep spec (TOML)")
     parser.add_argument(
         "--backend", choices=BACKENDS, default="local", help="local process pool or a Ray cluster"
@@ -66,6 +67,7 @@ def installed_commands() -> tuple[str, ...]:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run the command (see the module doc); the exit status."""
     spec = load_spec(args.spec, installed_commands())
     workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
     check_backend(args.backend, workers, args.address)

@@ -97,6 +97,7 @@ def _positive(text: str) -> int:
 
 
 def register(parser: argparse.ArgumentParser) -> None:
+    """Add the command's arguments to ``parser``."""
     parser.add_argument("scenario", help="shipped scenario name or path to a .toml file")
     parser.add_argument(
         "--policy", type=Path, default=None, help="policy.npz to fly (default: train first)"
@@ -225,6 +226,7 @@ def _progress(
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run the command (see the module doc); the exit status."""
     scenario = resolve(args)
     topics = _ros_topics(args, scenario)
     if topics is not None and args.dry_run:

@@ -36,6 +36,7 @@ log = logging.getLogger(__name__)
 
 
 def register(parser: argparse.ArgumentParser) -> None:
+    """Add the command's arguments to ``parser``."""
     parser.add_argument("scenario", help="shipped scenario name or path to a .toml file")
     parser.add_argument(
         "--spec",
@@ -99,6 +100,7 @@ def _sweep_rows(
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run the command (see the module doc); the exit status."""
     base = load_scenario(args.scenario)
     if args.grid < 0 or args.span < 1.0 or args.workers < 1:
         raise InputError("--grid, --span, --workers: expected grid >= 0, span >= 1, workers >= 1")
