@@ -101,11 +101,13 @@ class TopicCheck:
     ok: bool
 
     def line(self) -> str:
+        """The check as one report line (``ok`` or ``FAIL``, topic, found and expected)."""
         return (
             f"{'ok  ' if self.ok else 'FAIL'} {self.topic}: {self.found}; expected {self.expected}"
         )
 
     def as_dict(self) -> dict[str, Any]:
+        """The check as a dict (for the summary)."""
         return {"topic": self.topic, "expected": self.expected, "found": self.found, "ok": self.ok}
 
 

@@ -564,8 +564,11 @@ def serve(
 
 
 class _SignalFlag:
-    """SIGINT/SIGTERM noted between ticks instead of raised inside one (a tick cut in half
-    would leave the world and the mocap out of step); a second signal raises at once."""
+    """SIGINT/SIGTERM noted between ticks, not raised inside one.
+
+    SIGINT/SIGTERM noted between ticks instead of raised inside one (a tick cut in half
+    would leave the world and the mocap out of step); a second signal raises at once.
+    """
 
     def __init__(self) -> None:
         self.exc: BaseException | None = None
