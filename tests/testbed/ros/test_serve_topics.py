@@ -9,6 +9,7 @@ import threading
 import time
 
 from scenarios import load_scenario
+from testbed.cli import main
 from testbed.ros.serve_node import NAVDATA_HZ
 
 DRIVER_TYPES = {
@@ -70,7 +71,7 @@ def _hz(env, topics, reports=4, timeout_s=90.0):
     return rates
 
 
-def test_rostopic_sees_every_topic_with_the_drivers_type_and_rate(serve, ros_env):
+def test_rostopic_sees_every_topic_with_the_drivers_type_and_rate(serve, ros_env, capsys):
     scenario = load_scenario("lab_2drone")
     # On sim time rostopic hz measures in simulated seconds: the rates do not depend on how
     # much CPU a loaded machine leaves serve.
@@ -101,5 +102,12 @@ def test_rostopic_sees_every_topic_with_the_drivers_type_and_rate(serve, ros_env
     echo = _rostopic(env, "echo", "-n", "1", "/ardrone1/ardrone/navdata")
     assert re.search(r"^state: 2$", echo, flags=re.M), echo  # landed
     assert re.search(r"^batteryPercent: 100\.0$", echo, flags=re.M), echo
+    # A second serve on this master is refused before it does anything.
+    second = h.out.parent / "second"
+    code = main(["serve", "lab_2drone", "--out", str(second)])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and err.count("\n") == 0, err
+    assert "/testbed_serve is already running" in err
+    assert not second.exists()
     assert h.stop() == 130
     assert h.summary()["status"] == "interrupted"
