@@ -392,7 +392,8 @@ def _report(run_folder: RunFolder, quiet: bool) -> None:
     print(
         f"trial {s.get('scenario')}: goal {'reached' if s.get('goal_reached') else 'NOT reached'}"
         f" ({len(eps)} episodes, steps {steps}); sim {s['sim_time_s']:.1f} s at "
-        f"{s['real_time_factor']:.1f}x real time; tracking RMSE {s['tracking_rmse_m']:.3f} m; "
+        f"{s['real_time_factor']:.1f}x real time; tracking RMSE in flight "
+        f"{s['tracking_rmse_flight_m']:.3f} m, settled {s['tracking_rmse_settled_m']:.3f} m; "
         f"min separation {s['min_separation_m']:.2f} m"
     )
     if run_folder.failure is not None:

@@ -27,9 +27,11 @@ from mocap import Estimate, FilterBank, FrameBatch
 from scenarios import Scenario
 from testbed.drone import LabWorld, Mode
 from testbed.recorder import Recorder
+from testbed.trial.figures import MissionSpan, flight_figures, tilt_deg
 from testbed.trial.plant import STREAM_TRIAL_MOCAP, DroneCrashError, Plant, SimPlant
+from testbed.trial.reference import Feedforward, LegReference, Limits
 
-__all__ = ["STREAM_TRIAL_MOCAP", "DroneCrashError", "FlightLog", "FlightLoop", "Leg", "Ramp"]
+__all__ = ["STREAM_TRIAL_MOCAP", "DroneCrashError", "FlightLog", "FlightLoop", "Leg"]
 
 log = logging.getLogger(__name__)
 
@@ -58,6 +60,11 @@ class FlightLog:
     true_m: list[FloatArray] = field(default_factory=list)
     estimate_m: list[FloatArray] = field(default_factory=list)
     waypoint_m: list[FloatArray] = field(default_factory=list)
+    tilt_deg: list[FloatArray] = field(default_factory=list)
+
+    def tilts(self) -> FloatArray:
+        """(k, n) the true tilt at each tick in degrees; NaN without a true attitude."""
+        return np.stack(self.tilt_deg) if self.tilt_deg else np.zeros((0, 0))
 
     def arrays(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
         """(t (k,), true (k, n, 3), estimate (k, n, 3), waypoint (k, n, 3)); NaN where no estimate."""
@@ -98,50 +105,6 @@ class Leg:
     t_end_s: float
     duration_s: float
     error_m: FloatArray
-
-
-@dataclass(frozen=True)
-class Ramp:
-    """The controllers' moving reference of one leg.
-
-    Straight lines from ``start_m`` to ``goal_m`` (n, 3), drone i taking ``duration_s[i]``
-    seconds from ``t0_s`` (0: at the goal at once). Build with :meth:`line` or :meth:`hold`;
-    :meth:`at` is called every control tick.
-    """
-
-    start_m: FloatArray
-    goal_m: FloatArray
-    t0_s: float
-    end_s: float  # every drone at its goal from here on
-    rate_per_s: FloatArray  # (n,) 1 / duration, 0 where the duration is 0
-    floor: FloatArray  # (n,) 1 where the duration is 0 (at the goal at once), else 0
-
-    @classmethod
-    def hold(cls, goal_m: FloatArray) -> Ramp:
-        """Stay at ``goal_m`` (n, 3)."""
-        zero = np.zeros(len(goal_m))
-        return cls(goal_m, goal_m, 0.0, -math.inf, zero, zero + 1.0)
-
-    @classmethod
-    def line(
-        cls, start_m: FloatArray, goal_m: FloatArray, t0_s: float, duration_s: FloatArray
-    ) -> Ramp:
-        moving = duration_s > 0.0
-        rate = np.divide(1.0, duration_s, out=np.zeros_like(duration_s), where=moving)
-        end = t0_s + float(duration_s.max()) if moving.any() else -math.inf
-        return cls(start_m, goal_m, t0_s, end, rate, (~moving).astype(float))
-
-    @property
-    def duration_s(self) -> float:
-        """The longest of the drones' durations, seconds."""
-        return max(self.end_s - self.t0_s, 0.0)
-
-    def at(self, t_s: float) -> FloatArray:
-        """(n, 3) m: the reference at ``t_s`` (the goal itself once every drone is there)."""
-        if t_s >= self.end_s:
-            return self.goal_m
-        frac = np.maximum(np.minimum((t_s - self.t0_s) * self.rate_per_s, 1.0), self.floor)
-        return self.start_m + frac[:, None] * (self.goal_m - self.start_m)
 
 
 def _warm_up(scenario: Scenario, names: tuple[str, ...]) -> None:
@@ -197,8 +160,13 @@ class FlightLoop:
         self._done_event = -1
         self._done_control = False
         self._no_truth = np.full((self.n, 3), math.nan)
-        # The moving reference of the current leg (see fly).
-        self._ramp = Ramp.hold(self.waypoints)
+        # The moving reference of the current leg and the feedforward onto it (see fly).
+        self._ramp = LegReference.hold(self.waypoints)
+        self._limits = Limits.from_scenario(scenario)
+        self._ff = Feedforward.from_scenario(scenario)
+        self._no_tilt = np.full(self.n, math.nan)
+        #: From the end of the take-off to the landing request (the flight figures' span).
+        self.mission = MissionSpan()
         self._tol_p = scenario.trial.settle_position_tol_m
         self._tol_v = scenario.trial.settle_speed_tol_m_s
 
@@ -284,9 +252,11 @@ class FlightLoop:
         mode = p.navdata().mode
         airborne = ((mode == HOVERING) | (mode == FLYING)) & est.valid
         reference = self.reference(t)
+        # The PD law is handed the reference plus its feedforward (testbed.trial.reference).
+        lead = self._ff.lead_point(self._ramp, t)
         if airborne.all():  # the usual tick: the estimates as they are
             cmd = self.controller.command(
-                t, est.position_m, est.velocity_m_s, est.yaw_rad, est.yaw_rate_rad_s, reference
+                t, est.position_m, est.velocity_m_s, est.yaw_rad, est.yaw_rate_rad_s, lead
             )
         else:
             self.controller.reset(~airborne)
@@ -294,7 +264,7 @@ class FlightLoop:
             vel = np.where(airborne[:, None], est.velocity_m_s, 0.0)
             yaw = np.where(airborne, est.yaw_rad, 0.0)
             rate = np.where(airborne, est.yaw_rate_rad_s, 0.0)
-            cmd = self.controller.command(t, pos, vel, yaw, rate, reference)
+            cmd = self.controller.command(t, pos, vel, yaw, rate, lead)
             # Zero (the firmware's hover) for drones not flying or without an estimate yet.
             cmd[~airborne] = 0.0
         p.send_command(cmd)
@@ -306,6 +276,9 @@ class FlightLoop:
         self.log.true_m.append(self._no_truth if truth is None else truth.position_m)
         self.log.estimate_m.append(est.position_m)
         self.log.waypoint_m.append(reference)
+        self.log.tilt_deg.append(
+            self._no_tilt if truth is None else tilt_deg(truth.quaternion_xyzw)
+        )
         return True
 
     def _modes(self) -> NDArray[np.int8]:
@@ -320,7 +293,7 @@ class FlightLoop:
 
     def reference(self, t_s: float) -> FloatArray:
         """(n, 3) m: where the controllers are asked to be at ``t_s`` (see :meth:`fly`)."""
-        return self._ramp.at(t_s)
+        return self._ramp.position(t_s)
 
     # -- what the trial asks ---------------------------------------------------------------
     def settled(self) -> bool:
@@ -344,11 +317,12 @@ class FlightLoop:
         """Fly every drone to ``waypoints_m`` (n, 3) until all are settled or the timeout passes.
 
         With ``start_m`` (n, 3) the controllers follow a reference that moves along the
-        straight line from ``start_m`` at most at ``[trial] reference_speed_xy_m_s`` and
-        ``reference_speed_z_m_s`` (all axes arriving together), so that the drones fly the
-        straight paths the move order was planned on, rather than a step response that cuts
-        corners (vertical lags lateral) and overshoots long moves. The timeout
-        (``step_timeout_s`` by default) counts from the reference's arrival.
+        straight line from ``start_m`` with a trapezoidal speed profile within ``[trial]``
+        ``reference_speed_*`` and ``reference_accel_*`` (all axes arriving together), with
+        its velocity and acceleration fed forward (:mod:`testbed.trial.reference`), so that
+        the drones fly the straight paths the move order was planned on, rather than a step
+        response that cuts corners (vertical lags lateral) and overshoots long moves. The
+        timeout (``step_timeout_s`` by default) counts from the reference's arrival.
         """
         p = self.plant
         goal = np.array(waypoints_m, dtype=float).reshape(self.n, 3)
@@ -357,16 +331,10 @@ class FlightLoop:
         timeout = self.s.trial.step_timeout_s if timeout_s is None else timeout_s
         t0 = p.t_s
         if start_m is None:
-            self._ramp = Ramp.hold(goal)
+            self._ramp = LegReference.hold(goal)
         else:
             start = np.array(start_m, dtype=float).reshape(self.n, 3)
-            delta = goal - start
-            tr = self.s.trial
-            duration = np.maximum(
-                np.linalg.norm(delta[:, :2], axis=1) / tr.reference_speed_xy_m_s,
-                np.abs(delta[:, 2]) / tr.reference_speed_z_m_s,
-            )
-            self._ramp = Ramp.line(start, goal, t0, duration)
+            self._ramp = LegReference.line(start, goal, t0, self._limits)
         timeout += self._ramp.duration_s
         end = p.deadline_s(timeout)
         ok = False
@@ -391,6 +359,7 @@ class FlightLoop:
             self._event()
             mode = self._modes()
             if ((mode == HOVERING) | (mode == FLYING)).all():
+                self.mission = MissionSpan(p.t_s)
                 return
             p.advance()
         modes = [Mode(int(m)).name for m in self._modes()]
@@ -401,10 +370,12 @@ class FlightLoop:
         p = self.plant
         p.land()
         self.recorder.record_request(p.t_s, self.names, "land")
+        if self.mission.end_s == math.inf:
+            self.mission = MissionSpan(self.mission.start_s, p.t_s)
         # The waypoint (for the logs) becomes the floor under each drone.
         self.waypoints = np.array(p.positions_m())
         self.waypoints[:, 2] = p.floor_z_m
-        self._ramp = Ramp.hold(self.waypoints)
+        self._ramp = LegReference.hold(self.waypoints)
         if max_s is None:
             top = self.s.grid.nz * self.s.grid.level_height_m
             max_s = top / self.s.firmware.landing_speed_m_s + LANDING_MARGIN_S
@@ -431,6 +402,17 @@ class FlightLoop:
             return math.nan
         e = np.concatenate(self.leg_errors)
         return float(np.sqrt(np.mean(e**2)))
+
+    def flight_figures(self) -> dict[str, float]:
+        """The flight's figures over the mission.
+
+        Tracking in flight and settled, max tilt, speed and climb over the mission
+        (:func:`testbed.trial.figures.flight_figures`).
+        """
+        t, true, _, ref = self.log.arrays()
+        return flight_figures(
+            t, true, ref, self.mission, settled_rmse_m=self.tracking_rmse_m(), tilt=self.log.tilts()
+        )
 
     def estimate_rmse_m(self) -> float:
         """RMS of the filter estimate's position error against the truth at control ticks (m).

@@ -7,8 +7,10 @@
   count f_i in the legend.
 - ``trajectories.png``: true 3-D paths of every drone, waypoints, the field on the floor.
 - ``tracking_error.png``: per drone, the true distance to the controllers' reference (the
-  moving point each move follows, then the waypoint) and the filter's position error over
-  simulation time.
+  moving point each move follows, then the waypoint) over the mission (in flight; the
+  take-off and landing, the firmware's own manoeuvres, are shaded and not drawn), the
+  distance to the waypoint where each step was scored (settled, dots), and the filter's
+  position error over simulation time.
 """
 
 from __future__ import annotations
@@ -134,23 +136,43 @@ def plot_trajectories(path: Path, loop: FlightLoop) -> None:
     plt.close(fig)
 
 
-def plot_tracking(path: Path, loop: FlightLoop) -> None:
-    """``tracking_error.png``: each drone's distance to its waypoint and estimate error."""
+def plot_tracking(path: Path, loop: FlightLoop, result: TrialResult | None = None) -> None:
+    """``tracking_error.png``: each drone's distance to its reference and estimate error."""
     t, true, est, wp = loop.log.arrays()
+    span = loop.mission
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    inside = span.mask(t) if len(t) else np.zeros(0, dtype=bool)
+    steps = [st for e in (result.episodes if result else []) for st in e.steps]
     for i, name in enumerate(loop.names):
         if not len(t):
             break
         col = COLOURS[i % len(COLOURS)]
-        a1.plot(t, np.linalg.norm(true[:, i] - wp[:, i], axis=1), color=col, lw=0.8, label=name)
+        flight = np.where(inside, np.linalg.norm(true[:, i] - wp[:, i], axis=1), np.nan)
+        a1.plot(t, flight, color=col, lw=0.8, label=f"{name} in flight")
+        if steps:
+            # Where each step was scored: the true distance to its waypoint then.
+            ts = np.array([st.t_s for st in steps])
+            k = np.clip(np.searchsorted(t, ts, side="right") - 1, 0, len(t) - 1)
+            a1.plot(ts, flight[k], "o", color=col, ms=3, label=f"{name} settled (scored)")
         err = np.linalg.norm(est[:, i] - true[:, i], axis=1)
         a2.semilogy(t, np.where(np.isfinite(err), np.maximum(err, 1e-5), np.nan), color=col, lw=0.6)
+    if len(t):
+        for lo, hi, what in ((t[0], span.start_s, "take-off"), (span.end_s, t[-1], "landing")):
+            if np.isfinite(lo) and np.isfinite(hi) and hi > lo:
+                for ax in (a1, a2):
+                    ax.axvspan(lo, hi, color="0.9", lw=0)
+                a1.text(0.5 * (lo + hi), 0.98, what, transform=a1.get_xaxis_transform(),
+                        ha="center", va="top", fontsize=7, color="0.4")  # fmt: skip
     a1.axhline(loop.s.trial.settle_position_tol_m, color="grey", ls=":", lw=0.8)
     a1.set_ylabel("|true - reference| (m)")
-    a1.legend(fontsize=8)
+    a1.legend(fontsize=7, ncol=2)
     a2.set_ylabel("|estimate - true| (m)")
     a2.set_xlabel("simulation time (s)")
-    a1.set_title(f"{loop.s.name}: tracking error (dotted: settle tolerance)")
+    a1.set_title(
+        f"{loop.s.name}: tracking error in flight (dots: settled, where scored; dotted: settle "
+        "tolerance)",
+        fontsize=9,
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -163,11 +185,10 @@ def plot_all(folder: Path, loop: FlightLoop, result: TrialResult) -> list[Path]:
         p = folder / "footprints.png"
         plot_footprints(p, loop, result.episodes[-1])
         written.append(p)
-    for name, fn in (
-        ("trajectories.png", plot_trajectories),
-        ("tracking_error.png", plot_tracking),
-    ):
-        p = folder / name
-        fn(p, loop)
-        written.append(p)
+    p = folder / "trajectories.png"
+    plot_trajectories(p, loop)
+    written.append(p)
+    p = folder / "tracking_error.png"
+    plot_tracking(p, loop, result)
+    written.append(p)
     return written

@@ -535,7 +535,9 @@ def trial_figures(loop: FlightLoop, result: TrialResult) -> dict[str, Any]:
         "sim_time_s": sim,
         "flight_wall_s": wall,
         "real_time_factor": sim / wall if wall > 0 else math.nan,
+        # tracking_rmse_m is tracking_rmse_settled_m (kept under its first name).
         "tracking_rmse_m": loop.tracking_rmse_m(),
+        **loop.flight_figures(),
         "estimate_rmse_m": loop.estimate_rmse_m(),
         "min_separation_m": loop.min_separation_m,
         "mocap": loop.mocap_counts(),
