@@ -9,12 +9,15 @@ skips the runs already completed.
 from __future__ import annotations
 
 import argparse
+import importlib
 import os
 import shutil
 import sys
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
+from scenarios import InputError
 from testbed.cli import command_infos, main
 from testbed.commands._common import add_out, add_quiet
 from testbed.progress import bar
@@ -28,8 +31,8 @@ from testbed.sweep.backends import (
     read_summary,
     run_tasks,
 )
-from testbed.sweep.spec import load_spec, plan
-from testbed.sweep.table import columns, plot_figures, rows, to_csv
+from testbed.sweep.spec import check_args, load_spec, plan
+from testbed.sweep.table import columns, figure_value, plot_figures, rows, to_csv
 
 NAME = "sweep"
 HELP = "run a command over a grid or list of scenario parameters and seeds, locally or on Ray"
@@ -66,9 +69,31 @@ def installed_commands() -> tuple[str, ...]:
     return tuple(c.name for c in command_infos())
 
 
+class _RaisingParser(argparse.ArgumentParser):
+    def error(self, message: str) -> NoReturn:
+        raise InputError(message)
+
+
+def command_parser(command: str) -> Callable[[list[str]], object]:
+    """The command's own argument parser, raising :class:`InputError` instead of exiting."""
+    info = next(c for c in command_infos() if c.name == command)
+    parser = _RaisingParser(prog=f"testbed {command}")
+    importlib.import_module(info.module).register(parser)
+    return parser.parse_args
+
+
+def _figures_nobody_has(figures: tuple[str, ...], summaries: list[dict[str, Any]]) -> list[str]:
+    """The figures no completed summary holds (each gave an empty column)."""
+    done = [s for s in summaries if s.get("status") == "completed"]
+    if not done:
+        return []
+    return [f for f in figures if all(figure_value(s, f) is None for s in done)]
+
+
 def run(args: argparse.Namespace) -> int:
     """Run the command (see the module doc); the exit status."""
     spec = load_spec(args.spec, installed_commands())
+    check_args(spec, command_parser(spec.command))  # '--episodes ten' refused before any run
     workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
     check_backend(args.backend, workers, args.address)
     out = args.out if args.out is not None else default_out("sweep", spec.name)
@@ -124,6 +149,10 @@ def run(args: argparse.Namespace) -> int:
             )
         plots = plot_figures(spec, header, table, folder.path)
         folder.summary["plots"] = [p.name for p in plots]
+        empty = _figures_nobody_has(spec.figures, list(summaries.values()))
+        if empty:
+            folder.summary["figures_missing"] = empty
+            folder.fail(f"no completed run's summary has figure(s) {', '.join(empty)}")
         if no_summary:
             first = no_summary[0]
             folder.fail(
@@ -137,4 +166,6 @@ def run(args: argparse.Namespace) -> int:
     )
     if folder.summary["runs_not_completed"]:
         print(f"not completed: {', '.join(folder.summary['runs_not_completed'])}", file=sys.stderr)
-    return 1 if no_summary else 0
+    if folder.failed:
+        print(f"testbed sweep: failed: {folder.failure}", file=sys.stderr)
+    return 1 if no_summary or folder.failed else 0

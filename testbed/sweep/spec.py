@@ -31,7 +31,7 @@ import hashlib
 import itertools
 import json
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -55,6 +55,42 @@ SPEC_KEYS = (
     "points",
 )
 INPUT_FILE = "sweep_input.toml"
+#: Keys every run folder's summary has (testbed.runs.open_run).
+RUN_KEYS = ("command", "status", "reason", "started_utc", "argv", "python", "wall_s", "scenario")
+#: The top-level ``summary.json`` keys each sweepable command writes; a figure is one of
+#: them or a dotted path under one (``acceptance.passed``). Checked before any run starts,
+#: so a misspelt figure is refused rather than giving an empty column. Pinned against a real
+#: learn summary by tests/testbed/test_reliability_sweep.py: a command's new key goes here.
+SUMMARY_KEYS: dict[str, frozenset[str]] = {
+    "learn": frozenset(
+        (
+            "approx", "episodes", "cover_searched", "cover_configurations", "seed",
+            "first_episode", "resumed_from", "steps_per_episode", "episodes_reaching_goal",
+            "last50_mean_steps", "total_steps", "train_wall_s", "steps_per_s", "ce_paths",
+            "theta_bytes_per_agent", "agents_mode", "greedy_success_rate", "greedy_mean_steps",
+            "greedy_starts", "greedy_max_steps", "engine", "eval_engine", "episodes_done",
+            "fewer_uavs_can_cover", "min_team_size", "solo_cover_cells",
+            "solo_cover_configurations", "agents", "dead_agent",
+        )
+    ),
+    "trial": frozenset(
+        (
+            "agents_mode", "bag", "cover_configurations", "cover_searched", "episodes",
+            "episodes_done", "episodes_flown", "estimate_rmse_m", "explored_decisions",
+            "fewer_uavs_can_cover", "flight_wall_s", "goal_reached", "greedy", "landed",
+            "learn", "link", "min_separation_m", "min_team_size", "mocap", "plant", "policy",
+            "policy_after_trial", "real_time_factor", "seed", "sim_time_s", "solo_cover_cells",
+            "solo_cover_configurations", "tracking_rmse_m", "train_last50_mean_steps",
+            "train_wall_s", "trained_episodes", "disk_full", "agents", "dead_agent",
+        )
+    ),
+    "tune": frozenset(
+        (
+            "design", "predicted", "simulated", "acceptance", "sweep", "sweep_factors",
+            "applied",
+        )
+    ),
+}  # fmt: skip
 
 
 class SweepSpecError(InputError):
@@ -288,7 +324,48 @@ def load_spec(path: str | Path, available_commands: tuple[str, ...] = SWEEP_COMM
     )
     for point in range(len(spec.points)):
         point_scenario(spec, point, seeds[0])  # refuse a bad value before anything runs
+    _check_figure_names(figures, command, src)
     return spec
+
+
+def _check_figure_names(figures: list[str], command: str, source: str) -> None:
+    """Refuse a figure whose top-level key no summary of ``command`` has.
+
+    Refuse a figure whose top-level key no summary of ``command`` has (unknown commands
+    are not checked).
+    """
+    known = SUMMARY_KEYS.get(command)
+    if known is None:
+        return
+    for fig in figures:
+        top = fig.split(".", 1)[0]
+        if top not in known and top not in RUN_KEYS:
+            raise SweepSpecError(
+                source,
+                "figures",
+                f"{fig!r}: no {command} summary has {top!r}; expected one of "
+                f"{', '.join(sorted({*known, *RUN_KEYS}))} (or a dotted key under one)",
+            )
+
+
+def check_args(spec: SweepSpec, parse: Callable[[list[str]], object]) -> None:
+    """Parse every run's arguments with the command's own parser before anything runs.
+
+    Args:
+        spec: the sweep.
+        parse: the command's parser (``argv`` after the command name), raising
+            :class:`scenarios.InputError` with argparse's message on a bad argument.
+
+    Raises:
+        SweepSpecError: naming ``args`` and what the command said.
+    """
+    argv = [str(Path(spec.source).with_name(INPUT_FILE)), "--out", "RUN_DIR", *spec.args]
+    try:
+        parse(argv)
+    except InputError as exc:
+        raise SweepSpecError(
+            spec.source, "args", f"{exc} (as testbed {spec.command} parses them)"
+        ) from None
 
 
 def _overridden(base: Scenario, overrides: Mapping[str, Any], source: str, where: str) -> Scenario:
