@@ -93,8 +93,9 @@ def test_team_policy_api(tmp_path: Path) -> None:
     s = load_scenario("lab_2drone")
     g = CoverageGame(s)
     team = Team(g, "fsr", s.seed)
-    train(g, team, 300, seed=s.seed)
-    save_policy(tmp_path / "p.npz", s, team, episodes_done=300)
+    # 1000 episodes as the trial trains (greedy success about 0.97 on the lab field; 0.85 at 300).
+    train(g, team, 1000, seed=s.seed)
+    save_policy(tmp_path / "p.npz", s, team, episodes_done=1000)
     pol = TeamPolicy.load(tmp_path / "p.npz")
     rng = np.random.default_rng(0)
     cells = g.random_state(rng)
