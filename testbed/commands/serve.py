@@ -23,6 +23,7 @@ import argparse
 import contextlib
 import math
 import os
+import resource
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -123,6 +124,11 @@ def _master(start: bool, folder: Path) -> Iterator[str]:
         yield master.uri
 
 
+def _children_cpu_s() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return float(r.ru_utime + r.ru_stime)
+
+
 def run(args: argparse.Namespace) -> int:
     # Everything a user can get wrong is checked before the run folder or a node exists.
     """Run the command (see the module doc); the exit status."""
@@ -194,6 +200,7 @@ def run(args: argparse.Namespace) -> int:
                     for line in export_lines(msgs_dir, uri):
                         print(f"    {line}")
 
+            children0 = _children_cpu_s()
             with open_recorder(run_folder.path, scenario, fmt=args.bag_format) as rec:
                 s["bag"] = str(rec.path) if rec.path else None
                 try:
@@ -211,6 +218,8 @@ def run(args: argparse.Namespace) -> int:
                         s.update(to_jsonable(partial.as_summary(args.real_time_factor)))
                     raise
                 s.update(to_jsonable(stats.as_summary(args.real_time_factor)))
+            # The bag writer process (reaped when the recorder closed), start-up included.
+            s["writer_cpu_s_total"] = _children_cpu_s() - children0
             print(
                 f"serve: {stats.sim_s:.1f} s simulated in {stats.wall_s:.1f} s, "
                 f"ended by {stats.ended_by}; run folder: {run_folder.path}"

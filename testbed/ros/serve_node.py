@@ -34,6 +34,7 @@ import collections
 import contextlib
 import logging
 import math
+import os
 import resource
 import signal
 import time
@@ -121,6 +122,8 @@ class ServeStats:
         ended_by: ``duration``, ``SIGINT`` or ``SIGTERM``.
         landed: every drone landed (or in emergency) at the end.
         cpu_s: this process's CPU seconds (user + system) while serving.
+        writer_cpu_s: the bag writer process's CPU seconds while serving (0 when the bag is
+            written in this process, or not at all).
     """
 
     sim_s: float = 0.0
@@ -134,6 +137,7 @@ class ServeStats:
     ended_by: str = ""
     landed: bool = False
     cpu_s: float = 0.0
+    writer_cpu_s: float = 0.0
 
     def as_summary(self, factor: float) -> dict[str, Any]:
         """The serving figures for the run's summary, at real-time factor ``factor``."""
@@ -149,6 +153,7 @@ class ServeStats:
             "slipped_s": self.slipped_s,
             "cpu_s": self.cpu_s,
             "cpu_share_of_one_core": self.cpu_s / self.wall_s if self.wall_s > 0 else math.nan,
+            "writer_cpu_s_serving": self.writer_cpu_s,
             "published": dict(sorted(self.published.items())),
             "received": dict(sorted(self.received.items())),
             "crashes": list(self.crashes),
@@ -606,6 +611,8 @@ def _run(
     while served.world.t_s < WARMUP_S:
         served.tick()
     cpu0 = _cpu_s()
+    writer_pid = getattr(served.rec.writer, "pid", None)
+    writer0 = _proc_cpu_s(writer_pid)
     pacer = _Pacer(options.real_time_factor, stats, served.world.t_s, served.slip)
     if not options.sim_time:
         served.t0 = time.time() - served.world.t_s  # stamps: the wall clock from here on
@@ -641,9 +648,23 @@ def _run(
     stats.sim_s = world.t_s - pacer.t0_s
     stats.wall_s = pacer.elapsed()
     stats.cpu_s = _cpu_s() - cpu0
+    stats.writer_cpu_s = _proc_cpu_s(writer_pid) - writer0
     if signal_exc is not None:
         signal_exc.serve_stats = stats  # type: ignore[attr-defined]
         raise signal_exc
+
+
+def _proc_cpu_s(pid: int | None) -> float:
+    """CPU seconds (user + system) of process ``pid`` so far (Linux /proc); 0 when unknown."""
+    if pid is None:
+        return 0.0
+    try:
+        text = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return 0.0
+    fields = text.rsplit(")", 1)[1].split()
+    # Fields 14 and 15 of stat (utime, stime), counted after the ")" closing the name.
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def _cpu_s() -> float:
