@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from typing import Any
 
 import tomli_w
@@ -47,6 +48,8 @@ def run(args: argparse.Namespace) -> int:
         rec = read_bag(run, args)
         scenario, source = resolve_scenario(rec, args.scenario, args.bag)
         s["scenario"], s["scenario_source"] = scenario.name, source
+        # The scenario fitted with, which the fragment extends (so tune can fly the fragment).
+        run.write_text("scenario.toml", to_toml(scenario))
         with_cmds = [b for b in rec.bodies if len(b.commands)]
         if not with_cmds:
             have = ", ".join(
@@ -92,16 +95,18 @@ def run(args: argparse.Namespace) -> int:
         fragment = mean_fragment(fragments)
         s["drone"] = fragment
         s["kept_keys"] = sorted(fragment)
-        run.file(FRAGMENT).write_text(
-            f"# [drone] values fitted from {args.bag} by testbed fit\n"
-            + tomli_w.dumps({"drone": fragment})
-        )
+        run.write_text(FRAGMENT, fragment_text(str(args.bag), scenario.name, fragment))
+        status = 0
         try:
             fitted = with_overrides(scenario, {f"drone.{k}": v for k, v in fragment.items()})
-            run.file(FITTED_SCENARIO).write_text(to_toml(fitted))
+            run.write_text(FITTED_SCENARIO, to_toml(fitted))
             s["fitted_scenario"] = FITTED_SCENARIO
-        except ScenarioError as exc:
+        except (ScenarioError, OSError) as exc:
+            # Said on the console and in the exit status, not only in the summary.
             s["fitted_scenario_error"] = str(exc)
+            run.fail(f"{FITTED_SCENARIO} not written: {exc}")
+            print(f"testbed fit: {FITTED_SCENARIO} not written: {exc}", file=sys.stderr)
+            status = 1
         for body in kept:
             print(f"{body}: kept {', '.join(kept[body]) or 'no axis'}")
             for axis, reason in left_out[body].items():
@@ -110,5 +115,19 @@ def run(args: argparse.Namespace) -> int:
             print(f"  drone.{key:<22} {value:.4g}")
         if not fragment:
             print("no axis identified: the fragment is empty, the scenario's [drone] stays")
-        print(f"[drone] fragment: {run.file(FRAGMENT)}")
-    return 0
+        print(f"[drone] fragment: {run.file(FRAGMENT)} (testbed tune {run.file(FRAGMENT)})")
+    return status
+
+
+def fragment_text(bag: str, scenario_name: str, fragment: dict[str, float]) -> str:
+    """The text of ``drone_fit.toml``: the fitted ``[drone]`` keys as a scenario.
+
+    It extends the scenario fitted with (``scenario.toml`` beside it), so ``testbed tune
+    drone_fit.toml`` flies them, and another scenario can take its ``[drone]`` table as it is.
+    """
+    head = (
+        f"# [drone] values fitted from {bag} by testbed fit, over the scenario fitted with\n"
+        "# (scenario.toml beside this file): testbed tune <this file> flies them.\n"
+    )
+    body = {"extends": "scenario.toml", "name": f"{scenario_name}_fitted", "drone": fragment}
+    return head + tomli_w.dumps(body)

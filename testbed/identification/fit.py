@@ -240,8 +240,24 @@ def judge_axes(exc: Mapping[str, Excitation], fits: Mapping[str, AxisFit]) -> di
             reason = "no fit (the response did not follow the command)"
         elif fits[axis].fit.r2 < MIN_R2:
             reason = f"fit r2 {fits[axis].fit.r2:.2f} < {MIN_R2}"
+        elif not _usable(fits[axis].fit):
+            f = fits[axis].fit
+            reason = (
+                f"fit not usable (tau {f.tau_s:.3g} s, gain {f.gain:.3g}, r2 {f.r2:.3g}); "
+                "expected finite values, tau and gain above 0"
+            )
         out[axis] = Verdict(reason is None, reason)
     return out
+
+
+def _usable(fit: Any) -> bool:
+    """Whether a fit's numbers can go into a scenario.
+
+    Tau, gain, delay and r2 all finite, tau and gain above 0 (a NaN r2 compares False with
+    every bound, so it is tested here).
+    """
+    values = (fit.tau_s, fit.gain, fit.delay_s, fit.r2)
+    return all(math.isfinite(v) for v in values) and fit.tau_s > 0 and fit.gain > 0
 
 
 def identified_fits(
