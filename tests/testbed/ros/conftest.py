@@ -13,6 +13,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 import xmlrpc.client
 from collections.abc import Callable, Iterator
@@ -125,6 +126,50 @@ def wait_ready(h: ServeHandle, timeout_s: float = READY_TIMEOUT_S) -> None:
     raise AssertionError(f"serve not ready after {timeout_s} s:\n{h.output()}")
 
 
+def launch_serve(
+    master: RosMaster,
+    folder: Path,
+    scenario: str = "lab_2drone",
+    *extra: str,
+    sim_time: bool = False,
+    factor: float | None = None,
+    name: str = "serve",
+) -> ServeHandle:
+    """Start ``testbed serve SCENARIO --out folder/name --quiet ...`` on ``master`` and wait
+    until it is ready (``sim_time`` sets ``/use_sim_time`` first)."""
+    if sim_time:
+        master_call(master.uri, "setParam", "/use_sim_time", True)
+    out = folder / name
+    argv = [sys.executable, "-m", "testbed", "serve", scenario, "--out", str(out), "--quiet"]
+    if factor is not None:
+        argv += ["--real-time-factor", str(factor)]
+    argv += list(extra)
+    log = folder / f"{name}.log"
+    with log.open("wb") as f:
+        proc = subprocess.Popen(argv, env=master.env(), stdout=f, stderr=subprocess.STDOUT)
+    h = ServeHandle(proc, out, master.uri, log, argv)
+    try:
+        wait_ready(h)
+    except BaseException:
+        end_serve(master, h)
+        raise
+    return h
+
+
+def end_serve(master: RosMaster, h: ServeHandle) -> None:
+    """SIGTERM (then SIGKILL) a serve still running; clear its ready flag on the master."""
+    if h.proc.poll() is None:
+        h.proc.send_signal(signal.SIGTERM)
+        try:
+            h.proc.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            h.proc.kill()
+            h.proc.wait()
+    # The next test must not see this one's ready flag.
+    with contextlib.suppress(RuntimeError):
+        master_call(master.uri, "deleteParam", SERVE_READY_PARAM)
+
+
 @pytest.fixture
 def serve(
     ros_env: dict[str, str], ros_master: RosMaster, tmp_path: Path
@@ -140,30 +185,133 @@ def serve(
         factor: float | None = None,
         name: str = "serve",
     ) -> ServeHandle:
-        if sim_time:
-            master_call(ros_master.uri, "setParam", "/use_sim_time", True)
-        out = tmp_path / name
-        argv = [sys.executable, "-m", "testbed", "serve", scenario, "--out", str(out), "--quiet"]
-        if factor is not None:
-            argv += ["--real-time-factor", str(factor)]
-        argv += list(extra)
-        log = tmp_path / f"{name}.log"
-        with log.open("wb") as f:
-            proc = subprocess.Popen(argv, env=ros_env, stdout=f, stderr=subprocess.STDOUT)
-        h = ServeHandle(proc, out, ros_master.uri, log, argv)
+        h = launch_serve(
+            ros_master, tmp_path, scenario, *extra, sim_time=sim_time, factor=factor, name=name
+        )
         handles.append(h)
-        wait_ready(h)
         return h
 
     yield start
     for h in handles:
-        if h.proc.poll() is None:
-            h.proc.send_signal(signal.SIGTERM)
-            try:
-                h.proc.wait(timeout=60)
-            except subprocess.TimeoutExpired:
-                h.proc.kill()
-                h.proc.wait()
-        # The next test must not see this one's ready flag.
-        with contextlib.suppress(RuntimeError):
-            master_call(ros_master.uri, "deleteParam", SERVE_READY_PARAM)
+        end_serve(ros_master, h)
+
+
+@dataclass(frozen=True)
+class ServeTools:
+    """:func:`launch_serve` and :func:`end_serve`, for fixtures of a wider scope."""
+
+    launch: Callable[..., ServeHandle] = launch_serve
+    end: Callable[[RosMaster, ServeHandle], None] = end_serve
+
+
+@pytest.fixture(scope="session")
+def serve_tools() -> ServeTools:
+    """``serve_tools.launch(master, folder, ...)`` / ``serve_tools.end(master, h)``: start a
+    served lab in a module- or session-scoped fixture."""
+    return ServeTools()
+
+
+class PlainController:
+    """A lab's node in plain rospy: the drivers' topics only (no testbed code).
+
+    Latest pose (vrpn_client_ros) and navdata (``ardrone_autonomy.msg``, imported from the
+    package serve wrote, as a lab's node imports the driver's) of each drone; take-off, land
+    and ``cmd_vel`` out, the latter at 20 Hz from a thread (the firmware's watchdog lands a
+    drone without fresh commands).
+    """
+
+    WAIT_S = 90.0  # wall seconds: generous, the machine running the suite may be loaded
+
+    def __init__(self, rospy: Any, msgs_dir: Path, drones: list[str]) -> None:
+        if str(msgs_dir) not in sys.path:
+            sys.path.insert(0, str(msgs_dir))
+        from ardrone_autonomy.msg import Navdata
+        from geometry_msgs.msg import PoseStamped, Twist
+        from std_msgs.msg import Empty
+
+        self.rospy, self.Twist, self.Empty = rospy, Twist, Empty
+        self.pose: dict[str, Any] = {}
+        self.nav: dict[str, Any] = {}
+        self.states_seen: dict[str, set[int]] = {d: set() for d in drones}
+        self._subs = []
+        self.takeoff, self.land, self.cmd = {}, {}, {}
+        for d in drones:
+            self._subs.append(
+                rospy.Subscriber(
+                    f"/vrpn_client_node/{d}/pose", PoseStamped, self._on_pose(d), queue_size=1
+                )
+            )
+            self._subs.append(
+                rospy.Subscriber(f"/{d}/ardrone/navdata", Navdata, self._on_nav(d), queue_size=1)
+            )
+            self.takeoff[d] = rospy.Publisher(f"/{d}/ardrone/takeoff", Empty, queue_size=1)
+            self.land[d] = rospy.Publisher(f"/{d}/ardrone/land", Empty, queue_size=1)
+            self.cmd[d] = rospy.Publisher(f"/{d}/cmd_vel", Twist, queue_size=1)
+        self.command = {d: (0.0, 0.0, 0.0, 0.0) for d in drones}
+        self._stop = threading.Event()
+        self._sender = threading.Thread(target=self._send_loop, daemon=True)
+
+    def _on_pose(self, d: str) -> Callable[[Any], None]:
+        def cb(msg: Any) -> None:
+            self.pose[d] = msg
+
+        return cb
+
+    def _on_nav(self, d: str) -> Callable[[Any], None]:
+        def cb(msg: Any) -> None:
+            self.nav[d] = msg
+            self.states_seen[d].add(msg.state)
+
+        return cb
+
+    def wait(self, what: str, cond: Callable[[], bool], timeout: float = WAIT_S) -> None:
+        """Poll ``cond`` until true; fail naming ``what`` and the navdata states."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if cond():
+                return
+            time.sleep(0.05)
+        raise AssertionError(f"timed out waiting for {what}; navdata {self.states()}")
+
+    def states(self) -> dict[str, tuple[int, int]]:
+        return {d: (n.state, n.altd) for d, n in self.nav.items()}
+
+    def connect(self) -> None:
+        """Wait for every connection and a first pose and navdata of each drone."""
+        pubs = [*self.takeoff.values(), *self.land.values(), *self.cmd.values()]
+        self.wait("connections", lambda: all(p.get_num_connections() > 0 for p in pubs))
+        n = len(self.cmd)
+        self.wait("first poses and navdata", lambda: len(self.pose) == len(self.nav) == n)
+        self._sender.start()
+
+    def _send_loop(self) -> None:
+        while not self._stop.is_set():
+            for d, (lx, ly, lz, az) in list(self.command.items()):
+                msg = self.Twist()
+                msg.linear.x, msg.linear.y, msg.linear.z, msg.angular.z = lx, ly, lz, az
+                self.cmd[d].publish(msg)
+            time.sleep(0.05)
+
+    def close(self) -> None:
+        if self._stop.is_set():
+            return
+        self._stop.set()
+        for s in self._subs:
+            s.unregister()
+        for p in [*self.takeoff.values(), *self.land.values(), *self.cmd.values()]:
+            p.unregister()
+
+
+@pytest.fixture
+def plain_controller(rospy_node: Any) -> Iterator[Callable[[Path, list[str]], PlainController]]:
+    """Factory ``plain_controller(msgs_dir, drones)``; every controller closed after the test."""
+    made: list[PlainController] = []
+
+    def make(msgs_dir: Path, drones: list[str]) -> PlainController:
+        c = PlainController(rospy_node, msgs_dir, drones)
+        made.append(c)
+        return c
+
+    yield make
+    for c in made:
+        c.close()

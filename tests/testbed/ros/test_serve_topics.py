@@ -1,4 +1,6 @@
-"""``rostopic`` sees every served topic with the driver's type and the scenario's rate."""
+"""One served lab on sim time for the module: ``rostopic`` sees every topic with the driver's
+type and the scenario's rate, a second serve on the same master is refused, and SIGTERM
+lands both drones and leaves a readable bag (last: it ends the served lab)."""
 
 from __future__ import annotations
 
@@ -8,6 +10,9 @@ import subprocess
 import threading
 import time
 
+import pytest
+
+from mocap.bags import open_bag, read_recorded
 from scenarios import load_scenario
 from testbed.cli import main
 from testbed.ros.serve_node import NAVDATA_HZ
@@ -71,11 +76,21 @@ def _hz(env, topics, reports=4, timeout_s=90.0):
     return rates
 
 
-def test_rostopic_sees_every_topic_with_the_drivers_type_and_rate(serve, ros_env, capsys):
+LANDED, HOVERING, LANDING = 2, 4, 8
+
+
+@pytest.fixture(scope="module")
+def served(ros_master, tmp_path_factory, serve_tools):
+    """``testbed serve lab_2drone`` on sim time at real-time factor 2, for the module."""
+    folder = tmp_path_factory.mktemp("served")
+    h = serve_tools.launch(ros_master, folder, sim_time=True, factor=2.0)
+    yield h
+    serve_tools.end(ros_master, h)
+
+
+def test_rostopic_sees_every_topic_with_the_drivers_type_and_rate(served, ros_env):
+    h = served
     scenario = load_scenario("lab_2drone")
-    # On sim time rostopic hz measures in simulated seconds: the rates do not depend on how
-    # much CPU a loaded machine leaves serve.
-    h = serve("lab_2drone", sim_time=True)
     bodies = [u.name for u in scenario.uavs]
     listing = _rostopic(ros_env, "list", "-v")
     for b in bodies:
@@ -85,29 +100,59 @@ def test_rostopic_sees_every_topic_with_the_drivers_type_and_rate(serve, ros_env
                 f"{topic} [{msgtype}] not in:\n{listing}"
             )
     assert "* /tf [tf2_msgs/TFMessage]" in listing
+    assert "* /clock [rosgraph_msgs/Clock]" in listing
     assert _rostopic(ros_env, "type", "/ardrone1/ardrone/navdata").strip() == (
         "ardrone_autonomy/Navdata"
     )
     # rostopic loads ardrone_autonomy/Navdata from the package serve wrote in its run folder.
     msgs = h.out / "ros_msgs"
     env = dict(ros_env, PYTHONPATH=str(msgs), ROS_PACKAGE_PATH=f"{msgs}:/usr/share")
+    # On sim time rostopic hz measures in simulated seconds: the rates do not depend on how
+    # much CPU a loaded machine leaves serve.
     rates = _hz(env, ["/vrpn_client_node/ardrone1/pose", "/ardrone2/ardrone/navdata", "/tf"])
     mocap_hz = scenario.mocap.rate_hz
     assert abs(rates["/vrpn_client_node/ardrone1/pose"] - mocap_hz) < 0.1 * mocap_hz
     # One TFMessage per body and frame, as vrpn_client_ros sends them.
     assert abs(rates["/tf"] - 2 * mocap_hz) < 0.2 * mocap_hz
     assert abs(rates["/ardrone2/ardrone/navdata"] - NAVDATA_HZ) < 0.1 * NAVDATA_HZ
-    assert "/clock" in _rostopic(ros_env, "list")
     # rostopic echo decodes Navdata with the same package.
     echo = _rostopic(env, "echo", "-n", "1", "/ardrone1/ardrone/navdata")
     assert re.search(r"^state: 2$", echo, flags=re.M), echo  # landed
     assert re.search(r"^batteryPercent: 100\.0$", echo, flags=re.M), echo
-    # A second serve on this master is refused before it does anything.
-    second = h.out.parent / "second"
+
+
+def test_a_second_serve_on_a_busy_master_is_refused(served, ros_env, capsys, tmp_path):
+    second = tmp_path / "second"
     code = main(["serve", "lab_2drone", "--out", str(second)])
     err = capsys.readouterr().err.strip()
     assert code == 2 and err.count("\n") == 0, err
     assert "/testbed_serve is already running" in err
     assert not second.exists()
-    assert h.stop() == 130
-    assert h.summary()["status"] == "interrupted"
+
+
+def test_sigterm_lands_the_drones_and_leaves_a_readable_bag(served, plain_controller):
+    h = served
+    drones = ["ardrone1", "ardrone2"]
+    c = plain_controller(h.out / "ros_msgs", drones)
+    c.connect()
+    for d in drones:
+        c.takeoff[d].publish(c.Empty())
+    c.wait("both airborne", lambda: all(c.nav[d].state == HOVERING for d in drones))
+    assert h.stop(signal.SIGTERM) == 130
+    assert all(c.nav[d].state == LANDED for d in drones), c.states()
+    assert all(LANDING in c.states_seen[d] for d in drones)
+    s = h.summary()
+    assert s["status"] == "interrupted"
+    assert s["reason"] == "signal SIGTERM"
+    assert s["landed_at_end"] is True
+    assert s["sim_time"] is True
+    with open_bag(s["bag"]) as bag:
+        rec = read_recorded(bag)
+    by_name = {b.body: b for b in rec.bodies}
+    assert set(by_name) == set(drones)
+    for d in drones:
+        b = by_name[d]
+        assert len(b.frames) > 100
+        assert "takeoff" in b.requests.kinds
+        z = b.ground_truth.values[:, 2]
+        assert z.max() > 0.5 and z[-1] < 0.2  # flew, and ended on the floor
