@@ -130,11 +130,20 @@ def check_graph(master: MasterClient, topics: Sequence[DriverTopics]) -> list[To
     """
     pubs, subs = master.system_state()
     types = master.topic_types()
+    alive: dict[str, bool] = {}
+
+    def live(nodes: tuple[str, ...]) -> tuple[str, ...]:
+        # A node killed hard leaves its registrations behind: only live ones count.
+        for n in nodes:
+            if n not in alive:
+                alive[n] = master.node_alive(n)
+        return tuple(n for n in nodes if alive[n])
+
     out = []
     for t in topics:
         for key in READ + WRITTEN:
             topic, want = t.topic(key), TOPIC_TYPES[key]
-            nodes = pubs.get(topic, ()) if key in READ else subs.get(topic, ())
+            nodes = live(pubs.get(topic, ()) if key in READ else subs.get(topic, ()))
             role = "publisher" if key in READ else "subscriber (the drone's driver)"
             expected = f"a {role} of {want}"
             if not nodes:
