@@ -57,7 +57,7 @@ def measure(scenario: str, episodes: int, max_steps: int, seed: int = 1) -> dict
 def run(args: argparse.Namespace) -> dict[str, float]:
     """Measure (a short smoke run with ``--quick``); the figures, one flat dict."""
     quick = bool(getattr(args, "quick", False))
-    lab = measure("lab_2drone", 4 if quick else 20, 100 if quick else 300)
+    lab = measure("lab_2drone", 2 if quick else 20, 40 if quick else 300)
     out = {
         "rounds_per_s_inprocess": lab["inprocess"],
         "rounds_per_s_processes": lab["processes"],

@@ -5,7 +5,8 @@ run per seed) is run three times in fresh folders, so nothing is skipped:
 
 - ``runs_per_min_local_1`` / ``runs_per_min_local_2``: the local pool with 1 and 2 workers;
 - ``speedup_local``: their ratio (at most 2 on 2 cores; less when the machine is shared);
-- ``runs_per_min_ray_2``: a local Ray instance with 2 CPUs (``None`` without the Ray extra);
+- ``runs_per_min_ray_2``: a local Ray instance with 2 CPUs (``None`` without the Ray extra,
+  and with ``--quick``, a smoke run of the local pool: the Ray path has its own tests);
 - ``ray_startup_s``: starting that Ray instance, not counted in its rate;
 - ``same_table``: 1 when the three tables are identical (they must be).
 
@@ -72,11 +73,11 @@ def _sweep(spec_path: Path, out: Path, runner: str, workers: int) -> tuple[float
 def run(args: argparse.Namespace) -> dict[str, float | None]:
     """Measure (a short smoke run with ``--quick``); the figures, one flat dict."""
     quick = bool(getattr(args, "quick", False))
-    n = 4 if quick else 8
+    n = 2 if quick else 8
     with tempfile.TemporaryDirectory(prefix="bench-sweep-") as tmp:
         root = Path(tmp)
         spec = root / "spec.toml"
-        spec.write_text(SPEC.format(episodes=5 if quick else 30, seeds=list(range(1, n + 1))))
+        spec.write_text(SPEC.format(episodes=2 if quick else 30, seeds=list(range(1, n + 1))))
         warm_up(cli_launcher())
         local_1, table_1 = _sweep(spec, root / "local1", "local", 1)
         local_2, table_2 = _sweep(spec, root / "local2", "local", 2)
@@ -90,6 +91,8 @@ def run(args: argparse.Namespace) -> dict[str, float | None]:
         }
         same = table_1 == table_2
         try:
+            if quick:
+                raise RuntimeError("not with --quick")
             import_ray(local=True)
         except Exception as exc:  # the optional extra is missing: say so, measure the rest
             log.warning("Ray not measured: %s", exc)
