@@ -130,6 +130,27 @@ def test_a_second_serve_on_a_busy_master_is_refused(served, ros_env, capsys, tmp
     assert not second.exists()
 
 
+def test_silencing_one_bodys_mocap_stops_its_poses_only(served, ros_env, plain_controller):
+    c = plain_controller(served.out / "ros_msgs", ["ardrone1", "ardrone2"])
+    c.connect()
+    silence = ["rostopic", "pub", "-1", "/testbed_serve/silence_mocap", "std_msgs/String"]
+    subprocess.run([*silence, "data: 'ardrone2'"], env=ros_env, check=True, timeout=60)
+    time.sleep(1.0)  # frames in flight when the request arrived
+    before = {d: c.pose[d].header.stamp.to_sec() for d in ("ardrone1", "ardrone2")}
+    c.wait(
+        "newer ardrone1 poses",
+        lambda: c.pose["ardrone1"].header.stamp.to_sec() > before["ardrone1"] + 1.0,
+    )
+    assert c.pose["ardrone2"].header.stamp.to_sec() == before["ardrone2"]
+    assert c.nav["ardrone2"].header.stamp.to_sec() > before["ardrone2"]  # the drone goes on
+    subprocess.run([*silence, "data: ''"], env=ros_env, check=True, timeout=60)
+    c.wait(
+        "ardrone2 poses again",
+        lambda: c.pose["ardrone2"].header.stamp.to_sec() > before["ardrone2"],
+    )
+    c.close()
+
+
 def test_sigterm_lands_the_drones_and_leaves_a_readable_bag(served, plain_controller):
     h = served
     drones = ["ardrone1", "ardrone2"]
