@@ -124,8 +124,23 @@ class SpaceGuard:
             )
 
 
+# A library's error text quoted in a bag error (rosbags quotes whole message definitions)
+# is cut to this many characters, so that the message stays one readable line.
+QUOTED_MAX_CHARS = 240
+
+
 class BagError(InputError):
-    """A bag that cannot be used (one line: the bag and what was expected)."""
+    """A bag that cannot be used (one line: the bag and what was expected).
+
+    Whatever the message quotes (a library's error text, over several lines) is joined into
+    one line and cut to :data:`QUOTED_MAX_CHARS` in the middle of its text.
+    """
+
+    def __init__(self, message: str, *args: object) -> None:
+        text = " ".join(str(message).split())
+        if len(text) > 2 * QUOTED_MAX_CHARS:
+            text = text[:QUOTED_MAX_CHARS] + " ... " + text[-QUOTED_MAX_CHARS:]
+        super().__init__(text, *args)
 
 
 class BagNotFoundError(BagError):
