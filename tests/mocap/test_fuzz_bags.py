@@ -13,8 +13,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from mocap.bags import open_bag, read_recorded
 from mocap.bags import messages as msgs
+from mocap.bags import open_bag, read_recorded
 from mocap.bags.bagfile import bag_path, bag_writer
 from mocap.bags.rosmsg import POSE_MSGTYPE, frame_to_record
 from mocap.frames import Frame
