@@ -76,6 +76,9 @@ def learn_run(
             progress.set_postfix(steps=steps, mean10=f"{np.mean(recent[-10:]):.0f}")
             if (e + 1 - first) % CHECKPOINT_EVERY == 0:
                 save_policy(policy, scenario, team, episodes_done=e + 1)
+                # How far it got, on disk with the checkpoint (a run killed hard says so too).
+                run.summary["episodes_done"] = e + 1
+                run.save_summary()
 
         try:
             res = train(
@@ -83,6 +86,7 @@ def learn_run(
             )
         finally:
             progress.close()
+            run.summary["episodes_done"] = first + len(recent)  # also when interrupted
             save_policy(policy, scenario, team, episodes_done=first + len(recent))
         lr = scenario.learner
         ev = evaluate_greedy(
