@@ -35,6 +35,7 @@ import threading
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -707,33 +708,27 @@ def measure_latency(
     *,
     master_uri: str | None = None,
 ) -> dict[str, float]:
-    """Measure the trial's mocap-to-command latency against a running lab.
+    """Mocap-to-command latency of the trial's control loop against a running lab.
 
-    Mocap-to-command latency of the trial's control loop against a running lab (e.g.
-    ``testbed serve``), landed drones: the filters and PD run on every pose for ``seconds``
-    (plant s) and zero commands (hover; a landed AR.Drone ignores cmd_vel) go out. Returns
-    :func:`latency_figures`.
+    The lab (e.g. ``testbed serve``) runs, its drones landed: the trial's flight loop
+    (filters, PD) runs on every pose for ``seconds`` (plant s), holding, so only zero
+    commands go out (a landed AR.Drone ignores cmd_vel); nothing is recorded.
+
+    Returns:
+        :func:`latency_figures` of every mocap message received meanwhile.
     """
-    from controllers import PositionController
-    from mocap import FilterBank
+    import tempfile
 
-    plant = connect(scenario, topics, master_uri=master_uri)
-    try:
-        bank = FilterBank.from_scenario(scenario, bodies=list(plant.names))
-        ctl = PositionController.from_scenario(scenario, plant.n)
-        end = plant.deadline_s(seconds)
-        hold = plant.positions_m()
-        while plant.t_s < end:
-            frames = plant.arrived()
-            if len(frames):
-                bank.update(frames)
-            est = bank.estimate(plant.t_s)
-            pos = np.where(est.valid[:, None], est.position_m, hold)
-            ctl.command(
-                plant.t_s, pos, np.zeros_like(pos), np.zeros(plant.n), np.zeros(plant.n), hold
-            )
-            plant.send_command(np.zeros((plant.n, 4)))
-            plant.advance()
+    from scenarios import with_overrides
+    from testbed.recorder import open_recorder
+    from testbed.trial.flight import FlightLoop
+
+    quiet = with_overrides(scenario, {"recording.enabled": False}, "latency measurement")
+    plant = connect(quiet, topics, master_uri=master_uri)
+    with (
+        tempfile.TemporaryDirectory() as tmp,
+        open_recorder(Path(tmp), quiet) as rec,
+        FlightLoop.around(quiet, plant, rec) as loop,
+    ):
+        loop.run_for(seconds)
         return latency_figures(plant.latency_ms, plant.latency_plant_s, plant.period_s)
-    finally:
-        plant.close()
