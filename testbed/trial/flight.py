@@ -410,8 +410,12 @@ class FlightLoop:
         (:func:`testbed.trial.figures.flight_figures`).
         """
         t, true, _, ref = self.log.arrays()
+        tilts = self.log.tilts()
+        # An interruption may fall between the appends of one tick: the ticks all lists hold.
+        k = min(len(t), len(true), len(ref), len(tilts))
+        t, true, ref, tilts = t[:k], true[:k], ref[:k], tilts[:k]
         return flight_figures(
-            t, true, ref, self.mission, settled_rmse_m=self.tracking_rmse_m(), tilt=self.log.tilts()
+            t, true, ref, self.mission, settled_rmse_m=self.tracking_rmse_m(), tilt=tilts
         )
 
     def estimate_rmse_m(self) -> float:

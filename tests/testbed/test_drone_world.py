@@ -174,8 +174,9 @@ def test_field_markers_at_the_field_cells(lab) -> None:
             ]
         )
         np.testing.assert_allclose(markers[:, :2], cell_centres_m(lab, cells), atol=1e-9)
-        # e.g. cell (1, 5) of lab_2drone: origin -1.05 + 1.5 * 0.3 = -0.6, -1.05 + 5.5 * 0.3 = 0.6
-        assert (1, 5) in cells
+        # e.g. cell (4, 5) of lab_2drone: -2.45 + 4.5 * 0.7 = 0.7 m east, -2.45 + 5.5 * 0.7 = 1.4 m north
+        assert (4, 5) in cells
+        assert np.isclose(markers[:, :2], [0.7, 1.4], atol=1e-9).all(axis=1).any()
 
 
 def test_reset_pose_places_the_drones(lab) -> None:
