@@ -65,6 +65,19 @@ class SharedStream:
         self._buf: list[float] = []
         self._pos = 0
 
+    def generator(self) -> np.random.Generator:
+        """A generator that continues this stream's draws.
+
+        A generator whose next uniforms are this stream's next draws (for the compiled team,
+        which draws ``per_step`` uniforms one by one: the same numbers). Refused once draws are
+        buffered (the buffer's rest would be skipped).
+        """
+        if self._buf:
+            raise RuntimeError("the shared stream has buffered draws; take its generator first")
+        g = np.random.Generator(np.random.PCG64())
+        g.bit_generator.state = self._rng.bit_generator.state
+        return g
+
     def next(self) -> list[float]:
         """The next step's draws: [explore, random joint, mixed sample, turn 0, turn 1, ...]."""
         p = self._pos
@@ -196,7 +209,7 @@ class CeqAgent(_Learner):
             raise ValueError(f"backup must be 'max' or 'ce', not {backup!r}")
         super().__init__(
             i, game, features, transport, alpha=alpha, gamma=gamma, theta=theta,
-            n_columns=N_ACTIONS**game.m, admissible_only=admissible_only,
+            n_columns=features.n_columns, admissible_only=admissible_only,
         )  # fmt: skip
         self.backup = backup
         self.solver = CeSolver(self.m, objective, solver)

@@ -11,11 +11,20 @@ vector-matrix product (RBF), and the update of Algorithm 1 touches column ``A`` 
   cell units) at ``l`` centres, for every UAV: D = m * l dense features. The ``l`` centres are
   spread over the grid box (a 2 x 2 x 2 lattice at the quarter points for ``l = 8``, the ARA
   lab's choice; otherwise a deterministic low-discrepancy set), all of width ``mu``.
+- RBF_PAPER (:class:`RbfPaper`): the paper's own count, the same ``l`` bells per UAV over its
+  own cell with one weight per OWN action: theta is (m * l, 6), 144 weights for 3 UAVs and
+  8 bells. The joint Q is the sum of the UAVs' own-action Q's (see the class).
+
+The sums are written as ufunc reductions whose order of additions is fixed (rows added one
+after the other; a 1-D ``np.add.reduce`` is numpy's pairwise sum), so that the compiled team
+(:mod:`learner.compiled`) repeats them bit for bit.
 """
 
 from __future__ import annotations
 
 import numpy as np
+
+from learner.game import N_ACTIONS
 
 
 class Fsr:
@@ -28,6 +37,7 @@ class Fsr:
         nx, ny, nz = shape
         self.per_uav = nx + ny + nz
         self.n_features = m * self.per_uav
+        self.n_columns = N_ACTIONS**m
         self._off = np.array(
             [
                 [i * self.per_uav, i * self.per_uav + nx, i * self.per_uav + nx + ny]
@@ -97,32 +107,45 @@ class Fsr:
 
 
 class Rbf:
-    """Gaussian radial basis functions of each UAV's own cell, one block per joint action."""
+    """Gaussian radial basis functions of each UAV's own cell, one block per joint action.
+
+    The bells of every cell are tabulated once (``table``, (n_cells, l), flat cell index
+    ``(x * ny + y) * nz + z``), so an encoding is a look-up and the compiled team reads the
+    very same numbers.
+    """
 
     kind = "rbf"
     sparse = False
 
     def __init__(self, shape: tuple[int, int, int], m: int, n_centres: int, width: float) -> None:
+        self.shape = tuple(int(v) for v in shape)
         self.centres = rbf_centres(shape, n_centres)
         self.width = float(width)
         self.m = m
         self.per_uav = len(self.centres)
         self.n_features = m * self.per_uav
+        self.n_columns = N_ACTIONS**m
         self._inv = 1.0 / (2.0 * self.width**2)
+        cells = np.array(list(np.ndindex(*self.shape)), dtype=float).reshape(-1, 3)
+        d2 = ((cells[:, None, :] - self.centres[None, :, :]) ** 2).sum(axis=2)
+        self.table = np.exp(-d2 * self._inv)
+        self.table.flags.writeable = False
 
-    def encode(self, state: np.ndarray) -> np.ndarray:
-        """phi(S) (m * l,): the bells of every UAV's cell, UAV after UAV."""
-        s = np.asarray(state, dtype=float)
-        d2 = ((s[:, None, :] - self.centres[None, :, :]) ** 2).sum(axis=2)
-        return np.exp(-d2 * self._inv).ravel()
+    def encode(self, state: np.ndarray | list) -> np.ndarray:
+        """phi(S) (m * l,): the bells of every UAV's cell (m, 3), UAV after UAV."""
+        _, ny, nz = self.shape
+        s = np.asarray(state, dtype=np.int64).reshape(self.m, 3)
+        return self.table[(s[:, 0] * ny + s[:, 1]) * nz + s[:, 2]].ravel()
 
     @staticmethod
     def q_all(theta: np.ndarray, enc: np.ndarray) -> np.ndarray:
-        return enc @ theta
+        """Q(S, A) = phi(S) . theta[:, A] for every A, the rows added one after the other."""
+        return np.add.reduce(enc[:, None] * theta, axis=0)
 
     @staticmethod
     def q_one(theta: np.ndarray, enc: np.ndarray, a: int) -> float:
-        return float(enc @ theta[:, a])
+        """Q(S, A) for the one joint action ``a``."""
+        return float(np.add.reduce(enc * theta[:, a]))
 
     @staticmethod
     def update(theta: np.ndarray, enc: np.ndarray, a: int, step: float) -> None:
@@ -133,7 +156,88 @@ class Rbf:
     def td_update(theta: np.ndarray, enc: np.ndarray, a: int, target: float, alpha: float) -> None:
         """One TD step toward ``target`` for joint action ``a`` (Algorithm 1's update)."""
         col = theta[:, a]
-        col += (alpha * (target - float(enc @ col))) * enc
+        col += (alpha * (target - float(np.add.reduce(enc * col)))) * enc
+
+
+class RbfPaper(Rbf):
+    """The paper's RBF: ``l`` bells per UAV over its OWN cell, one weight per OWN action.
+
+    ``theta`` is (m * l, 6): rows ``j * l .. (j + 1) * l`` are UAV j's weights, column ``a``
+    its own action ``a`` (the paper counts 144 weights for 3 UAVs and 8 bells). UAV j's own
+    value is ``q_j(s_j, a_j) = phi(s_j) . theta_j[:, a_j]``.
+
+    The CE needs Q over joint actions: here ``Q(S, A) = sum_j q_j(s_j, a_j)``. The sum keeps
+    Q linear in theta with the features ``phi(S, A)`` = UAV j's bells in the slot of its own
+    action, so Algorithm 1's update ``theta += alpha * delta * phi(S, A)`` is the ordinary
+    linear TD step (every UAV's slot moves by the same delta). The ARA lab's code multiplied
+    the own Q's instead; a product is not linear in theta, its gradient scales each UAV's step
+    by the other UAVs' values, and its order flips with their signs (two negative Q's make a
+    positive product), so the argmax the closed-form CE takes would reward joint actions that
+    are bad for two UAVs. With the shared reward every agent keeps the same 144 weights, so
+    the agents' Q's coincide and the CE is the closed form (argmax of the sum, ties broken by
+    the social convention); each agent still holds and updates its own copy.
+    """
+
+    kind = "rbf_paper"
+
+    def __init__(self, shape: tuple[int, int, int], m: int, n_centres: int, width: float) -> None:
+        super().__init__(shape, m, n_centres, width)
+        self.n_columns = N_ACTIONS
+
+    def own_q(self, theta: np.ndarray, enc: np.ndarray) -> list[np.ndarray]:
+        """Every UAV's own Q's: m arrays (6,), the bells' rows added one after the other."""
+        ell = self.per_uav
+        out = []
+        for j in range(self.m):
+            rows = slice(j * ell, (j + 1) * ell)
+            out.append(np.add.reduce(enc[rows, None] * theta[rows], axis=0))
+        return out
+
+    def q_all(self, theta: np.ndarray, enc: np.ndarray) -> np.ndarray:  # type: ignore[override]
+        """Q(S, A) for every joint action A.
+
+        Q(S, A) = sum_j q_j(s_j, a_j) for every joint action A (6**m,), joint-index order
+        (UAV 0's action the slowest digit), added UAV after UAV.
+        """
+        own = self.own_q(theta, enc)
+        q = own[0]
+        for o in own[1:]:
+            q = np.add.outer(q, o).ravel()
+        return q
+
+    def q_one(self, theta: np.ndarray, enc: np.ndarray, a: int) -> float:  # type: ignore[override]
+        """Q(S, A) for the one joint action ``a``: the UAVs' own-action values summed."""
+        own = self.own_q(theta, enc)
+        acts = _digits(a, self.m)
+        v = own[0][acts[0]]
+        for j in range(1, self.m):
+            v = v + own[j][acts[j]]
+        return float(v)
+
+    def update(self, theta: np.ndarray, enc: np.ndarray, a: int, step: float) -> None:  # type: ignore[override]
+        """theta += step * phi(s_j) in each UAV's own-action column of ``a``."""
+        ell = self.per_uav
+        for j, aj in enumerate(_digits(a, self.m)):
+            theta[j * ell : (j + 1) * ell, aj] += step * enc[j * ell : (j + 1) * ell]
+
+    def td_update(  # type: ignore[override]
+        self, theta: np.ndarray, enc: np.ndarray, a: int, target: float, alpha: float
+    ) -> None:
+        """One TD step toward ``target`` for joint action ``a``.
+
+        delta = target - Q(S, A), every UAV's own-action slot moved by ``alpha * delta *
+        phi(s_j)``.
+        """
+        self.update(theta, enc, a, alpha * (target - self.q_one(theta, enc, a)))
+
+
+def _digits(joint: int, m: int) -> list[int]:
+    """The own actions (m,) of joint action ``joint`` in team order."""
+    out = [0] * m
+    for j in range(m - 1, -1, -1):
+        out[j] = joint % N_ACTIONS
+        joint //= N_ACTIONS
+    return out
 
 
 def rbf_centres(shape: tuple[int, int, int], n: int) -> np.ndarray:
@@ -156,10 +260,18 @@ def rbf_centres(shape: tuple[int, int, int], n: int) -> np.ndarray:
     return unit * hi[None, :]
 
 
-def make_features(kind: str, shape: tuple[int, int, int], m: int, n_centres: int, width: float):
-    """The feature map for ``kind`` (``fsr`` or ``rbf``; the baseline uses FSR)."""
+def make_features(
+    kind: str, shape: tuple[int, int, int], m: int, n_centres: int, width: float
+) -> Fsr | Rbf:
+    """The feature map for ``kind``.
+
+    The feature map for ``kind`` (``fsr``, ``rbf`` or ``rbf_paper``; the baseline uses
+    FSR).
+    """
     if kind in ("fsr", "baseline"):
         return Fsr(shape, m)
     if kind == "rbf":
         return Rbf(shape, m, n_centres, width)
-    raise ValueError(f"unknown approximation {kind!r}; expected fsr, rbf or baseline")
+    if kind == "rbf_paper":
+        return RbfPaper(shape, m, n_centres, width)
+    raise ValueError(f"unknown approximation {kind!r}; expected fsr, rbf, rbf_paper or baseline")

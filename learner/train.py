@@ -84,7 +84,13 @@ def run_episode(
     epsilon: float,
     max_steps: int,
 ) -> tuple[int, bool]:
-    """One episode from ``start``: (steps taken, goal reached)."""
+    """One episode from ``start``: (steps taken, goal reached).
+
+    A team that runs whole episodes itself (:class:`learner.compiled.CompiledTeam`) is handed
+    the episode; any other team is stepped here, phase by phase.
+    """
+    if runs_whole_episodes(team):
+        return team.run_episode(start, epsilon, max_steps)
     state = start
     # A process team whose agents did not agree falls back: every UAV stays (issue 8).
     rules = fallback_rules(game, team)
@@ -100,6 +106,22 @@ def run_episode(
     return max_steps, False
 
 
+def _episodes(
+    game: CoverageGame,
+    team: AnyTeam,
+    rng: np.random.Generator,
+    epsilons: list[float],
+    limit: int,
+) -> list[tuple[int, bool]]:
+    """Episodes from random starts drawn from ``rng``, one per epsilon: (steps, reached)."""
+    many = getattr(team, "run_episodes", None)
+    if many is None:
+        return [run_episode(game, team, random_start(game, rng), eps, limit) for eps in epsilons]
+    starts = np.stack([random_start(game, rng) for _ in epsilons])
+    steps, reached = many(starts, np.array(epsilons, dtype=float), limit)
+    return list(zip(steps.tolist(), reached.tolist(), strict=True))
+
+
 def train(
     game: CoverageGame,
     team: AnyTeam,
@@ -109,22 +131,51 @@ def train(
     first_episode: int = 0,
     max_steps: int | None = None,
     on_episode: Callable[[int, int, bool], None] | None = None,
+    batch: int = 50,
 ) -> TrainResult:
-    """Train ``team`` for ``episodes`` episodes (numbered from ``first_episode`` for epsilon)."""
+    """Train ``team`` for ``episodes`` episodes (numbered from ``first_episode`` for epsilon).
+
+    Args:
+        game: the game.
+        team: the team (stepped here, or running whole episodes itself when compiled).
+        episodes: episodes to run.
+        seed: the seed of the start cells' stream.
+        first_episode: the first episode's number (epsilon's schedule, resumed runs).
+        max_steps: the step limit (default: the scenario's ``max_steps``).
+        on_episode: called with (episode, steps, reached) after each episode; with a
+            compiled team it is called at the end of each batch, for every episode of it.
+        batch: episodes per call of a compiled team.
+
+    Returns:
+        What the run did.
+    """
     s = game.scenario
     rng = streams.rng(seed, Stream.TRAIN, first_episode)
     limit = max_steps or s.learner.max_steps
     team.set_learning(True)
     out = TrainResult()
     t0 = time.perf_counter()
-    for e in range(first_episode, first_episode + episodes):
-        steps, ok = run_episode(game, team, random_start(game, rng), epsilon_at(s, e), limit)
-        out.steps_per_episode.append(steps)
-        out.successes.append(ok)
-        out.total_steps += steps
-        if on_episode is not None:
-            on_episode(e, steps, ok)
+    end = first_episode + episodes
+    e = first_episode
+    while e < end:
+        # A compiled team gets up to ``batch`` episodes in one call (the starts are drawn
+        # first, in the same order: the rng serves nothing else); batches end at multiples
+        # of ``batch`` from the first episode, so a caller checkpointing every ``batch``
+        # episodes saves the theta of exactly that episode count.
+        n = min(batch, end - e)
+        for steps, ok in _episodes(
+            game, team, rng, [epsilon_at(s, k) for k in range(e, e + n)], limit
+        ):
+            out.steps_per_episode.append(steps)
+            out.successes.append(ok)
+            out.total_steps += steps
+            if on_episode is not None:
+                on_episode(e, steps, ok)
+            e += 1
     out.wall_s = time.perf_counter() - t0
+    paths = getattr(team, "ce_paths", None)
+    if paths is not None:
+        out.ce_paths = dict(paths)
     for a in team.agents:
         solver = getattr(a, "solver", None)
         if solver is not None:
@@ -134,17 +185,31 @@ def train(
 
 
 def evaluate_greedy(
-    game: CoverageGame, team: Team, *, starts: int, max_steps: int, seed: int
+    game: CoverageGame,
+    team: AnyTeam,
+    *,
+    starts: int,
+    max_steps: int,
+    seed: int,
+    on_start: Callable[[int, bool], None] | None = None,
 ) -> dict[str, float]:
-    """The learned greedy policy (no exploration, no learning) from ``starts`` random starts."""
+    """The learned greedy policy (no exploration, no learning) from ``starts`` random starts.
+
+    ``on_start(steps, success)`` is called after each start (a progress display).
+    """
     rng = streams.rng(seed, Stream.EVALUATE)
     team.set_learning(False)
     steps = []
     ok = 0
-    for _ in range(starts):
-        n, success = run_episode(game, team, random_start(game, rng), 0.0, max_steps)
-        steps.append(n)
-        ok += success
+    done = 0
+    while done < starts:
+        n = min(50, starts - done)
+        for k, success in _episodes(game, team, rng, [0.0] * n, max_steps):
+            steps.append(k)
+            ok += success
+            if on_start is not None:
+                on_start(k, success)
+        done += n
     team.set_learning(True)
     return {
         "greedy_success_rate": ok / starts,

@@ -16,7 +16,10 @@ class Learner(Section):
     at most 2000 steps per episode.
     """
 
-    approx: Literal["fsr", "rbf", "baseline"] = "fsr"
+    approx: Literal["fsr", "rbf", "rbf_paper", "baseline"] = "fsr"
+    # "compiled": in-process runs step the team in the numba kernels (learner.compiled), the
+    # same episodes as the agent objects; "agents": the agent objects and their messages.
+    engine: Literal["compiled", "agents"] = "compiled"
     episodes: int = Field(300, ge=1)
     max_steps: int = Field(2000, ge=1)
     alpha: float = Field(0.1, gt=0, le=1)

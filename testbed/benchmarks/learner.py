@@ -17,7 +17,13 @@ Figures (one run, same machine, same games):
 - ``ce_us_closed_form``, ``ce_us_highspy``, ``ce_us_cvxpy``, ``ce_us_osqp``: median
   microseconds per stage game for 3 UAVs (``_lab`` suffix: 2 UAVs); closed form on a shared
   Q, the LPs on random general-sum games; ``ratio_*`` between them.
-- ``theta_bytes_per_agent_*``: memory of one agent's theta.
+- ``steps_per_s_lab_2drone_compiled``, ``steps_per_s_paper_sim_3uav_compiled``: the same
+  training (same seeds, same episodes bit for bit) by the compiled team
+  (:mod:`learner.compiled`), median of 5 fresh teams; ``speedup_compiled_*``: over the agent
+  objects' rate measured in the same run; ``compiled_load_s``: loading the cached kernels (or
+  compiling them, on a fresh install) in this process, not included in the rates.
+- ``theta_bytes_per_agent_*``: memory of one agent's theta (``..._rbf_paper``: the paper's
+  RBF, 144 weights for 3 UAVs).
 - ``cpu_steps_per_s_*``: the training rates per CPU second of this process.
 """
 
@@ -31,6 +37,7 @@ import numpy as np
 
 from learner.agents import Team
 from learner.ce import CeSolver
+from learner.compiled import compiled_team, warm_up
 from learner.game import CoverageGame
 from learner.train import random_start, train
 from scenarios import load_scenario, with_overrides
@@ -55,6 +62,30 @@ def _train_rate(
     res = train(g, team, episodes, seed=seed + 1, first_episode=2, max_steps=300)
     cpu = time.process_time() - c0
     return res.steps_per_s, res.total_steps / max(cpu, 1e-9), team.agents[0].theta.nbytes
+
+
+def _compiled_rate(scenario: str, episodes: int, reps: int, seed: int = 1) -> tuple[float, float]:
+    """The compiled team's training rate on the same episodes as :func:`_train_rate`.
+
+    The same seeds, warm-up and step cap as the agents' measurement (so the same episodes,
+    bit for bit); a fresh team per repetition, the median of ``reps`` rates.
+
+    Returns:
+        (steps per wall second, seconds to load or compile the kernels in this process).
+    """
+    s = load_scenario(scenario)
+    g = CoverageGame(s)
+    t0 = time.perf_counter()
+    warm_up(g, ("fsr",))
+    load_s = time.perf_counter() - t0
+    rates = []
+    for _ in range(reps):
+        team = compiled_team(Team(g, "fsr", seed))
+        assert team is not None, "the compiled team must apply to FSR with the shared reward"
+        train(g, team, 2, seed=seed, max_steps=300)  # the agents' warm-up episodes
+        res = train(g, team, episodes, seed=seed + 1, first_episode=2, max_steps=300)
+        rates.append(res.steps_per_s)
+    return float(np.median(rates)), load_s
 
 
 def _lps_solved(team: Team) -> int:
@@ -154,6 +185,14 @@ def run(args: argparse.Namespace) -> dict[str, float | int]:
     p_rate, p_cpu, p_bytes = _train_rate("paper_sim_3uav", "fsr", 10 if quick else 60)
     fig["steps_per_s_paper_sim_3uav"] = p_rate
     fig["cpu_steps_per_s_paper_sim_3uav"] = p_cpu
+    reps = 2 if quick else 5
+    lab_fast, load_s = _compiled_rate("lab_2drone", 60 if quick else 300, reps)
+    fig["steps_per_s_lab_2drone_compiled"] = lab_fast
+    fig["speedup_compiled_lab_2drone"] = lab_fast / lab_rate
+    p_fast, _ = _compiled_rate("paper_sim_3uav", 10 if quick else 60, reps)
+    fig["steps_per_s_paper_sim_3uav_compiled"] = p_fast
+    fig["speedup_compiled_paper_sim_3uav"] = p_fast / p_rate
+    fig["compiled_load_s"] = load_s
     steps = 60 if quick else 400
     for key, scen, solver, n, share, fresh in (
         ("paper_sim_3uav_lp", "paper_sim_3uav", "highspy", steps, True, True),
@@ -181,6 +220,9 @@ def run(args: argparse.Namespace) -> dict[str, float | int]:
     s = load_scenario("paper_sim_3uav")
     g = CoverageGame(s)
     fig["theta_bytes_per_agent_paper_sim_3uav_rbf"] = Team(g, "rbf", 1).agents[0].theta.nbytes
+    fig["theta_bytes_per_agent_paper_sim_3uav_rbf_paper"] = (
+        Team(g, "rbf_paper", 1).agents[0].theta.nbytes
+    )
     fig["theta_bytes_per_agent_paper_sim_3uav_baseline"] = (
         Team(g, "baseline", 1).agents[0].theta.nbytes
     )

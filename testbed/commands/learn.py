@@ -1,5 +1,8 @@
-"""``testbed learn SCENARIO [--approx fsr|rbf|baseline] [--episodes N] [--seed S] [--out DIR]
-[--resume FILE]``: train the CE-Q team (or the baseline) on the discrete game, no physics.
+"""``testbed learn``: train the CE-Q team (or the baseline) on the discrete game.
+
+``testbed learn SCENARIO [--approx fsr|rbf|rbf_paper|baseline] [--episodes N] [--seed S]
+[--engine compiled|agents] [--out DIR] [--resume FILE]``: train the CE-Q team (or the
+baseline) on the discrete game, no physics.
 
 Writes into DIR: ``summary.json``, ``steps_per_episode.csv``, ``steps_per_episode.png``,
 ``policy.npz`` (theta per agent and the resolved scenario; also saved every 50 episodes) and
@@ -13,6 +16,7 @@ import logging
 import sys
 from pathlib import Path
 
+from learner.compiled import ENGINES
 from learner.process_team import AGENT_MODES, AgentDead
 from scenarios import InputError, load_scenario, with_overrides
 from testbed.commands._common import add_agents, add_out, add_quiet, add_seed
@@ -26,7 +30,13 @@ log = logging.getLogger(__name__)
 def register(parser: argparse.ArgumentParser) -> None:
     """Add the command's arguments to ``parser``."""
     parser.add_argument("scenario", help="shipped scenario name or path to a .toml file")
-    parser.add_argument("--approx", choices=["fsr", "rbf", "baseline"], default=None)
+    parser.add_argument("--approx", choices=["fsr", "rbf", "rbf_paper", "baseline"], default=None)
+    parser.add_argument(
+        "--engine",
+        choices=list(ENGINES),
+        default=None,
+        help="in-process team: compiled kernels (the default) or the agent objects",
+    )
     parser.add_argument("--episodes", type=int, default=None, help="episodes (default: scenario)")
     parser.add_argument("--resume", type=Path, default=None, help="policy.npz to continue from")
     add_seed(parser)
@@ -42,6 +52,8 @@ def run(args: argparse.Namespace) -> int:
         scenario = with_overrides(scenario, {"seed": args.seed}, "--seed")
     if args.agents is not None:
         scenario = with_overrides(scenario, {"agents.mode": args.agents}, "--agents")
+    if args.engine is not None:
+        scenario = with_overrides(scenario, {"learner.engine": args.engine}, "--engine")
     if args.episodes is not None and args.episodes < 1:
         raise InputError(f"--episodes: expected a positive integer, got {args.episodes}")
     approx = args.approx or scenario.learner.approx
@@ -58,6 +70,6 @@ def run(args: argparse.Namespace) -> int:
     print(
         f"learn {s['scenario']} {approx}: {episodes} episodes, last-50 mean "
         f"{s['last50_mean_steps']:.1f} steps, greedy success {s['greedy_success_rate']:.3f} "
-        f"(mean {s['greedy_mean_steps']:.1f} steps), {s['steps_per_s']:.0f} steps/s"
+        f"(mean {s['greedy_mean_steps']:.1f} steps), {s['steps_per_s']:.0f} steps/s ({s['engine']})"
     )
     return 0

@@ -1,78 +1,72 @@
-"""``testbed paper [--seeds K] [--episodes N] [--out DIR]``: the paper's experiment.
+"""``testbed paper``: the paper's experiment.
 
-FSR, RBF and the independent-learner baseline on ``paper_sim_3uav``, K seeds each (seeds
-``scenario.seed + k``), run in parallel worker processes. Each run is a full ``testbed learn``
-run folder under ``DIR/<method>/seed<k>``; ``DIR/steps_per_episode.png`` shows the mean and
-the min-max spread over seeds as in the paper's figure, and ``DIR/summary.json`` holds
-``methods.fsr``, ``methods.rbf`` and ``methods.baseline``, each a learn summary over seeds
-(``steps_per_episode`` is the mean over seeds; ``runs`` the per-seed summaries).
+``testbed paper [--seeds K] [--episodes N] [--methods ...] [--rbf-widths W ...] [--jobs J]
+[--engine compiled|agents] [--out DIR]``: the paper's experiment.
+
+FSR, the project's RBF, the paper's RBF (``rbf_paper``) and the independent-learner baseline
+on ``paper_sim_3uav``, K seeds each (seeds ``scenario.seed + k``; default 5 seeds of
+``DEFAULT_EPISODES`` episodes, enough for FSR to converge), run in worker processes (default:
+every CPU) with the compiled learner. ``--rbf-widths`` runs both RBFs once per bell width
+(``learner.rbf_width``; the methods of other widths than the scenario's are named
+``rbf_w<width>``). Each run is a full ``testbed learn`` run folder under
+``DIR/<method>/seed<k>``; ``DIR/steps_per_episode.png`` shows the mean and the min-max spread
+over seeds as in the paper's figure, and ``DIR/summary.json`` holds ``methods.<name>`` (a learn
+summary over seeds: ``steps_per_episode`` is the mean over seeds, ``greedy_success_rate`` the
+mean with ``_std``, ``_min``, ``_max``; ``runs`` the per-seed summaries) and ``ranking`` (the
+methods from the best greedy success).
 """
 
 from __future__ import annotations
 
 import argparse
 import os
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
+from learner.compiled import ENGINES
 from learner.coverability import cover_check
 from learner.game import CoverageGame
-from scenarios import InputError, load_scenario, with_overrides
+from scenarios import InputError, load_scenario
 from testbed.commands._common import add_out, add_quiet
+from testbed.learning.paper import APPROXES, aggregate, jobs_for, methods_for, ranking, run_jobs
 from testbed.learning.plots import plot_steps
-from testbed.learning.run import learn_run
 from testbed.progress import bar
 from testbed.runs import default_out, open_run
 
 NAME = "paper"
-HELP = "reproduce the paper's experiment: FSR, RBF and the baseline on paper_sim_3uav"
-METHODS = ("fsr", "rbf", "baseline")
+HELP = "reproduce the paper's experiment: FSR, RBF, the paper's RBF and the baseline"
 SCENARIO = "paper_sim_3uav"
+DEFAULT_SEEDS = 5
+DEFAULT_EPISODES = 3000
 
 
 def register(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--seeds", type=int, default=3, help="seeds per method (default 3)")
-    parser.add_argument("--episodes", type=int, default=None, help="episodes (default: scenario)")
+    """Add the command's arguments to ``parser``."""
     parser.add_argument(
-        "--jobs", type=int, default=None, help="worker processes (default: CPU count, at most 9)"
+        "--seeds", type=int, default=DEFAULT_SEEDS, help=f"seeds per method ({DEFAULT_SEEDS})"
     )
+    parser.add_argument(
+        "--episodes", type=int, default=None, help=f"episodes per run ({DEFAULT_EPISODES})"
+    )
+    parser.add_argument(
+        "--methods", nargs="+", choices=APPROXES, default=list(APPROXES),
+        help="approximations to run (default: all four)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--rbf-widths", nargs="+", type=float, default=None, metavar="W",
+        help="bell widths in cells for rbf and rbf_paper (default: the scenario's rbf_width)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--jobs", type=int, default=None, help="worker processes (default: the CPU count)"
+    )
+    parser.add_argument(
+        "--engine", choices=list(ENGINES), default=None,
+        help="compiled kernels (default) or the agent objects",
+    )  # fmt: skip
     parser.add_argument("--scenario", default=SCENARIO, help=f"scenario (default {SCENARIO})")
     add_out(parser)
     add_quiet(parser)
-
-
-def _one(job: tuple[str, str, int, int, str]) -> dict[str, Any]:
-    source, approx, seed, episodes, out = job
-    s = with_overrides(load_scenario(source), {"seed": seed}, "--seeds")
-    return learn_run(s, approx, episodes, Path(out), quiet=True)
-
-
-def aggregate(approx: str, runs: list[dict[str, Any]]) -> dict[str, Any]:
-    """One learn summary over seeds."""
-    steps = np.array([r["steps_per_episode"] for r in runs], dtype=float)
-    total = sum(r["total_steps"] for r in runs)
-    train_wall = sum(r["train_wall_s"] for r in runs)
-    return {
-        "scenario": runs[0]["scenario"],
-        "approx": approx,
-        "episodes": runs[0]["episodes"],
-        "seeds": [r["seed"] for r in runs],
-        "steps_per_episode": steps.mean(axis=0).tolist(),
-        "steps_per_episode_min": steps.min(axis=0).tolist(),
-        "steps_per_episode_max": steps.max(axis=0).tolist(),
-        "last50_mean_steps": float(steps[:, -50:].mean()),
-        "episodes_reaching_goal": float(np.mean([r["episodes_reaching_goal"] for r in runs])),
-        "wall_s": float(sum(r["wall_s"] for r in runs)),
-        "total_steps": int(total),
-        "steps_per_s": total / train_wall if train_wall > 0 else 0.0,
-        "greedy_success_rate": float(np.mean([r["greedy_success_rate"] for r in runs])),
-        "greedy_mean_steps": float(np.mean([r["greedy_mean_steps"] for r in runs])),
-        "greedy_success_rate_per_seed": [r["greedy_success_rate"] for r in runs],
-        "runs": runs,
-    }
 
 
 def run(args: argparse.Namespace) -> int:
@@ -81,45 +75,47 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--seeds: expected a positive integer, got {args.seeds}")
     if args.episodes is not None and args.episodes < 1:
         raise InputError(f"--episodes: expected a positive integer, got {args.episodes}")
+    if args.jobs is not None and args.jobs < 1:
+        raise InputError(f"--jobs: expected a positive integer, got {args.jobs}")
+    widths = list(args.rbf_widths or [])
+    if any(not w > 0 for w in widths):
+        raise InputError(f"--rbf-widths: expected positive widths in cells, got {widths}")
     base = load_scenario(args.scenario)
     cover_check(CoverageGame(base), str(args.scenario))  # refuse an uncoverable field now
-    episodes = args.episodes or base.learner.episodes
+    episodes = args.episodes or DEFAULT_EPISODES
+    methods = methods_for(base, tuple(dict.fromkeys(args.methods)), widths)
     out = Path(args.out) if args.out is not None else default_out("paper", base.name)
-    jobs = [
-        (args.scenario, approx, base.seed + k, episodes, str(out / approx / f"seed{k}"))
-        for approx in METHODS
-        for k in range(args.seeds)
-    ]
-    workers = max(1, min(args.jobs or (os.cpu_count() or 1), len(jobs), 9))
+    jobs = jobs_for(args.scenario, base, methods, args.seeds, episodes, out, args.engine)
+    workers = max(1, min(args.jobs or (os.cpu_count() or 1), len(jobs)))
     with open_run(out, "paper", base) as folder:
-        folder.summary.update(scenario=base.name, seeds=args.seeds, episodes=episodes)
-        results: dict[tuple[str, int], dict[str, Any]] = {}
+        folder.summary.update(
+            scenario=base.name, seeds=args.seeds, episodes=episodes, workers=workers,
+            methods_run=[m.name for m in methods],
+        )  # fmt: skip
         progress = bar(len(jobs), desc="paper runs", quiet=args.quiet)
-        # The slow CE-Q runs first so that the pool stays busy to the end.
-        order = sorted(range(len(jobs)), key=lambda i: METHODS.index(jobs[i][1]) != 0)
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            futures = {pool.submit(_one, jobs[i]): i for i in order}
-            for fut, i in futures.items():
-                res = fut.result()
-                results[(jobs[i][1], jobs[i][2])] = res
-                progress.update(1)
-        progress.close()
-        methods = {
-            approx: aggregate(approx, [results[(approx, base.seed + k)] for k in range(args.seeds)])
-            for approx in METHODS
+        try:
+            results = run_jobs(jobs, workers, on_done=lambda _job: progress.update(1))
+        finally:
+            progress.close()
+        summaries = {
+            m.name: aggregate(m, [results[(m.name, base.seed + k)] for k in range(args.seeds)])
+            for m in methods
         }
-        folder.summary["methods"] = methods
-        folder.summary["workers"] = workers
+        order = ranking(summaries)
+        folder.summary["methods"] = summaries
+        folder.summary["ranking"] = order
         plot_steps(
             folder.file("steps_per_episode.png"),
-            {m: np.array([r["steps_per_episode"] for r in methods[m]["runs"]]) for m in METHODS},
+            {n: np.array([r["steps_per_episode"] for r in summaries[n]["runs"]]) for n in order},
             f"{base.name}: steps per episode, {args.seeds} seeds (mean, min-max)",
             base.learner.max_steps,
         )
-    for m in METHODS:
-        s = methods[m]
+    for name in order:
+        s = summaries[name]
         print(
-            f"paper {m:8s}: last-50 mean {s['last50_mean_steps']:7.1f} steps, greedy success "
-            f"{s['greedy_success_rate']:.3f}, {s['steps_per_s']:.0f} steps/s"
+            f"paper {name:12s}: greedy success {s['greedy_success_rate']:.3f} "
+            f"(seeds {s['greedy_success_rate_min']:.3f}-{s['greedy_success_rate_max']:.3f}), "
+            f"last-50 mean {s['last50_mean_steps']:7.1f} steps, {s['steps_per_s']:.0f} steps/s"
         )
+    print(f"paper: ranking {' > '.join(order)}; {folder.summary['wall_s']:.0f} s, {out}")
     return 0

@@ -2,6 +2,11 @@
 
 Used by ``testbed learn`` and ``testbed paper``: :func:`learn_run` trains, checkpoints every
 ``CHECKPOINT_EVERY`` episodes, evaluates the greedy policy and writes the run folder.
+
+In-process runs use the compiled team (``learner.engine = "compiled"``, the default) when it
+applies, else the agent objects. Agents as processes train as processes; their greedy
+evaluation then runs in this process on the learned thetas (compiled when it applies), with
+a progress display.
 """
 
 from __future__ import annotations
@@ -13,9 +18,11 @@ from typing import Any
 
 import numpy as np
 
+from learner.agents import Team
+from learner.compiled import CompiledTeam, compiled_team
 from learner.coverability import cover_check, log_cover
 from learner.game import CoverageGame
-from learner.process_team import team_for, team_summary
+from learner.process_team import ProcessTeam, team_for, team_summary
 from learner.train import evaluate_greedy, load_policy, save_policy, train
 from scenarios import InputError, Scenario
 from testbed.learning.plots import plot_steps
@@ -33,6 +40,58 @@ def write_steps_csv(path: Path, steps: list[int], first_episode: int = 0) -> Non
         w.writerow(["episode", "steps"])
         for e, n in enumerate(steps):
             w.writerow([first_episode + e, n])
+
+
+def engine_team(team: Team | ProcessTeam, scenario: Scenario) -> Team | ProcessTeam | CompiledTeam:
+    """The team that runs the episodes.
+
+    The compiled one for an in-process team when the scenario asks for it and it applies
+    (:func:`learner.compiled.compiled_team`), else ``team`` itself.
+    """
+    if isinstance(team, Team) and scenario.learner.engine == "compiled":
+        fast = compiled_team(team)
+        if fast is not None:
+            return fast
+    return team
+
+
+def engine_name(team: object) -> str:
+    """``compiled``, ``agents`` (in process) or ``processes``: what stepped ``team``."""
+    if isinstance(team, CompiledTeam):
+        return "compiled"
+    return "processes" if isinstance(team, ProcessTeam) else "agents"
+
+
+def evaluate_run(
+    game: CoverageGame, team: Team | ProcessTeam | CompiledTeam, *, quiet: bool = True
+) -> dict[str, Any]:
+    """The greedy evaluation of a run, with a progress display.
+
+    The greedy evaluation of a run (the scenario's ``eval_starts`` and ``eval_max_steps``)
+    with a progress display. A process team is evaluated in this process on its learned
+    thetas (the same policy, without a message round per step).
+    """
+    s = game.scenario
+    lr = s.learner
+    evaluator: Team | ProcessTeam | CompiledTeam = team
+    if isinstance(team, ProcessTeam):
+        evaluator = engine_team(Team(game, team.approx, team.seed, thetas=team.thetas), s)
+    progress = bar(lr.eval_starts, desc=f"greedy evaluation {s.name}", quiet=quiet)
+    reached: list[bool] = []
+
+    def on_start(steps: int, ok: bool) -> None:
+        reached.append(ok)
+        progress.update(1)
+        progress.set_postfix(success=f"{np.mean(reached):.2f}")
+
+    try:
+        ev = evaluate_greedy(
+            game, evaluator, starts=lr.eval_starts, max_steps=lr.eval_max_steps, seed=s.seed,
+            on_start=on_start,
+        )  # fmt: skip
+    finally:
+        progress.close()
+    return {**ev, "eval_engine": engine_name(evaluator)}
 
 
 def learn_run(
@@ -62,10 +121,12 @@ def learn_run(
     log_cover(cover, game.m, source or scenario.name)  # warns when fewer UAVs suffice
     with (
         open_run(out, "learn", scenario, argv=argv) as run,
-        team_for(game, approx, scenario.seed, thetas=thetas, log_dir=run.path) as team,
+        team_for(game, approx, scenario.seed, thetas=thetas, log_dir=run.path) as agents,
     ):
+        team = engine_team(agents, scenario)
         run.summary.update(scenario=scenario.name, approx=approx, episodes=episodes, **cover)
         run.summary.update(seed=scenario.seed, first_episode=first, resumed_from=resume)
+        run.summary.update(engine=engine_name(team))
         policy = run.file("policy.npz")
         progress = bar(episodes, desc=f"learn {scenario.name} {approx}", quiet=quiet)
         recent: list[int] = []
@@ -81,17 +142,17 @@ def learn_run(
                 run.save_summary()
 
         try:
+            # Batches of CHECKPOINT_EVERY episodes: each checkpoint holds that episode's theta.
             res = train(
-                game, team, episodes, seed=scenario.seed, first_episode=first, on_episode=on_episode
-            )
+                game, team, episodes, seed=scenario.seed, first_episode=first,
+                on_episode=on_episode, batch=CHECKPOINT_EVERY,
+            )  # fmt: skip
         finally:
             progress.close()
             run.summary["episodes_done"] = first + len(recent)  # also when interrupted
             save_policy(policy, scenario, team, episodes_done=first + len(recent))
         lr = scenario.learner
-        ev = evaluate_greedy(
-            game, team, starts=lr.eval_starts, max_steps=lr.eval_max_steps, seed=scenario.seed
-        )
+        ev = evaluate_run(game, team, quiet=quiet)
         write_steps_csv(run.file("steps_per_episode.csv"), res.steps_per_episode, first)
         plot_steps(
             run.file("steps_per_episode.png"),
@@ -108,7 +169,7 @@ def learn_run(
             steps_per_s=res.steps_per_s,
             ce_paths=res.ce_paths,
             theta_bytes_per_agent=int(team.agents[0].theta.nbytes),
-            **team_summary(team),
+            **team_summary(agents),
             **ev,
         )
         summary = dict(run.summary)
