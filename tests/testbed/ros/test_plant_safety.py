@@ -146,3 +146,31 @@ def test_killing_serve_in_flight_fails_the_trial_with_the_reason_and_a_readable_
         b = rec.body(body)
         assert len(b.frames) > 0 and len(b.commands.t_s) > 0
         assert "takeoff" in b.requests.kinds
+
+
+def test_sigterm_lands_every_drone_closes_the_bag_and_says_interrupted(
+    serve: Any, ros_env: dict[str, str], rospy_node: Any, tmp_path: Path, policy: Path
+) -> None:
+    serve("lab_2drone", sim_time=True, factor=FACTOR)
+    navs = [NavdataLog(rospy_node, f"/{n}/ardrone/navdata") for n in ("ardrone1", "ardrone2")]
+    trial = start_trial(ros_env, tmp_path / "trial", policy)
+    try:
+        for nav in navs:
+            nav.wait_state(AIRBORNE, timeout_s=120)
+        time.sleep(1.0)
+        trial.send_signal(signal.SIGTERM)
+        _out, err = trial.communicate(timeout=120)
+        time.sleep(0.5)  # the last navdata of the landed drones
+    finally:
+        if trial.poll() is None:
+            trial.kill()
+        for nav in navs:
+            nav.sub.unregister()
+    assert trial.returncode == 130, err
+    s = summary(tmp_path / "trial")
+    assert s["status"] == "interrupted" and s["landed"]
+    assert all(nav.last()[1] == LANDED for nav in navs)
+    with open_bag(tmp_path / "trial" / s["bag"]) as bag:
+        rec = read_recorded(bag)
+    for body in ("ardrone1", "ardrone2"):
+        assert rec.body(body).requests.kinds[-1] == "land"

@@ -27,22 +27,31 @@ from mocap.bags import open_bag, read_recorded
 from scenarios import load_scenario
 from testbed.trial.run import prepare_team
 
-FACTOR = 3.0
+FACTOR = 4.0
+# lab_2drone with a shorter hover before each step is scored: less flight, same decisions.
+SCENARIO = 'extends = "lab_2drone"\n[trial]\ndwell_s = 0.3\n'
 TRIAL_FLAGS = ("--episodes", "1", "--no-learn", "--greedy", "--quiet")
 # What rosbag records of the graph: the drivers' and the mocap's topics (not /clock).
 RECORD_EXCLUDE = "/clock|/rosout.*"
 
 
 @pytest.fixture(scope="module")
-def policy(tmp_path_factory: pytest.TempPathFactory) -> Path:
+def scenario(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("scenario") / "lab_2drone_short.toml"
+    path.write_text(SCENARIO)
+    return path
+
+
+@pytest.fixture(scope="module")
+def policy(tmp_path_factory: pytest.TempPathFactory, scenario: Path) -> Path:
     """A policy trained once for the module (the trials fly it instead of training)."""
     out = tmp_path_factory.mktemp("policy")
-    prepare_team(load_scenario("lab_2drone"), None, out)
+    prepare_team(load_scenario(scenario), None, out)
     return out / "policy.npz"
 
 
-def trial_argv(out: Path, *extra: str) -> list[str]:
-    return [sys.executable, "-m", "testbed", "trial", "lab_2drone", "--out", str(out), *extra]
+def trial_argv(scenario: Path, out: Path, *extra: str) -> list[str]:
+    return [sys.executable, "-m", "testbed", "trial", str(scenario), "--out", str(out), *extra]
 
 
 def summary(out: Path) -> dict[str, Any]:
@@ -57,13 +66,13 @@ def decisions(out: Path) -> list[tuple[list[list[int]], list[int]]]:
 
 
 def test_trial_through_serve_reaches_the_goal_with_the_in_process_decisions(
-    serve: Any, ros_env: dict[str, str], tmp_path: Path, policy: Path
+    serve: Any, ros_env: dict[str, str], tmp_path: Path, policy: Path, scenario: Path
 ) -> None:
     flags = ("--policy", str(policy), *TRIAL_FLAGS)
     sim_env = {k: v for k, v in os.environ.items() if not k.startswith("ROS_")}
     # The in-process trial of the same seed, while serve starts.
-    ref = subprocess.Popen(trial_argv(tmp_path / "sim", *flags), env=sim_env)
-    h = serve("lab_2drone", sim_time=True, factor=FACTOR)
+    ref = subprocess.Popen(trial_argv(scenario, tmp_path / "sim", *flags), env=sim_env)
+    h = serve(str(scenario), sim_time=True, factor=FACTOR)
     assert ref.wait(timeout=300) == 0
     bag = tmp_path / "graph.bag"
     rec = subprocess.Popen(
@@ -75,7 +84,7 @@ def test_trial_through_serve_reaches_the_goal_with_the_in_process_decisions(
     try:
         time.sleep(2.0)  # rosbag subscribes to what exists
         ros = subprocess.run(
-            trial_argv(tmp_path / "ros", "--plant", "ros", *flags),
+            trial_argv(scenario, tmp_path / "ros", "--plant", "ros", *flags),
             env=ros_env,
             capture_output=True,
             text=True,
@@ -109,7 +118,7 @@ def test_trial_through_serve_reaches_the_goal_with_the_in_process_decisions(
         assert served["received"][f"/{name}/ardrone/land"] >= 1
     # rosbag record of the graph meanwhile: testbed replay reads and re-simulates it.
     replay_argv = [sys.executable, "-m", "testbed", "replay", str(bag)]
-    replay_argv += ["--scenario", "lab_2drone", "--out", str(tmp_path / "replay"), "--quiet"]
+    replay_argv += ["--scenario", str(scenario), "--out", str(tmp_path / "replay"), "--quiet"]
     replay = subprocess.run(
         replay_argv,
         capture_output=True,
