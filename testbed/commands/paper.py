@@ -1,19 +1,19 @@
-"""``testbed paper``: the paper's experiment.
+"""``testbed paper``: the paper's experiment, every method over K seeds.
 
 ``testbed paper [--seeds K] [--episodes N] [--methods ...] [--rbf-widths W ...] [--jobs J]
-[--engine compiled|agents] [--out DIR]``: the paper's experiment.
+[--engine compiled|agents] [--scenario S] [--out DIR]``.
 
 FSR, the project's RBF, the paper's RBF (``rbf_paper``) and the independent-learner baseline
-on ``paper_sim_3uav``, K seeds each (seeds ``scenario.seed + k``; default 5 seeds of
-``DEFAULT_EPISODES`` episodes, enough for FSR to converge), run in worker processes (default:
-every CPU) with the compiled learner. ``--rbf-widths`` runs both RBFs once per bell width
-(``learner.rbf_width``; the methods of other widths than the scenario's are named
-``rbf_w<width>``). Each run is a full ``testbed learn`` run folder under
-``DIR/<method>/seed<k>``; ``DIR/steps_per_episode.png`` shows the mean and the min-max spread
-over seeds as in the paper's figure, and ``DIR/summary.json`` holds ``methods.<name>`` (a learn
-summary over seeds: ``steps_per_episode`` is the mean over seeds, ``greedy_success_rate`` the
-mean with ``_std``, ``_min``, ``_max``; ``runs`` the per-seed summaries) and ``ranking`` (the
-methods from the best greedy success).
+on ``paper_sim_3uav``, K seeds each (seeds ``scenario.seed + k``; by default 5 seeds of the
+scenario's ``learner.episodes``, 3000 for ``paper_sim_3uav``: FSR converged), run in worker
+processes (default: every CPU) with the compiled learner. ``--rbf-widths`` runs both RBFs
+once per bell width (``learner.rbf_width``; a method of another width than the scenario's is
+named ``rbf_w<width>`` / ``rbf_paper_w<width>``). Each run is a full ``testbed learn`` run
+folder under ``DIR/<method>/seed<k>``; ``DIR/steps_per_episode.png`` shows the mean and the
+min-max spread over seeds as in the paper's figure, and ``DIR/summary.json`` holds
+``methods.<name>`` (a learn summary over seeds: ``steps_per_episode`` is the mean over seeds,
+``greedy_success_rate`` the mean with ``_std``, ``_min``, ``_max``; ``runs`` the per-seed
+summaries) and ``ranking`` (the methods from the best greedy success).
 """
 
 from __future__ import annotations
@@ -38,7 +38,6 @@ NAME = "paper"
 HELP = "reproduce the paper's experiment: FSR, RBF, the paper's RBF and the baseline"
 SCENARIO = "paper_sim_3uav"
 DEFAULT_SEEDS = 5
-DEFAULT_EPISODES = 3000
 
 
 def register(parser: argparse.ArgumentParser) -> None:
@@ -47,7 +46,7 @@ def register(parser: argparse.ArgumentParser) -> None:
         "--seeds", type=int, default=DEFAULT_SEEDS, help=f"seeds per method ({DEFAULT_SEEDS})"
     )
     parser.add_argument(
-        "--episodes", type=int, default=None, help=f"episodes per run ({DEFAULT_EPISODES})"
+        "--episodes", type=int, default=None, help="episodes per run (default: the scenario's)"
     )
     parser.add_argument(
         "--methods", nargs="+", choices=APPROXES, default=list(APPROXES),
@@ -82,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--rbf-widths: expected positive widths in cells, got {widths}")
     base = load_scenario(args.scenario)
     cover_check(CoverageGame(base), str(args.scenario))  # refuse an uncoverable field now
-    episodes = args.episodes or DEFAULT_EPISODES
+    episodes = args.episodes or base.learner.episodes
     methods = methods_for(base, tuple(dict.fromkeys(args.methods)), widths)
     out = Path(args.out) if args.out is not None else default_out("paper", base.name)
     jobs = jobs_for(args.scenario, base, methods, args.seeds, episodes, out, args.engine)

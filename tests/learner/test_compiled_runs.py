@@ -9,8 +9,9 @@ from pathlib import Path
 import numpy as np
 
 from learner.agents import Team
+from learner.compiled import compiled_team
 from learner.game import CoverageGame
-from learner.train import evaluate_greedy, load_policy
+from learner.train import evaluate_greedy, load_policy, train
 from scenarios import load_scenario, with_overrides
 from testbed.cli import main
 from testbed.learning.run import learn_run
@@ -77,3 +78,24 @@ def test_paper_command(tmp_path: Path) -> None:
     assert methods["rbf_paper_w1"]["steps_per_episode"] != methods["rbf_paper"]["steps_per_episode"]
     assert (out / "steps_per_episode.png").is_file()
     assert (out / "rbf_paper_w1" / "seed1" / "summary.json").is_file()
+
+
+def test_fsr_reaches_greedy_success_0_9_on_paper_sim_3uav() -> None:
+    """The paper's FSR target on a reduced budget: 3 of the default 5 seeds, 2000 of the
+    default 3000 episodes (about 1 s each compiled), the run's own greedy evaluation (200
+    starts of at most 100 steps). Measured 0.945 on each of the three seeds."""
+    base = load_scenario("paper_sim_3uav")
+    rates = []
+    for k in range(3):
+        s = with_overrides(base, {"seed": base.seed + k})
+        g = CoverageGame(s)
+        team = compiled_team(Team(g, "fsr", s.seed))
+        assert team is not None
+        res = train(g, team, 2000, seed=s.seed)
+        assert np.mean(res.steps_per_episode[-100:]) < 30  # converged, far below the cap
+        lr = s.learner
+        ev = evaluate_greedy(
+            g, team, starts=lr.eval_starts, max_steps=lr.eval_max_steps, seed=s.seed
+        )
+        rates.append(ev["greedy_success_rate"])
+    assert np.mean(rates) >= 0.9, rates
