@@ -273,10 +273,24 @@ def prepare_team(
     team = Team(game, None, scenario.seed)
     episodes = scenario.trial.train_episodes
     t0 = time.perf_counter()
-    res = (
-        train(game, team, episodes, seed=scenario.seed, on_episode=on_episode) if episodes else None
-    )
     path = out / "policy.npz"
+    trained = [0]
+
+    def counted(e: int, steps: int, ok: bool) -> None:
+        trained[0] = e + 1
+        if on_episode is not None:
+            on_episode(e, steps, ok)
+
+    try:
+        res = (
+            train(game, team, episodes, seed=scenario.seed, on_episode=counted)
+            if episodes
+            else None
+        )
+    except BaseException:
+        # Interrupted while training: what was learned so far is kept, and how far it got.
+        save_policy(path, scenario, team, episodes_done=trained[0])
+        raise
     save_policy(path, scenario, team, episodes_done=episodes)
     info: dict[str, Any] = {
         "policy": path.name,
