@@ -32,12 +32,14 @@ from __future__ import annotations
 
 import collections
 import contextlib
+import functools
 import logging
 import math
 import os
 import resource
 import signal
 import time
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -81,7 +83,12 @@ KEEP_UP_LAG_S = 0.1
 WARMUP_S = 0.1
 # Sleep only when this far ahead of the wall clock (a sleep costs a system call).
 PACE_SLACK_S = 0.002
-PUBLISHER_QUEUE = 20
+# Publishers write synchronously (rospy's queue_size=None): the queued publisher hands each
+# message to a thread per subscriber and then yields the CPU (``time.sleep(0)`` in
+# rospy.impl.tcpros_pubsub.QueuedConnection.write_data), which on a loaded machine costs
+# milliseconds per message and made serve fall behind; a subscriber's socket buffer takes
+# far more than a tick's few hundred bytes.
+PUBLISHER_QUEUE = None
 
 
 @dataclass(frozen=True)
@@ -236,14 +243,16 @@ class DriverBridge:
             sub = getattr(simtime, "_clock_sub", None)
             if sub is not None:
                 sub.unregister()
-        q = PUBLISHER_QUEUE
-        pub = rospy.Publisher
-        self.pose = [pub(t.pose, self.m_pose, queue_size=q) for t in topics]
-        self.navdata = [pub(t.navdata, self.navdata_cls, queue_size=q) for t in topics]
-        self.imu = [pub(t.imu, self.m_imu, queue_size=q) for t in topics]
-        self.odom = [pub(t.odometry, self.m_odom, queue_size=q) for t in topics]
-        self.tf = pub(TF_TOPIC, self.m_tf, queue_size=q)
-        self.clock = pub(CLOCK_TOPIC, self.m_clock, queue_size=q) if sim_time else None
+        with warnings.catch_warnings():
+            # rospy warns about queue_size=None; synchronous is the choice here (see above).
+            warnings.filterwarnings("ignore", message=".*explicit keyword argument 'queue_size'")
+            pub = functools.partial(rospy.Publisher, queue_size=PUBLISHER_QUEUE)
+            self.pose = [pub(t.pose, self.m_pose) for t in topics]
+            self.navdata = [pub(t.navdata, self.navdata_cls) for t in topics]
+            self.imu = [pub(t.imu, self.m_imu) for t in topics]
+            self.odom = [pub(t.odometry, self.m_odom) for t in topics]
+            self.tf = pub(TF_TOPIC, self.m_tf)
+            self.clock = pub(CLOCK_TOPIC, self.m_clock) if sim_time else None
         self._subs = []
         for i, t in enumerate(topics):
             self._subs.append(
