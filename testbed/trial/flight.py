@@ -251,9 +251,8 @@ class FlightLoop:
         self.recorder.record_estimates(t, est)
         mode = p.navdata().mode
         airborne = ((mode == HOVERING) | (mode == FLYING)) & est.valid
-        reference = self.reference(t)
         # The PD law is handed the reference plus its feedforward (testbed.trial.reference).
-        lead = self._ff.lead_point(self._ramp, t)
+        reference, lead = self._ff.targets(self._ramp, t)
         if airborne.all():  # the usual tick: the estimates as they are
             cmd = self.controller.command(
                 t, est.position_m, est.velocity_m_s, est.yaw_rad, est.yaw_rate_rad_s, lead

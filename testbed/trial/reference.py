@@ -33,6 +33,7 @@ API::
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -74,6 +75,25 @@ def _path_limit(share_xy: FloatArray, share_z: FloatArray, xy: float, z: float) 
             np.where(share_xy > 0, xy / np.maximum(share_xy, 1e-300), np.inf),
             np.where(share_z > 0, z / np.maximum(share_z, 1e-300), np.inf),
         )
+
+
+def _trapezoid(
+    length: float, accel: float, peak: float, t_acc: float, duration: float, tau: float
+) -> tuple[float, float, float]:
+    """Distance, speed and acceleration ``tau`` seconds into one trapezoidal profile.
+
+    At rest at 0 before it starts and at ``length`` after ``duration``.
+    """
+    if tau < 0.0:
+        return 0.0, 0.0, 0.0
+    if tau >= duration:
+        return length, 0.0, 0.0
+    if tau < t_acc:
+        return 0.5 * accel * tau * tau, accel * tau, accel
+    left = duration - tau
+    if left < t_acc:
+        return length - 0.5 * accel * left * left, accel * left, -accel
+    return 0.5 * accel * t_acc * t_acc + peak * (tau - t_acc), peak, 0.0
 
 
 @dataclass(frozen=True)
@@ -138,21 +158,41 @@ class LegReference:
         return max(self.end_s - self.t0_s, 0.0)
 
     def _path(self, t_s: float) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """(n,) each: distance along the path, path speed and path acceleration at ``t_s``."""
-        tau = np.clip(t_s - self.t0_s, 0.0, self.duration_i)
-        a, ta, vp, T = self.accel, self.t_acc_s, self.peak_m_s, self.duration_i
-        rising = tau < ta
-        braking = tau > T - ta
-        left = T - tau
-        s = np.where(
-            rising,
-            0.5 * a * tau**2,
-            np.where(braking, self.length_m - 0.5 * a * left**2, 0.5 * a * ta**2 + vp * (tau - ta)),
+        """(n,) each: distance along the path, path speed and path acceleration at ``t_s``.
+
+        Drone by drone in floats (a few drones: cheaper than a dozen numpy calls per tick).
+        """
+        rows = [_trapezoid(L, a, vp, ta, T, t_s - self.t0_s) for L, a, vp, ta, T in self._rows]
+        s, v, acc = zip(*rows, strict=True)
+        return np.array(s), np.array(v), np.array(acc)
+
+    @functools.cached_property
+    def _geometry(
+        self,
+    ) -> list[
+        tuple[
+            tuple[float, float, float, float, float],
+            tuple[float, float, float],
+            tuple[float, float, float],
+        ]
+    ]:
+        """Per drone: its profile row, start and direction as floats (for the hot path)."""
+        starts = [tuple(r) for r in self.start_m.tolist()]
+        dirs = [tuple(r) for r in self.direction.tolist()]
+        return list(zip(self._rows, starts, dirs, strict=True))
+
+    @functools.cached_property
+    def _rows(self) -> list[tuple[float, float, float, float, float]]:
+        return list(
+            zip(
+                self.length_m.tolist(),
+                self.accel.tolist(),
+                self.peak_m_s.tolist(),
+                self.t_acc_s.tolist(),
+                self.duration_i.tolist(),
+                strict=True,
+            )
         )
-        v = np.where(rising, a * tau, np.where(braking, a * left, vp))
-        acc = np.where(rising, a, np.where(braking, -a, 0.0))
-        done = (t_s - self.t0_s) >= T
-        return np.where(done, self.length_m, s), np.where(done, 0.0, v), np.where(done, 0.0, acc)
 
     def at(self, t_s: float) -> tuple[FloatArray, FloatArray, FloatArray]:
         """(position, velocity, acceleration) (n, 3) each, ENU, at ``t_s``.
@@ -221,13 +261,43 @@ class Feedforward:
     def lead_point(self, ref: LegReference, t_s: float) -> FloatArray:
         """(n, 3) m: the point handed to the PD law at ``t_s``.
 
-        (n, 3) m: the point handed to the PD law at ``t_s`` (the reference plus the
-        feedforward over kp); the reference itself when it is at rest.
+        The reference plus the feedforward over kp; the reference itself at rest.
         """
-        pos, vel, _ = ref.at(t_s)
+        return self.targets(ref, t_s)[1]
+
+    def targets(self, ref: LegReference, t_s: float) -> tuple[FloatArray, FloatArray]:
+        """(reference, lead) (n, 3) each at ``t_s``, in one pass per drone in floats.
+
+        The reference position and the point handed to the PD law (:meth:`lead_point`): the
+        control tick's hot path, equal to :meth:`command` on :meth:`LegReference.at` (the
+        vectorised reference, pinned by a test).
+        """
         if t_s >= ref.end_s:
-            return pos
-        _, _, acc_ahead = ref.at(t_s + self.preview_s)
-        ff = self.command(vel, acc_ahead)
-        lead = np.divide(ff, self.kp[None, :], out=np.zeros_like(ff), where=self.kp[None, :] > 0)
-        return pos + lead
+            return ref.goal_m, ref.goal_m
+        kp_xy, kd_xy, kp_z, kd_z = self._gains
+        g, c1, kq = self.gravity_m_s2, self.linear_drag_per_s, self.quadratic_per_kg_m
+        tilt, vz_max, tau_vz = self.tilt_max_rad, self.vz_max_m_s, self.vz_tau_s
+        tau = t_s - ref.t0_s
+        pos, lead = [], []
+        for (L, a, vp, ta, T), (sx, sy, sz), (dx, dy, dz) in ref._geometry:
+            dist, v, _ = _trapezoid(L, a, vp, ta, T, tau)
+            acc = _trapezoid(L, a, vp, ta, T, tau + self.preview_s)[2]
+            p = (sx + dist * dx, sy + dist * dy, sz + dist * dz)
+            pos.append(p)
+            vx, vy, vz = v * dx, v * dy, v * dz
+            drag = c1 + kq * math.hypot(vx, vy)
+            ux = math.atan((acc * dx + drag * vx) / g) / tilt + kd_xy * vx
+            uy = math.atan((acc * dy + drag * vy) / g) / tilt + kd_xy * vy
+            uz = (vz + tau_vz * acc * dz) / vz_max + kd_z * vz
+            lead.append(
+                (
+                    p[0] + (ux / kp_xy if kp_xy > 0 else 0.0),
+                    p[1] + (uy / kp_xy if kp_xy > 0 else 0.0),
+                    p[2] + (uz / kp_z if kp_z > 0 else 0.0),
+                )
+            )
+        return np.array(pos), np.array(lead)
+
+    @functools.cached_property
+    def _gains(self) -> tuple[float, float, float, float]:
+        return float(self.kp[0]), float(self.kd[0]), float(self.kp[2]), float(self.kd[2])

@@ -74,3 +74,22 @@ def test_feedforward_is_zero_at_rest_and_holds_speed_against_drag() -> None:
     tilt = np.degrees(np.arctan(drag / s.physics.gravity_m_s2)) / d.euler_angle_max_deg
     assert c.kp_xy * (lead[0, 0] - pos[0, 0]) == pytest.approx(c.kd_xy + tilt)
     assert lead[0, 1:] == pytest.approx(pos[0, 1:])
+
+
+def test_hot_path_equals_the_vectorised_feedforward() -> None:
+    s = load_scenario("lab_2drone")
+    ff = Feedforward.from_scenario(s)
+    rng = np.random.default_rng(3)
+    start = rng.uniform(-2, 2, (3, 3))
+    goal = start + rng.uniform(-1.5, 1.5, (3, 3))
+    goal[2] = start[2]  # one drone holds
+    ref = LegReference.line(start, goal, 1.0, LIMITS)
+    for t in np.linspace(0.5, ref.end_s + 0.5, 200):
+        pos, vel, _ = ref.at(float(t))
+        _, _, ahead = ref.at(float(t) + ff.preview_s)
+        want = pos + ff.command(vel, ahead) / ff.kp[None, :]
+        if t >= ref.end_s:
+            want = pos
+        got_pos, got_lead = ff.targets(ref, float(t))
+        np.testing.assert_allclose(got_pos, pos, atol=1e-12)
+        np.testing.assert_allclose(got_lead, want, atol=1e-12)
