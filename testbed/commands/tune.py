@@ -10,7 +10,6 @@ from typing import Any
 
 import numpy as np
 
-from controllers import design_scenario
 from controllers.design import SPEC_FIELDS
 from controllers.plant import AXES
 from scenarios import InputError, load_scenario, to_toml, with_overrides
@@ -22,7 +21,8 @@ from testbed.tuning.flights import (
     MAX_PER_WORLD,
     acceptance,
     design_flights,
-    fly_many,
+    design_in_pool,
+    fly_plan,
     make_pool,
     predict_flights,
     sweep_flights,
@@ -110,28 +110,39 @@ def run(args: argparse.Namespace) -> int:
     if args.apply is not None:
         check_output_file(args.apply, "--apply")  # before the flights, not after them
     with open_run(args.out, NAME, scenario) as run:
-        design = design_scenario(scenario, source=str(args.scenario))
-        run.summary["design"] = design.as_dict()
-        run.summary["predicted"] = design.predicted()
-        run.save_summary()
-        flights = design_flights(scenario, design)
-        factors = (
-            np.geomspace(1 / args.span, args.span, args.grid)
-            if args.grid > 1
-            else np.ones(args.grid)
-        )
-        sweep = sweep_flights(design, factors) if args.grid else []
-        progress = bar(len(flights) + len(sweep), desc="tune flights", quiet=args.quiet)
-        pool = make_pool(args.workers) if args.workers > 1 else None
+        # The workers first (forked: this process has its imports done and no PyBullet
+        # client), so that they are ready for the design's axes and no flight waits for one.
+        pool = make_pool(args.workers, "fork") if args.workers > 1 else None
         try:
-            with progress:
-                flown = fly_many(scenario, flights, args.workers, progress.update, pool)
-                flown += fly_many(
-                    scenario, sweep, args.workers, progress.update, pool, args.per_world
+            design = design_in_pool(scenario, pool, source=str(args.scenario))
+            run.summary["design"] = design.as_dict()
+            run.summary["predicted"] = design.predicted()
+            run.save_summary()
+            flights = design_flights(scenario, design)
+            factors = (
+                np.geomspace(1 / args.span, args.span, args.grid)
+                if args.grid > 1
+                else np.ones(args.grid)
+            )
+            sweep = sweep_flights(design, factors) if args.grid else []
+            # Counted in candidates flown, from the first flight on (the pool is warm).
+            with bar(
+                len(flights) + len(sweep), desc="tune: candidates flown", quiet=args.quiet
+            ) as progress:
+                flown_design, flown_sweep = fly_plan(
+                    scenario,
+                    flights,
+                    sweep,
+                    pool,
+                    per_world=args.per_world,
+                    on_done=progress.update,
+                    meanwhile=lambda: plot_bode(run.file("bode.png"), design),
+                    lead=args.workers,
                 )
         finally:
             if pool is not None:
                 pool.shutdown()
+        flown = flown_design + flown_sweep
         by_axis = {f.flight.axis: f for f in flown[: len(flights)]}
         run.summary["simulated"] = {axis: by_axis[axis].summary() for axis in FLOWN_AXES}
         run.summary["acceptance"] = acceptance(design, by_axis)
@@ -140,7 +151,6 @@ def run(args: argparse.Namespace) -> int:
         )
         run.summary["sweep_factors"] = factors
         plot_steps(run.file("step_responses.png"), design, by_axis)
-        plot_bode(run.file("bode.png"), design)
         if sweep:
             plot_sweep(run.file("sweep.png"), run.summary["sweep"], design, factors)
         if args.apply is not None:
@@ -149,21 +159,21 @@ def run(args: argparse.Namespace) -> int:
             write_text_atomic(args.apply, to_toml(tuned))
             run.summary["applied"] = {"file": args.apply, "gains": design.overrides()}
         acc = run.summary["acceptance"]
-        if not args.quiet:
-            for axis in (*FLOWN_AXES, "yaw"):
-                d = design.axes[axis]
-                pred = d.prediction.as_dict()
-                line = (
-                    f"{axis:>3}: kp {d.gains.kp:.4g} kd {d.gains.kd:.4g}  predicted overshoot "
-                    f"{pred['overshoot_pct']:.1f} % settling {pred['settling_s']:.2f} s "
-                    f"PM {pred['phase_margin_deg']:.1f} deg"
+        # The gains and the run folder are the result: printed with --quiet too (the bar is not).
+        for axis in (*FLOWN_AXES, "yaw"):
+            d = design.axes[axis]
+            pred = d.prediction.as_dict()
+            line = (
+                f"{axis:>3}: kp {d.gains.kp:.4g} kd {d.gains.kd:.4g}  predicted overshoot "
+                f"{pred['overshoot_pct']:.1f} % settling {pred['settling_s']:.2f} s "
+                f"PM {pred['phase_margin_deg']:.1f} deg"
+            )
+            if axis in by_axis:
+                sim = by_axis[axis].summary()
+                line += (
+                    f" | simulated overshoot {sim['overshoot_pct']:.1f} % "
+                    f"settling {sim['settling_s']:.2f} s"
                 )
-                if axis in by_axis:
-                    sim = by_axis[axis].summary()
-                    line += (
-                        f" | simulated overshoot {sim['overshoot_pct']:.1f} % "
-                        f"settling {sim['settling_s']:.2f} s"
-                    )
-                print(line)
-            print(f"acceptance {'passed' if acc['passed'] else 'FAILED'}; run folder {run.path}")
+            print(line)
+        print(f"acceptance {'passed' if acc['passed'] else 'FAILED'}; run folder {run.path}")
     return 0

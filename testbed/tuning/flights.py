@@ -13,6 +13,11 @@ position relative to the start, measured with ``control.step_info``.
 A sweep flies a grid of (kp, kd) around the design, each candidate in its own world, the
 candidates spread over worker processes; the linear predictions of all candidates come from
 one batched numpy evaluation (:func:`controllers.design.evaluate`).
+
+``testbed tune`` starts its worker pool first (:func:`make_pool`, forked so the workers
+inherit this process's imports), designs the axes side by side in it
+(:func:`design_in_pool`), then flies the design's flights and the sweep as one stream of jobs
+(:func:`fly_plan`) while this process draws the Bode plot.
 """
 
 from __future__ import annotations
@@ -23,16 +28,16 @@ import multiprocessing
 import os
 import time
 from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass, replace
 from typing import Any
 
 import control
 import numpy as np
 
-from controllers import Design, PDGains, PositionController
-from controllers.design import evaluate, spec_step
-from controllers.plant import Array, Axis
+from controllers import Design, PDGains, PositionController, design_scenario
+from controllers.design import AxisDesign, evaluate, spec_step
+from controllers.plant import AXES, Array, Axis, loop_latency_s
 from mocap import FilterBank, MocapEmulator, mocap_rng
 from scenarios import Scenario
 from scenarios.streams import Stream
@@ -340,9 +345,22 @@ def fly_many(
             executor.shutdown()
 
 
-def make_pool(workers: int) -> ProcessPoolExecutor:
-    """A process pool with its workers started (spawned: no PyBullet state is inherited)."""
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+def make_pool(workers: int, start_method: str = "spawn") -> ProcessPoolExecutor:
+    """A process pool with its workers started and warm (imports done, PyBullet opened once).
+
+    Args:
+        workers: worker processes.
+        start_method: ``spawn`` (each worker imports numpy, scipy, python-control and
+            PyBullet itself, about 3 s of CPU each) or ``fork`` (the workers are copies of this
+            process with its imports done; only safe before this process opens a PyBullet
+            client or starts threads, as ``testbed tune`` creates its pool first thing).
+
+    Returns:
+        The started pool (shut it down, or use it as a context manager).
+    """
+    pool = ProcessPoolExecutor(
+        max_workers=workers, mp_context=multiprocessing.get_context(start_method)
+    )
     # Workers start on demand; without this the second one would import numpy, scipy,
     # python-control and PyBullet inside the first timed sweep.
     pids: set[int] = set()
@@ -351,6 +369,116 @@ def make_pool(workers: int) -> ProcessPoolExecutor:
         if len(pids) >= workers:
             break
     return pool
+
+
+def _design_job(job: tuple[Scenario, str, Axis]) -> AxisDesign:
+    s, source, axis = job
+    return design_scenario(s, source=source, axes=(axis,)).axes[axis]
+
+
+def design_in_pool(
+    s: Scenario, pool: ProcessPoolExecutor | None, source: str = "<scenario>"
+) -> Design:
+    """:func:`controllers.design_scenario` with its axes designed side by side.
+
+    The axes are independent searches (each about 2 s of CPU); the first ones go to the
+    ``pool``'s workers while this process designs the last. Same result as
+    ``design_scenario(s, source)`` (the same functions on the same inputs); without a pool
+    it is that call.
+
+    Raises:
+        controllers.design.InfeasibleSpecError: an axis's spec cannot be met (from the
+            first such axis in axis order).
+    """
+    if pool is None:
+        return design_scenario(s, source=source)
+    axes = AXES
+    futures = [pool.submit(_design_job, (s, source, a)) for a in axes[:-1]]
+    try:
+        last = _design_job((s, source, axes[-1]))
+    except Exception:
+        for f in futures:
+            f.result()  # an earlier axis's refusal comes first, as in design_scenario
+        raise
+    out = {a: f.result() for a, f in zip(axes[:-1], futures, strict=True)}
+    out[axes[-1]] = last
+    c = s.controller
+    return Design(out, c.rate_hz, loop_latency_s(s))
+
+
+def _count_landed(on_done: Callable[[int], None], k: int) -> Callable[[Future[Any]], None]:
+    """A done-callback that reports ``k`` candidates when its world was flown."""
+
+    def landed(f: Future[Any]) -> None:
+        if not f.cancelled() and f.exception() is None:
+            on_done(k)
+
+    return landed
+
+
+def fly_plan(
+    s: Scenario,
+    flights: list[Flight],
+    sweep: list[Flight],
+    pool: ProcessPoolExecutor | None,
+    *,
+    per_world: int = 1,
+    on_done: Callable[[int], None] | None = None,
+    meanwhile: Callable[[], None] | None = None,
+    lead: int = 2,
+) -> tuple[list[FlownStep], list[FlownStep]]:
+    """Fly the design's flights and the sweep as one stream of jobs (no worker waits between).
+
+    The ``flights`` fly one to a world, the ``sweep`` ``per_world`` candidates side by side.
+
+    Args:
+        s: the scenario flown.
+        flights: flights flown alone, e.g. :func:`design_flights`.
+        sweep: flights flown ``per_world`` to a world (:func:`sweep_flights`).
+        pool: a started pool (:func:`make_pool`); None flies in this process.
+        per_world: sweep candidates per world (1 to ``MAX_PER_WORLD``).
+        on_done: called with the number of candidates of each finished world, in order.
+        meanwhile: work for this process while the pool flies (e.g. a plot), called once
+            after every job is queued (before the first flight when there is no pool).
+        lead: sweep worlds queued before the design's flights (one per worker).
+
+    Returns:
+        (the flown ``flights``, the flown ``sweep``), each in the given order.
+    """
+    alone = [(s, [f]) for f in flights]
+    side = [(s, c) for c in _chunks(sweep, max(1, min(per_world, MAX_PER_WORLD)))]
+    # Queued: a first sweep world per worker, then the (longer) design flights, then the rest,
+    # so the first worlds to land are typical ones (a fair ETA) and the long ones start early.
+    head = min(len(side), lead) if pool is not None else 0
+    order = side[:head] + alone + side[head:]
+    landed: dict[int, list[FlownStep]] = {}
+    if pool is None:
+        if meanwhile is not None:
+            meanwhile()
+        for k, job in enumerate(order):
+            landed[k] = _fly_job(job)
+            if on_done is not None:
+                on_done(len(job[1]))
+    else:
+        futures = [pool.submit(_fly_job, job) for job in order]  # every job queued now
+        if on_done is not None:
+            # Counted as each world lands (the pool's result thread), not in queue order,
+            # and while this process does ``meanwhile``.
+            for f, job in zip(futures, order, strict=True):
+                f.add_done_callback(_count_landed(on_done, len(job[1])))
+        try:
+            if meanwhile is not None:
+                meanwhile()
+            for k, f in enumerate(futures):
+                landed[k] = f.result()
+        finally:
+            for f in futures:
+                f.cancel()  # after a failure: none of the rest is flown
+    flown = [landed[k] for k in range(len(order))]
+    # Back from queue order to (design flights, sweep in order).
+    by_design = [x for chunk in flown[head : head + len(alone)] for x in chunk]
+    by_sweep = [x for chunk in flown[:head] + flown[head + len(alone) :] for x in chunk]
+    return by_design, by_sweep
 
 
 def acceptance(design: Design, flown: dict[Axis, FlownStep]) -> dict[str, Any]:

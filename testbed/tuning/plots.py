@@ -11,6 +11,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.figure import Figure
 
 from controllers import Design, loop_transfer
 from controllers.plant import Array, Axis
@@ -19,6 +20,15 @@ from testbed.tuning.flights import FlownStep
 
 COMMAND_COLUMN = {"xy": COL_FORWARD, "z": COL_CLIMB}
 TITLES = {"xy": "lateral (x, 1 m east)", "z": "vertical (0.5 m up)", "yaw": "yaw"}
+
+
+def _fixed_layout(fig: Figure, wspace: float = 0.25) -> None:
+    """Set margins fitting these figures' sizes and labels.
+
+    Set directly: ``tight_layout`` would draw every figure an extra time to measure its text
+    (about half of a plot's cost).
+    """
+    fig.subplots_adjust(left=0.08, right=0.98, bottom=0.09, top=0.94, hspace=0.3, wspace=wspace)
 
 
 def plot_steps(path: Path, design: Design, flown: dict[Axis, FlownStep]) -> None:
@@ -50,7 +60,7 @@ def plot_steps(path: Path, design: Design, flown: dict[Axis, FlownStep]) -> None
         bottom.set_xlabel("time after the step (s)")
         bottom.set_ylabel("command (fraction)")
         bottom.legend(fontsize=7)
-    fig.tight_layout()
+    _fixed_layout(fig)
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
@@ -84,7 +94,7 @@ def plot_bode(path: Path, design: Design) -> None:
         if math.isfinite(m["phase_crossover_rad_s"]):
             ax[0, j].axvline(m["phase_crossover_rad_s"], color="r", ls=":", lw=0.8)
             ax[1, j].axvline(m["phase_crossover_rad_s"], color="r", ls=":", lw=0.8)
-    fig.tight_layout()
+    _fixed_layout(fig)
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
@@ -115,6 +125,6 @@ def plot_sweep(path: Path, rows: list[dict[str, Any]], design: Design, factors: 
                 if np.isfinite(v):
                     a.text(x, y, f"{v:.3g}", ha="center", va="center", fontsize=6, color="w")
             fig.colorbar(im, ax=a)
-    fig.tight_layout()
+    _fixed_layout(fig, wspace=0.3)
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 
 import pytest
@@ -15,12 +17,25 @@ def tuned(tmp_path_factory):
     out = tmp_path_factory.mktemp("tune")
     applied = out / "tuned.toml"
     argv = ["tune", "lab_2drone", "--grid", "2", "--workers", "2", "--quiet"]
-    code = main([*argv, "--out", str(out / "run"), "--apply", str(applied)])
-    return code, out / "run", applied
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        code = main([*argv, "--out", str(out / "run"), "--apply", str(applied)])
+    return code, out / "run", applied, printed.getvalue()
+
+
+def test_quiet_still_prints_the_gains_and_the_run_folder(tuned):
+    _, run, _, printed = tuned
+    s = json.loads((run / "summary.json").read_text())
+    lines = printed.strip().splitlines()
+    assert [line.split(":")[0].strip() for line in lines[:3]] == ["xy", "z", "yaw"]
+    for line, axis in zip(lines, ("xy", "z", "yaw"), strict=False):
+        d = s["design"][axis]
+        assert f"kp {d['kp']:.4g} kd {d['kd']:.4g}" in line
+    assert lines[-1].endswith(f"run folder {run}")
 
 
 def test_the_simulated_loop_meets_the_acceptance_bounds(tuned):
-    code, run, _ = tuned
+    code, run, _, _ = tuned
     assert code == 0
     s = json.loads((run / "summary.json").read_text())
     assert s["status"] == "completed"
@@ -38,7 +53,7 @@ def test_the_simulated_loop_meets_the_acceptance_bounds(tuned):
 
 
 def test_the_sweep_has_a_row_per_candidate_and_plots_are_written(tuned):
-    _, run, _ = tuned
+    _, run, _, _ = tuned
     s = json.loads((run / "summary.json").read_text())
     rows = s["sweep"]
     assert len(rows) == 2 * 2 * 2  # 2 x 2 grid, lateral and vertical
@@ -56,7 +71,7 @@ def test_the_sweep_has_a_row_per_candidate_and_plots_are_written(tuned):
 
 
 def test_apply_writes_a_loadable_scenario_with_the_designed_gains(tuned):
-    _, run, applied = tuned
+    _, run, applied, _ = tuned
     s = json.loads((run / "summary.json").read_text())
     tuned_scenario = load_scenario(applied)
     assert tuned_scenario.controller.kp_xy == pytest.approx(s["design"]["xy"]["kp"], rel=1e-5)
@@ -79,12 +94,19 @@ def test_a_malformed_spec_key_is_refused(tmp_path, capsys):
     assert "--spec: 'speed'" in capsys.readouterr().err
 
 
-def test_candidates_side_by_side_fly_as_they_do_alone():
+@pytest.fixture(scope="module")
+def serial_design():
+    """lab_2drone's design by ``controllers.design_scenario`` in this process."""
     from controllers import design_scenario
+
+    return design_scenario(load_scenario("lab_2drone"), axes=("xy", "z", "yaw"))
+
+
+def test_candidates_side_by_side_fly_as_they_do_alone(serial_design):
     from testbed.tuning.flights import Flight, design_flights, fly_step, fly_steps
 
     s = load_scenario("lab_2drone")
-    design = design_scenario(s, axes=("xy", "z", "yaw"))
+    design = serial_design
     f = design_flights(s, design, axes=("xy",))[0]
     stiff = Flight("xy", f.kp * 1.4, f.kd * 0.7, f.step, f.duration_s, "stiff")
     alone = fly_step(s, f).summary()
@@ -95,3 +117,43 @@ def test_candidates_side_by_side_fly_as_they_do_alone():
     assert together["settling_s"] == pytest.approx(alone["settling_s"], rel=0.1)
     # The neighbour really flew its own gains.
     assert pair[1].summary()["overshoot_pct"] > together["overshoot_pct"] + 5
+
+
+def test_design_in_the_pool_and_the_flight_plan_match_the_serial_path(serial_design):
+    import numpy as np
+
+    from testbed.tuning.flights import (
+        design_flights,
+        design_in_pool,
+        fly_many,
+        fly_plan,
+        make_pool,
+        sweep_flights,
+    )
+
+    s = load_scenario("lab_2drone")
+    serial = serial_design
+    with make_pool(2, "fork") as pool:
+        parallel = design_in_pool(s, pool)
+        assert parallel.as_dict() == serial.as_dict()
+        assert list(parallel.axes) == list(serial.axes)
+        flights = design_flights(s, serial, axes=("xy",))
+        flights = [type(f)(f.axis, f.kp, f.kd, f.step, 4.0, f.label) for f in flights]
+        sweep = [
+            type(f)(f.axis, f.kp, f.kd, f.step, 4.0, f.label)
+            for f in sweep_flights(serial, np.array([0.9, 1.1]), axes=("xy",))
+        ]
+        landed: list[int] = []
+        plotted: list[bool] = []
+        alone, side = fly_plan(
+            s, flights, sweep, pool, per_world=2, on_done=landed.append,
+            meanwhile=lambda: plotted.append(True),
+        )  # fmt: skip
+    assert plotted == [True] and sorted(landed) == [1, 2, 2]
+    # Same flights, same order, same results as flown in this process, one call each.
+    ref_alone = fly_many(s, flights, 1)
+    ref_side = fly_many(s, sweep, 1, per_world=2)
+    for got, ref in ((alone, ref_alone), (side, ref_side)):
+        assert [g.flight for g in got] == [r.flight for r in ref]
+        for g, r in zip(got, ref, strict=True):
+            np.testing.assert_array_equal(g.y, r.y)
