@@ -510,7 +510,7 @@ class RosPlant:
         """The plant's own figures for the trial summary (``plant``: its kind, and more)."""
         return {
             "plant": "ros",
-            "sim_time": self.clock.sim_time,
+            "use_sim_time": self.clock.sim_time,
             **latency_figures(self.latency_ms, self.latency_plant_s, self.period_s),
             "messages_received": dict(sorted(self.mail.counts.items())),
             "safety_events": list(self.safety.events),

@@ -96,7 +96,7 @@ def test_trial_through_serve_reaches_the_goal_with_the_in_process_decisions(
     assert ros.returncode == 0, ros.stderr
     s = summary(tmp_path / "ros")
     assert s["status"] == "completed"
-    assert s["plant"] == "ros" and s["sim_time"] is True
+    assert s["plant"] == "ros" and s["use_sim_time"] is True
     assert s["goal_reached"] and s["landed"]
     assert s["mocap"]["frames"] > 0 and s["link"]["sent"] > 0
     assert 0 < s["latency_ms_p50"] <= s["latency_ms_p99"]
