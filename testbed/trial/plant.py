@@ -3,6 +3,7 @@
 The trial (:class:`testbed.trial.flight.FlightLoop`: filters, PD control, safety, recording
 and summary) talks to its plant only through :class:`Plant`::
 
+    plant.start()            # the events begin now (after setup, e.g. training the team)
     t = plant.sense()        # the plant's own work at this event; the control time when due
     frames = plant.arrived() # mocap frames that arrived since the last call (FrameBatch)
     plant.send_command(cmd)  # (n, 4) normalised cmd_vel values, one row per drone
