@@ -1,15 +1,16 @@
 """``testbed serve``: the simulated lab on ROS 1.
 
 ``testbed serve SCENARIO [--real-time-factor X] [--topics MAP.toml] [--root-namespace]
-[--duration S] [--start-master] [--silence-mocap BODY@S] [--battery PERCENT] [--seed N]
-[--bag-format F] [--out DIR] [--quiet]``: the simulated lab on ROS 1.
+[--duration S] [--start-master] [--sim-time] [--silence-mocap BODY@S] [--battery PERCENT]
+[--seed N] [--bag-format F] [--out DIR] [--quiet]``: the simulated lab on ROS 1.
 
 Publishes what a lab's drivers publish (vrpn_client_ros poses and /tf, ardrone_autonomy
 navdata, IMU and odometry) and obeys ``cmd_vel`` and take-off/land/reset
 (:mod:`testbed.ros.serve_node`). It joins the master at ``ROS_MASTER_URI`` (none answering
 is an error, exit 2) or, with ``--start-master``, starts a private ``roscore`` on a free port
-and prints its URI. ``/use_sim_time`` true on the master when it starts: ``/clock`` is
-published and the world runs at ``--real-time-factor``; without sim time the factor must be 1.
+and prints its URI. ``/use_sim_time`` true on the master when it starts (or ``--sim-time``,
+which sets it): ``/clock`` is published and the world runs at ``--real-time-factor``; without
+sim time the factor must be 1.
 
 Runs until SIGINT/SIGTERM (or ``--duration`` simulated seconds), then lands every drone and
 closes its bag. Writes into DIR: ``summary.json``, ``scenario.toml``, the bag (``trial.mcap``
@@ -91,6 +92,11 @@ def register(parser: argparse.ArgumentParser) -> None:
         help="start a private roscore on a free port instead of joining ROS_MASTER_URI",
     )
     parser.add_argument(
+        "--sim-time",
+        action="store_true",
+        help="set /use_sim_time true on the master first (as `rosparam set /use_sim_time true`)",
+    )
+    parser.add_argument(
         "--silence-mocap",
         action="append",
         default=[],
@@ -163,6 +169,8 @@ def run(args: argparse.Namespace) -> int:
             Path(out).mkdir(parents=True, exist_ok=True)
         uri = stack.enter_context(_master(args.start_master, Path(out or ".") / "roscore"))
         master = MasterClient(uri)
+        if args.sim_time and master.answers():
+            master.set_param("/use_sim_time", True)
         sim_time = bool(master.get_param("/use_sim_time", False)) if master.answers() else False
         options = ServeOptions(
             real_time_factor=args.real_time_factor,
