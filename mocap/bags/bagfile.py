@@ -29,17 +29,25 @@ from __future__ import annotations
 import contextlib
 import errno
 import logging
+import lzma
 import os
+import sqlite3
+import struct
+import sys
+import zlib
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal, get_args
 
-from rosbags.highlevel import AnyReader
+from rosbags.highlevel import AnyReader, AnyReaderError
 from rosbags.interfaces import Connection, Nodetype
+from rosbags.rosbag1 import ReaderError as Ros1ReaderError
 from rosbags.rosbag1 import Writer as Ros1Writer
+from rosbags.rosbag2 import ReaderError as Ros2ReaderError
 from rosbags.rosbag2 import StoragePlugin
 from rosbags.rosbag2 import Writer as Ros2Writer
+from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, get_typestore
 from rosbags.typesys.store import Typestore
 
@@ -432,6 +440,70 @@ class BagMessage:
     message: Any
 
 
+# rosbags' verdicts on a bag's bytes: damaged, whichever code raised them.
+READER_ERRORS: tuple[type[Exception], ...] = (
+    AnyReaderError,
+    Ros1ReaderError,
+    Ros2ReaderError,
+    SerdeError,
+    sqlite3.DatabaseError,
+)
+# What cut or garbled bytes make the decoding code raise (a length field read as a huge
+# count, a chunk that does not decompress, text that is not UTF-8, a header cut short):
+# damage only when raised inside the reading libraries (READING_PACKAGES), a bug when raised
+# by the project's own code.
+BYTE_ERRORS: tuple[type[Exception], ...] = (
+    struct.error,
+    EOFError,
+    ValueError,  # UnicodeDecodeError among them
+    OverflowError,
+    IndexError,
+    KeyError,
+    OSError,
+    MemoryError,
+    AssertionError,  # rosbags' ROS 1 reader asserts on the bytes it reads
+    zlib.error,
+    lzma.LZMAError,
+)
+# The packages outside the standard library that read a bag's bytes on rosbags' behalf.
+READING_PACKAGES = frozenset({"rosbags", "lz4", "zstandard", "ruamel", "yaml"})
+
+
+def _raised_by_reader(exc: BaseException) -> bool:
+    """Whether the code that raised ``exc`` is the reading libraries', not the project's.
+
+    The innermost frame outside the standard library decides (rosbags reads the bag through
+    ``pathlib``, ``struct``, ``sqlite3``, ``bz2``...): rosbags' or its decoders' (damaged
+    bytes), or anyone else's, the project's own code included (a bug).
+    """
+    names: list[str] = []
+    tb = exc.__traceback__
+    while tb is not None:
+        names.append(str(tb.tb_frame.f_globals.get("__name__", "")).partition(".")[0])
+        tb = tb.tb_next
+    for name in reversed(names):
+        if name not in sys.stdlib_module_names:
+            return name in READING_PACKAGES
+    return False
+
+
+def is_damage(exc: BaseException) -> bool:
+    """Whether ``exc``, caught around a rosbags call on a bag, means the bag's bytes are damaged.
+
+    Args:
+        exc: the exception caught.
+
+    Returns:
+        True for rosbags' reader and deserialisation errors, and for the low-level errors of
+        damaged bytes (:data:`BYTE_ERRORS`) raised inside the reading libraries (rosbags and
+        what it reads with); False for anything else: a bug, to be raised as it is, not
+        reported as bad user data.
+    """
+    if isinstance(exc, READER_ERRORS):
+        return True
+    return isinstance(exc, BYTE_ERRORS) and _raised_by_reader(exc)
+
+
 def _default_typestore() -> Typestore:
     """Standard ROS 2 types, for bags that carry no definitions (rosbag2 before format 4)."""
     return get_typestore(Stores.LATEST)
@@ -473,14 +545,17 @@ class BagReader:
                 "closed by its recorder (ros2 bag reindex can rebuild it)",
                 read,
             )
+        default = _default_typestore()
         try:
-            self._reader = AnyReader([resolved], default_typestore=_default_typestore())
+            self._reader = AnyReader([resolved], default_typestore=default)
             self._reader.open()
         except FileNotFoundError as exc:
             raise NotABagError(
                 f"{self.path}: not a bag ({exc}); expected a ROS 2 bag folder with metadata.yaml"
             ) from None
         except Exception as exc:
+            if not is_damage(exc):
+                raise
             raise _open_error(self.path, resolved, exc) from None
         self._add_standard_types()
         self.topics = self._list_topics()
@@ -534,9 +609,12 @@ class BagReader:
         return int(self._reader.end_time) if self.message_count else 0
 
     def close(self) -> None:
-        """Close the reader (errors on closing a damaged bag are ignored)."""
-        with contextlib.suppress(Exception):
+        """Close the reader (errors of a damaged bag are ignored; any other is raised)."""
+        try:
             self._reader.close()
+        except Exception as exc:
+            if not is_damage(exc):
+                raise
 
     def require_decodable(self, topics: Iterable[str]) -> None:
         """Raise :class:`UndefinedTypeError` if any of ``topics`` has a type the bag does not define."""
@@ -574,6 +652,8 @@ class BagReader:
             except StopIteration:
                 return
             except Exception as exc:
+                if not is_damage(exc):
+                    raise
                 total = sum(read.values())
                 raise CorruptBagError(
                     f"{self.path}: damaged after {total} messages ({type(exc).__name__}: {exc}); "
