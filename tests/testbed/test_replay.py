@@ -60,7 +60,9 @@ def test_replay_resimulates_recorded_sim_bag(sim_bag, tmp_path, capsys):
     assert s["messages"] == sum(t["count"] for t in s["topics"].values())
     for body in ("ardrone1", "ardrone2"):
         b = s["bodies"][body]
-        assert b["frames"] == s["topics"][f"/vrpn_client_node/{body}/pose"]["count"] > 400
+        # 4 s of the lab's mocap stream (100 Hz): about 400 frames.
+        count = s["topics"][f"/vrpn_client_node/{body}/pose"]["count"]
+        assert b["frames"] == count > 0.95 * 4.0 * SCENARIO.mocap.rate_hz
         assert b["lost_frames"] == 0
         assert 3.9 < b["duration_s"] < 4.0
         assert b["resim_reference"] == "ground_truth"
