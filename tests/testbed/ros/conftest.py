@@ -234,7 +234,7 @@ class PlainController:
         self.nav: dict[str, Any] = {}
         self.states_seen: dict[str, set[int]] = {d: set() for d in drones}
         self._subs = []
-        self.takeoff, self.land, self.cmd = {}, {}, {}
+        self.takeoff, self.land, self.reset, self.cmd = {}, {}, {}, {}
         for d in drones:
             self._subs.append(
                 rospy.Subscriber(
@@ -246,9 +246,11 @@ class PlainController:
             )
             self.takeoff[d] = rospy.Publisher(f"/{d}/ardrone/takeoff", Empty, queue_size=1)
             self.land[d] = rospy.Publisher(f"/{d}/ardrone/land", Empty, queue_size=1)
+            self.reset[d] = rospy.Publisher(f"/{d}/ardrone/reset", Empty, queue_size=1)
             self.cmd[d] = rospy.Publisher(f"/{d}/cmd_vel", Twist, queue_size=1)
         self.command = {d: (0.0, 0.0, 0.0, 0.0) for d in drones}
         self._stop = threading.Event()
+        self._closed = False
         self._sender = threading.Thread(target=self._send_loop, daemon=True)
 
     def _on_pose(self, d: str) -> Callable[[Any], None]:
@@ -278,7 +280,8 @@ class PlainController:
 
     def connect(self) -> None:
         """Wait for every connection and a first pose and navdata of each drone."""
-        pubs = [*self.takeoff.values(), *self.land.values(), *self.cmd.values()]
+        pubs = [*self.takeoff.values(), *self.land.values(), *self.reset.values()]
+        pubs += self.cmd.values()
         self.wait("connections", lambda: all(p.get_num_connections() > 0 for p in pubs))
         n = len(self.cmd)
         self.wait("first poses and navdata", lambda: len(self.pose) == len(self.nav) == n)
@@ -292,13 +295,22 @@ class PlainController:
                 self.cmd[d].publish(msg)
             time.sleep(0.05)
 
-    def close(self) -> None:
-        if self._stop.is_set():
-            return
+    def stop_commands(self) -> None:
+        """No more cmd_vel (the sender thread ends); poses, navdata and requests go on."""
         self._stop.set()
+        if self._sender.is_alive():
+            self._sender.join(timeout=5)
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        self.stop_commands()
         for s in self._subs:
             s.unregister()
-        for p in [*self.takeoff.values(), *self.land.values(), *self.cmd.values()]:
+        for p in [*self.takeoff.values(), *self.land.values(), *self.reset.values()]:
+            p.unregister()
+        for p in self.cmd.values():
             p.unregister()
 
 

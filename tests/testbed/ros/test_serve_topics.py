@@ -151,6 +151,23 @@ def test_silencing_one_bodys_mocap_stops_its_poses_only(served, ros_env, plain_c
     c.close()
 
 
+def test_watchdog_lands_a_silent_ground_station_and_reset_toggles_emergency(
+    served, plain_controller
+):
+    c = plain_controller(served.out / "ros_msgs", ["ardrone1", "ardrone2"])
+    c.connect()
+    c.stop_commands()  # no cmd_vel from here on: the firmware's watchdog decides
+    c.takeoff["ardrone1"].publish(c.Empty())
+    c.wait("hovering", lambda: c.nav["ardrone1"].state == HOVERING)
+    c.wait("landed by the watchdog", lambda: c.nav["ardrone1"].state == LANDED)
+    assert LANDING in c.states_seen["ardrone1"]
+    # ardrone_autonomy's reset toggles the emergency state (navdata state 0 = unknown).
+    c.reset["ardrone2"].publish(c.Empty())
+    c.wait("emergency", lambda: c.nav["ardrone2"].state == 0)
+    c.reset["ardrone2"].publish(c.Empty())
+    c.wait("out of emergency", lambda: c.nav["ardrone2"].state == LANDED)
+
+
 def test_sigterm_lands_the_drones_and_leaves_a_readable_bag(served, plain_controller):
     h = served
     drones = ["ardrone1", "ardrone2"]
