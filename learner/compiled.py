@@ -21,8 +21,12 @@ the same seed gives the same ``steps_per_episode`` and thetas equal to the last 
 When the closed form does not apply (the agents' thetas differ, a forced LP solver, only
 admissible joint actions) :func:`compiled_team` returns None and the agent objects run.
 
-The kernels are compiled on first use and cached on disk (``cache=True``, next to this file):
-the first call in a fresh install takes about 10 to 20 s, later processes load the cache.
+The kernels are compiled on first use and cached on disk (``cache=True``: numba's cache in
+``learner/__pycache__``, or ``NUMBA_CACHE_DIR``). The first call after an install (or after
+this file changes) compiles them: measured here about 25 s for the CE-Q kernels and 15 s
+for the baseline's on a machine at load 7 (up to 80 s at load 11); later processes load the
+cache in about 1 s (:func:`warm_up` does it before timed work, ``compiled_load_s`` in
+``testbed bench learner``).
 """
 
 from __future__ import annotations

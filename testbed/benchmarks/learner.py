@@ -20,7 +20,8 @@ Figures (one run, same machine, same games):
 - ``steps_per_s_lab_2drone_compiled``, ``steps_per_s_paper_sim_3uav_compiled``: the same
   training (same seeds, same episodes bit for bit) by the compiled team
   (:mod:`learner.compiled`), median of 5 fresh teams; ``speedup_compiled_*``: over the agent
-  objects' rate measured in the same run; ``compiled_load_s``: loading the cached kernels (or
+  objects' rate measured in the same run (``cpu_*``: per CPU second of this process, steadier
+  on a shared machine); ``compiled_load_s``: loading the cached kernels (or
   compiling them, on a fresh install) in this process, not included in the rates.
 - ``theta_bytes_per_agent_*``: memory of one agent's theta (``..._rbf_paper``: the paper's
   RBF, 144 weights for 3 UAVs).
@@ -64,14 +65,17 @@ def _train_rate(
     return res.steps_per_s, res.total_steps / max(cpu, 1e-9), team.agents[0].theta.nbytes
 
 
-def _compiled_rate(scenario: str, episodes: int, reps: int, seed: int = 1) -> tuple[float, float]:
+def _compiled_rate(
+    scenario: str, episodes: int, reps: int, seed: int = 1
+) -> tuple[float, float, float]:
     """The compiled team's training rate on the same episodes as :func:`_train_rate`.
 
     The same seeds, warm-up and step cap as the agents' measurement (so the same episodes,
     bit for bit); a fresh team per repetition, the median of ``reps`` rates.
 
     Returns:
-        (steps per wall second, seconds to load or compile the kernels in this process).
+        (steps per wall second, steps per CPU second of this process, seconds to load or
+        compile the kernels in this process).
     """
     s = load_scenario(scenario)
     g = CoverageGame(s)
@@ -79,13 +83,17 @@ def _compiled_rate(scenario: str, episodes: int, reps: int, seed: int = 1) -> tu
     warm_up(g, ("fsr",))
     load_s = time.perf_counter() - t0
     rates = []
+    cpu_rates = []
     for _ in range(reps):
         team = compiled_team(Team(g, "fsr", seed))
         assert team is not None, "the compiled team must apply to FSR with the shared reward"
         train(g, team, 2, seed=seed, max_steps=300)  # the agents' warm-up episodes
+        c0 = time.process_time()
         res = train(g, team, episodes, seed=seed + 1, first_episode=2, max_steps=300)
+        cpu = time.process_time() - c0
         rates.append(res.steps_per_s)
-    return float(np.median(rates)), load_s
+        cpu_rates.append(res.total_steps / max(cpu, 1e-9))
+    return float(np.median(rates)), float(np.median(cpu_rates)), load_s
 
 
 def _lps_solved(team: Team) -> int:
@@ -186,12 +194,16 @@ def run(args: argparse.Namespace) -> dict[str, float | int]:
     fig["steps_per_s_paper_sim_3uav"] = p_rate
     fig["cpu_steps_per_s_paper_sim_3uav"] = p_cpu
     reps = 2 if quick else 5
-    lab_fast, load_s = _compiled_rate("lab_2drone", 60 if quick else 300, reps)
+    lab_fast, lab_fast_cpu, load_s = _compiled_rate("lab_2drone", 60 if quick else 300, reps)
     fig["steps_per_s_lab_2drone_compiled"] = lab_fast
+    fig["cpu_steps_per_s_lab_2drone_compiled"] = lab_fast_cpu
     fig["speedup_compiled_lab_2drone"] = lab_fast / lab_rate
-    p_fast, _ = _compiled_rate("paper_sim_3uav", 10 if quick else 60, reps)
+    fig["cpu_speedup_compiled_lab_2drone"] = lab_fast_cpu / lab_cpu
+    p_fast, p_fast_cpu, _ = _compiled_rate("paper_sim_3uav", 10 if quick else 60, reps)
     fig["steps_per_s_paper_sim_3uav_compiled"] = p_fast
+    fig["cpu_steps_per_s_paper_sim_3uav_compiled"] = p_fast_cpu
     fig["speedup_compiled_paper_sim_3uav"] = p_fast / p_rate
+    fig["cpu_speedup_compiled_paper_sim_3uav"] = p_fast_cpu / p_cpu
     fig["compiled_load_s"] = load_s
     steps = 60 if quick else 400
     for key, scen, solver, n, share, fresh in (

@@ -60,6 +60,10 @@ QUICK: dict[str, tuple[list[str], frozenset[str]]] = {
             {
                 "steps_per_s_lab_2drone",
                 "steps_per_s_paper_sim_3uav",
+                "steps_per_s_lab_2drone_compiled",
+                "steps_per_s_paper_sim_3uav_compiled",
+                "speedup_compiled_lab_2drone",
+                "theta_bytes_per_agent_paper_sim_3uav_rbf_paper",
                 "steps_per_s_paper_sim_3uav_lp",
                 "ce_us_closed_form",
                 "ce_us_highspy",
