@@ -221,6 +221,27 @@ def _fit_tau(
     return sse, float(res.x), gain
 
 
+def _fit_tau_numpy(
+    uu: FloatArray, yy: FloatArray, dt: float, n_delay: int, tau_bounds_s: tuple[float, float]
+) -> tuple[float, float, float]:
+    """Run :func:`_fit_tau` with every cost from the numpy reference.
+
+    The fit as first written (:func:`_sse_gain_reference` for every cost), kept for
+    ``testbed bench fit``'s side-by-side figure and the tests.
+    """
+
+    def cost(log_tau: float) -> float:
+        return _sse_gain_reference(uu, yy, math.exp(-dt / math.exp(log_tau)), n_delay)[0]
+
+    lo, hi = math.log(tau_bounds_s[0]), math.log(tau_bounds_s[1])
+    grid = np.linspace(lo, hi, TAU_GRID_POINTS)
+    best = int(np.argmin([cost(g) for g in grid]))
+    a_, b_ = grid[max(best - 1, 0)], grid[min(best + 1, len(grid) - 1)]
+    res = minimize_scalar(cost, bounds=(a_, b_), method="bounded", options={"xatol": 1e-5})
+    sse, gain = _sse_gain_reference(uu, yy, math.exp(-dt / math.exp(float(res.x))), n_delay)
+    return sse, float(res.x), gain
+
+
 def responses_from_state(
     euler_rad: ArrayLike, body_rates_rad_s: ArrayLike, velocity_m_s: ArrayLike
 ) -> dict[str, FloatArray]:

@@ -18,6 +18,7 @@ from test_replay_flight import excitation_profile, fly_and_record
 from mocap.bags.bagfile import open_bag
 from mocap.bags.recorded import read_recorded
 from scenarios import load_scenario
+from testbed.cli import main as cli_main
 from testbed.commands import fit as fit_cmd
 from testbed.identification import fit as fit_mod
 from testbed.identification import kernels, model
@@ -103,3 +104,24 @@ def test_fit_command_equals_the_reference_fit_to_printed_digits(tmp_path, monkey
     for axis, f in fits.items():
         assert axes[axis]["delay_s"] == pytest.approx(f.delay_s, abs=1e-12)
         assert math.isclose(axes[axis]["r2"], f.fit.r2, rel_tol=1e-6)
+
+
+def test_bench_fit_quick_writes_its_figures(tmp_path) -> None:
+    scenario = load_scenario("lab_2drone")
+    bag = fly_and_record(scenario, tmp_path, 6.0, names=("ardrone1",), profile=excitation_profile)
+    out = tmp_path / "figures.json"
+    argv = ["bench", "fit", "--quick", "--fit-bag", str(bag), "--json", str(out)]
+    assert cli_main([*argv, "--out", str(tmp_path / "run")]) == 0
+    fig = json.loads(out.read_text())
+    assert set(fig) == {
+        "fit_wall_s_trial_bag",
+        "fit_cpu_s_trial_bag",
+        "bag_flight_s",
+        "fit_samples",
+        "fit_search_samples",
+        "fit_ms_per_delay_compiled",
+        "fit_ms_per_delay_numpy",
+        "speedup_fit_compiled",
+    }
+    assert fig["fit_samples"] > 1000 and 5.0 < fig["bag_flight_s"] < 7.0
+    assert all(v > 0 for v in fig.values())
