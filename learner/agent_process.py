@@ -172,6 +172,7 @@ def build_agent(setup: Setup, name: str, transport: ZmqTransport) -> CeqAgent | 
     if isinstance(agent, CeqAgent):
         for _ in range(setup.draws_done):
             agent.stream.next()
+        # A CountingStream is a SharedStream as the agent uses it (next()), and counts draws.
         agent.stream = CountingStream(agent.stream)  # type: ignore[assignment]
     return agent
 

@@ -193,6 +193,8 @@ class RbfPaper(Rbf):
             out.append(np.add.reduce(enc[rows, None] * theta[rows], axis=0))
         return out
 
+    # Instance methods over Rbf's static ones (they need m and the bells per UAV); the calls
+    # from an instance are the same.
     def q_all(self, theta: np.ndarray, enc: np.ndarray) -> np.ndarray:  # type: ignore[override]
         """Q(S, A) for every joint action A.
 

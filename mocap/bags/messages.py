@@ -247,9 +247,9 @@ def header(stamp_ns: int, frame_id: str = WORLD_FRAME) -> Any:
     return _Header(stamp=_Time(sec=sec, nanosec=nsec), frame_id=frame_id)
 
 
-def stamp_ns_of(msg_header: object) -> int:
+def stamp_ns_of(msg_header: Any) -> int:
     """The stamp of a ROS 1 or ROS 2 header as integer nanoseconds."""
-    stamp = msg_header.stamp  # type: ignore[attr-defined]
+    stamp = msg_header.stamp
     nsec = getattr(stamp, "nanosec", None)
     if nsec is None:  # ROS 1 time: (sec, nsec)
         nsec = stamp.nsec
@@ -276,9 +276,9 @@ def twist_bytes(encoding: str, cmd: FloatArray | list[float]) -> bytes:
     return wire.twist(encoding, (forward, left, climb), (0.0, 0.0, turn))
 
 
-def command_from_twist(msg: object) -> FloatArray:
+def command_from_twist(msg: Any) -> FloatArray:
     """(4,) command row ``(linear.y, linear.x, linear.z, angular.z)`` of a Twist (ROS 1 or 2)."""
-    lin, ang = msg.linear, msg.angular  # type: ignore[attr-defined]
+    lin, ang = msg.linear, msg.angular
     return np.array([lin.y, lin.x, lin.z, ang.z], dtype=np.float64)
 
 
@@ -538,23 +538,23 @@ def estimate_odometry(
     return odometry_from_values(body, stamp_ns, vals[0])
 
 
-def odom_from_msg(msg: object) -> Odom:
+def odom_from_msg(msg: Any) -> Odom:
     """An :class:`Odom` (world-frame velocity) from a ROS 1 or ROS 2 ``nav_msgs/Odometry``."""
-    pose = msg.pose.pose  # type: ignore[attr-defined]
-    tw = msg.twist.twist  # type: ignore[attr-defined]
+    pose = msg.pose.pose
+    tw = msg.twist.twist
     p, o = pose.position, pose.orientation
     q = np.array([o.x, o.y, o.z, o.w], dtype=np.float64)
     v_body = np.array([tw.linear.x, tw.linear.y, tw.linear.z], dtype=np.float64)
     return Odom(
-        stamp_ns=stamp_ns_of(msg.header),  # type: ignore[attr-defined]
+        stamp_ns=stamp_ns_of(msg.header),
         position_m=np.array([p.x, p.y, p.z], dtype=np.float64),
         quaternion_xyzw=q,
         velocity_world_m_s=rotation_matrix(q) @ v_body,
         angular_velocity_body_rad_s=np.array(
             [tw.angular.x, tw.angular.y, tw.angular.z], dtype=np.float64
         ),
-        pose_covariance=np.asarray(msg.pose.covariance, dtype=np.float64).reshape(6, 6),  # type: ignore[attr-defined]
-        twist_covariance=np.asarray(msg.twist.covariance, dtype=np.float64).reshape(6, 6),  # type: ignore[attr-defined]
+        pose_covariance=np.asarray(msg.pose.covariance, dtype=np.float64).reshape(6, 6),
+        twist_covariance=np.asarray(msg.twist.covariance, dtype=np.float64).reshape(6, 6),
     )
 
 

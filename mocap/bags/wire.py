@@ -16,6 +16,7 @@ are exactly those rosbags writes for the message objects of :mod:`mocap.bags.ros
 from __future__ import annotations
 
 import struct
+from collections.abc import Callable
 from functools import cache
 
 NS_PER_S = 1_000_000_000
@@ -39,7 +40,7 @@ def pose_stamped_layout(encoding: str, frame_id: str) -> struct.Struct:
 @cache
 def _pose_packer(
     encoding: str, frame_id: str
-) -> tuple[object, tuple[object, ...], tuple[object, ...]]:
+) -> tuple[Callable[..., bytes], tuple[object, ...], tuple[object, ...]]:
     """(pack, fields before the stamp, fields between stamp and pose) of one layout."""
     fid = frame_id.encode()
     lay = pose_stamped_layout(encoding, frame_id)
@@ -54,7 +55,7 @@ def pose_stamped(
     """PoseStamped bytes: ``p`` (x, y, z) metres, ``q`` (x, y, z, w)."""
     pack, head, mid = _pose_packer(encoding, frame_id)
     sec, nsec = divmod(stamp_ns, NS_PER_S)
-    return pack(*head, sec, nsec, *mid, *p, *q)  # type: ignore[operator]
+    return pack(*head, sec, nsec, *mid, *p, *q)
 
 
 _TWIST = {"cdr": struct.Struct("<4s6d"), "ros1": struct.Struct("<6d")}

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import math
+from typing import Any
 
 import numpy as np
 
@@ -120,7 +121,8 @@ def run(args: argparse.Namespace) -> int:
     targets = scenario_targets(scenario)
     with open_run(args.out, "identify", scenario) as run_folder:
         summary_axes: dict[str, dict[str, object]] = {}
-        arrays: dict[str, np.ndarray] = {}
+        # Any: numpy's stub types **kwds beside allow_pickle (bool), and no key here is that.
+        arrays: dict[str, Any] = {}
         for axis in progress(axes, desc="identify", quiet=args.quiet):
             flight = fly_axis(scenario, axis, gui=args.gui)
             inputs = inputs_from_command(flight.command, flight.euler_rad)
@@ -149,7 +151,7 @@ def run(args: argparse.Namespace) -> int:
                 arrays[f"{axis}__{key}"] = getattr(flight, key)
             run_folder.summary["axes"] = summary_axes
             run_folder.save_summary()
-        np.savez_compressed(run_folder.file("flights.npz"), **arrays)  # type: ignore[arg-type]
+        np.savez_compressed(run_folder.file("flights.npz"), **arrays)
         run_folder.summary["all_within_25pct"] = all(
             bool(r["within_25pct"]) for r in summary_axes.values()
         )

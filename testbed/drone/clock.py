@@ -77,6 +77,7 @@ class MultiRateClock:
     def divisor(self, name: str) -> int:
         """Physics ticks per tick of loop ``name``."""
         try:
+            # _divisors is set in __post_init__ (not a field: not compared, not in repr).
             return self._divisors[name]  # type: ignore[attr-defined]
         except KeyError:
             known = ", ".join(self._divisors)  # type: ignore[attr-defined]

@@ -659,6 +659,7 @@ def _run(
     stats.cpu_s = _cpu_s() - cpu0
     stats.writer_cpu_s = _proc_cpu_s(writer_pid) - writer0
     if signal_exc is not None:
+        # The figures ride on the signal's exception to the command, which writes them.
         signal_exc.serve_stats = stats  # type: ignore[attr-defined]
         raise signal_exc
 
