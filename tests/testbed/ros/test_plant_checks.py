@@ -34,8 +34,8 @@ def one_line(p: subprocess.CompletedProcess[str]) -> str:
     return lines[0]
 
 
-def test_dry_run_checks_every_topic_type_and_rate_and_sends_nothing(
-    serve: Any, ros_env: dict[str, str], tmp_path: Path
+def test_dry_run_checks_every_topic_type_and_rate_then_an_unseen_body_is_refused(
+    serve: Any, ros_env: dict[str, str], rospy_node: Any, tmp_path: Path
 ) -> None:
     # On sim time the rates are per simulated second, whatever the machine's load.
     h = serve("lab_2drone", sim_time=True)
@@ -53,6 +53,18 @@ def test_dry_run_checks_every_topic_type_and_rate_and_sends_nothing(
     rates = [c for c in s["checks"] if " Hz over " in c["found"]]
     assert len(rates) == 8 and all(c["ok"] for c in rates)
     assert p.stdout.count("\nok   ") + p.stdout.startswith("ok   ") == len(s["checks"])
+    # ardrone2's rigid body out of view (serve's mocap silenced for it): refused, one line.
+    std = import_ros_module("std_msgs.msg")
+    silence = rospy_node.Publisher(
+        "/testbed_serve/silence_mocap", std.String, queue_size=1, latch=True
+    )
+    try:
+        silence.publish(std.String(data="ardrone2"))
+        line = one_line(trial(ros_env, tmp_path / "t"))
+    finally:
+        silence.unregister()
+    assert "/vrpn_client_node/ardrone2/pose: no pose within" in line
+    assert "expected mocap body 'ardrone2'" in line
     h.stop()
     received = h.summary()["received"]
     assert not any(k.endswith(("cmd_vel", "takeoff", "land", "reset")) for k in received)
@@ -84,18 +96,6 @@ def test_a_topic_of_the_wrong_type_is_one_line_naming_it(
         pub.unregister()
     assert "/vrpn_client_node/ardrone1/pose: type std_msgs/String" in line
     assert line.endswith("expected a publisher of geometry_msgs/PoseStamped")
-
-
-def test_a_body_not_seen_on_the_mocap_is_one_line_and_nothing_is_sent(
-    serve: Any, ros_env: dict[str, str], tmp_path: Path
-) -> None:
-    h = serve("lab_2drone", "--silence-mocap", "ardrone2@0")
-    line = one_line(trial(ros_env, tmp_path / "t"))
-    assert "/vrpn_client_node/ardrone2/pose: no pose within" in line
-    assert "expected mocap body 'ardrone2'" in line
-    h.stop()
-    received = h.summary()["received"]
-    assert not any(k.endswith(("cmd_vel", "takeoff", "land", "reset")) for k in received)
 
 
 def test_ros_flags_without_the_ros_plant_are_refused(tmp_path: Path) -> None:
