@@ -103,11 +103,12 @@ def atomic_path(path: Path) -> Iterator[Path]:
         path: the file's final path.
 
     Yields:
-        The temporary path to write (``.<name>.tmp`` in the same folder, so the move is a
-        rename within one file system).
+        The temporary path to write: ``.<stem>.tmp<suffix>`` in the same folder (the move is
+        a rename within one file system; the suffix kept for writers that go by it, such as
+        matplotlib's ``savefig`` and numpy's ``savez``).
     """
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp")
+    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
     try:
         yield tmp
         os.replace(tmp, path)

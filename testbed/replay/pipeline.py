@@ -35,6 +35,7 @@ from mocap.frames import FrameBatch, yaw_from_quaternion
 from scenarios import InputError, Scenario, load_scenario, scenario_from_dict
 from testbed.drone import DroneStart, LabWorld, Mode
 from testbed.progress import bar
+from testbed.runs import atomic_path
 
 log = logging.getLogger(__name__)
 
@@ -442,7 +443,8 @@ def plot_tracks(path: Path, rec: Recorded, tracks: dict[str, FilterTrack]) -> No
     ax.legend(fontsize=7)
     ax.set_title("recorded mocap and filtered tracks")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)
 
 
@@ -472,5 +474,6 @@ def plot_resim(path: Path, resim: dict[str, Resim]) -> None:
     axes[0].legend(fontsize=7, ncol=2)
     axes[0].set_title("re-simulated (open loop) against recorded")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)

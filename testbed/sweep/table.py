@@ -15,6 +15,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from testbed.runs import atomic_path
 from testbed.sweep.spec import RunTask, SweepSpec
 
 FIXED_COLUMNS = ("run", "point", "seed")
@@ -142,5 +143,6 @@ def _plot_one(
         ax.legend(fontsize="small")
     ax.grid(alpha=0.3)
     figure.tight_layout()
-    figure.savefig(path, dpi=100)
+    with atomic_path(path) as tmp:
+        figure.savefig(tmp, dpi=100)
     plt.close(figure)

@@ -64,7 +64,7 @@ def test_trial_on_a_full_disk_fails_cleanly(
     assert summary["goal_reached"] is False
     # What was learned is kept; no half-written file is left behind.
     assert (out / "policy_after_trial.npz").is_file()
-    assert not [p for p in out.rglob("*") if p.name.endswith(".tmp")]
+    assert not [p for p in out.rglob("*") if ".tmp" in p.name]
     bag = out / summary["bag"]
     if fmt == "mcap":
         assert (bag / "metadata.yaml").is_file()

@@ -39,7 +39,7 @@ def _check_folder(out: Path, code: int | None, planned: int) -> dict[str, Any]:
     s = json.loads((out / "summary.json").read_text())
     assert s["status"] in EXIT, s["status"]  # never left 'running'
     assert code is None or EXIT[s["status"]] == code, (s["status"], s["reason"], code)
-    assert not [p.name for p in out.rglob("*") if p.name.endswith(".tmp")]
+    assert not [p.name for p in out.rglob("*") if ".tmp" in p.name]
     episodes = s.get("episodes", [])
     if "episodes_flown" in s:
         assert s["episodes_flown"] == len(episodes)
