@@ -60,11 +60,14 @@ class FlightLog:
     true_m: list[FloatArray] = field(default_factory=list)
     estimate_m: list[FloatArray] = field(default_factory=list)
     waypoint_m: list[FloatArray] = field(default_factory=list)
-    tilt_deg: list[FloatArray] = field(default_factory=list)
+    quaternion_xyzw: list[FloatArray] = field(default_factory=list)
 
     def tilts(self) -> FloatArray:
         """(k, n) the true tilt at each tick in degrees; NaN without a true attitude."""
-        return np.stack(self.tilt_deg) if self.tilt_deg else np.zeros((0, 0))
+        if not self.quaternion_xyzw:
+            return np.zeros((0, 0))
+        # Converted once here, not per tick (the tick only keeps the state's array).
+        return tilt_deg(np.stack(self.quaternion_xyzw))
 
     def arrays(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
         """(t (k,), true (k, n, 3), estimate (k, n, 3), waypoint (k, n, 3)); NaN where no estimate."""
@@ -164,7 +167,7 @@ class FlightLoop:
         self._ramp = LegReference.hold(self.waypoints)
         self._limits = Limits.from_scenario(scenario)
         self._ff = Feedforward.from_scenario(scenario)
-        self._no_tilt = np.full(self.n, math.nan)
+        self._no_attitude = np.full((self.n, 4), math.nan)
         #: From the end of the take-off to the landing request (the flight figures' span).
         self.mission = MissionSpan()
         self._tol_p = scenario.trial.settle_position_tol_m
@@ -275,8 +278,8 @@ class FlightLoop:
         self.log.true_m.append(self._no_truth if truth is None else truth.position_m)
         self.log.estimate_m.append(est.position_m)
         self.log.waypoint_m.append(reference)
-        self.log.tilt_deg.append(
-            self._no_tilt if truth is None else tilt_deg(truth.quaternion_xyzw)
+        self.log.quaternion_xyzw.append(
+            self._no_attitude if truth is None else truth.quaternion_xyzw
         )
         return True
 
