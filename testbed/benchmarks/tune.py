@@ -9,6 +9,12 @@ Two ways a candidate (kp, kd) is evaluated:
   ``candidates_per_s`` = flights per wall second with 2 workers; against one candidate per
   world (1 worker, once) ``speedup_4_per_world``; ``cpu_s_per_candidate`` is a flight's CPU
   time, steadier than wall time on a shared machine;
+* the command: ``tune_wall_s_warm`` / ``tune_cpu_s_warm``, wall and CPU seconds (children
+  included) of ``testbed tune SCENARIO --quiet`` in a fresh process, as a user runs it, with
+  the numba caches warm (``--quick``: ``--grid 0``, no sweep); its parts side by side:
+  ``design_s_serial`` (``controllers.design_scenario``, one axis after the other) against
+  ``design_s_pool`` (the axes side by side in a warm 2-worker pool, as tune does), and
+  ``pool_start_s_spawn`` against ``pool_start_s_fork`` (2 workers started and warm);
 * predicted: the batched numpy evaluation (step metrics and phase margins of the sampled,
   delayed loop) of a grid of candidates, ``numpy_candidates_per_s``, against one
   python-control ``step_info`` per candidate (``step_info_candidates_per_s``).
@@ -17,6 +23,10 @@ Two ways a candidate (kp, kd) is evaluated:
 from __future__ import annotations
 
 import argparse
+import resource
+import subprocess
+import sys
+import tempfile
 import time
 
 import control
@@ -25,7 +35,7 @@ import numpy as np
 from controllers import Gains, closed_loop, design_scenario
 from controllers.design import evaluate, spec_step
 from scenarios import Scenario, load_scenario
-from testbed.tuning.flights import Flight, fly_many, make_pool, sweep_flights
+from testbed.tuning.flights import Flight, design_in_pool, fly_many, make_pool, sweep_flights
 
 NAME = "tune"
 HELP = "tuning sweep: candidates per second (PyBullet flights, batched numpy) and 2-worker speed-up"
@@ -50,11 +60,49 @@ def _time_flights(
         return time.perf_counter() - t0, sum(f.cpu_s for f in flown)
 
 
+def _tune_command(scenario: str, quick: bool) -> tuple[float, float]:
+    """(wall s, CPU s of it and its workers) of ``testbed tune SCENARIO --quiet``, fresh process."""
+    with tempfile.TemporaryDirectory(prefix="bench-tune-") as tmp:
+        argv = [sys.executable, "-m", "testbed", "tune", scenario, "--quiet", "--out", tmp]
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
+        t0 = time.perf_counter()
+        subprocess.run(
+            [*argv, "--grid", "0"] if quick else argv,
+            check=True,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        wall = time.perf_counter() - t0
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+
+
+def _design_and_pools(scenario: Scenario) -> dict[str, float]:
+    """The tune command's start in this process: pools spawned and forked, the pool design.
+
+    Call it before this process flies (a forked pool must not inherit a PyBullet client).
+    """
+    out: dict[str, float] = {}
+    for method in ("spawn", "fork"):
+        t0 = time.perf_counter()
+        pool = make_pool(2, method)
+        out[f"pool_start_s_{method}"] = time.perf_counter() - t0
+        if method == "fork":
+            t0 = time.perf_counter()
+            design_in_pool(scenario, pool)
+            out["design_s_pool"] = time.perf_counter() - t0
+        pool.shutdown()
+    return out
+
+
 def run(args: argparse.Namespace) -> dict[str, float]:
     """Measure (a short smoke run with ``--quick``); the figures, one flat dict."""
     quick = bool(getattr(args, "quick", False))
     scenario = load_scenario(getattr(args, "tune_scenario", "lab_2drone"))
+    t0 = time.perf_counter()
     design = design_scenario(scenario, axes=("xy", "z", "yaw"))
+    design_serial = time.perf_counter() - t0
+    start = {"design_s_serial": design_serial, **_design_and_pools(scenario)}
     factors = np.array([0.8, 1.25]) if quick else np.geomspace(0.8, 1.25, 4)
     flights = sweep_flights(design, factors, axes=("xy",))
     # Alternate the set-ups and keep each one's best round: the machine is shared, and a
@@ -94,7 +142,12 @@ def run(args: argparse.Namespace) -> dict[str, float]:
             timepts=timepts,
         )
     t_info = time.perf_counter() - t0
+    tune_wall, tune_cpu = _tune_command(getattr(args, "tune_scenario", "lab_2drone"), quick)
     return {
+        "tune_wall_s_warm": tune_wall,
+        "tune_cpu_s_warm": tune_cpu,
+        **start,
+        "speedup_design_pool": start["design_s_serial"] / start["design_s_pool"],
         "candidates_flown": n,
         "rounds": rounds,
         "flight_sim_s": float(flights[0].duration_s + 1.0),
