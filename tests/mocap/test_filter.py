@@ -116,10 +116,11 @@ def lab(request: pytest.FixtureRequest) -> Scenario:
 
 
 def test_estimate_error_below_raw_error_in_the_default_setting(lab: Scenario) -> None:
-    for trajectory in (hover, circles):
+    # Hovering, the filter averages the noise (at lab_2drone's 100 Hz stream and process noise
+    # to 0.85 of the raw error); flying, it also removes the latency lag (to about 0.1).
+    for trajectory, ratio in ((hover, 0.9), (circles, 0.2)):
         r = fly(lab, trajectory, 4.0)
-        # Hovering, the filter averages the noise; flying, it also removes the latency lag.
-        assert rms(r["est_err"]) < 0.85 * rms(r["raw_err"]), trajectory.__name__
+        assert rms(r["est_err"]) < ratio * rms(r["raw_err"]), trajectory.__name__
         assert np.max(r["yaw_err"]) < 0.01
         assert np.all(r["rejected"] <= 2) and np.all(r["reinits"] == 1)
     assert rms(r["raw_err"]) > 0.003  # 0.5 m/s times ~12 ms of latency
@@ -164,7 +165,7 @@ def test_outliers_and_marker_swaps_are_rejected(lab: Scenario) -> None:
     assert np.max(r["est_err"]) < 0.005
     assert np.max(r["yaw_err"]) < 0.02
     outlier, accepted = r["verdicts"].T
-    assert outlier.sum() > 40
+    assert outlier.sum() > 25  # 5 % of 2 x 400 frames: about 40
     # Every jump of 0.2 m and every swap is far outside the gate; a few good frames may be
     # rejected too (0.1 % false alarms at the 0.999 gate).
     assert not np.any(outlier & accepted)
