@@ -25,6 +25,7 @@ import contextlib
 import math
 import os
 import resource
+import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -117,15 +118,22 @@ def register(parser: argparse.ArgumentParser) -> None:
 
 
 @contextlib.contextmanager
-def _master(start: bool, folder: Path) -> Iterator[str]:
-    """The master's URI: ROS_MASTER_URI's, or a private roscore's (stopped on exit)."""
+def _master(start: bool) -> Iterator[str]:
+    """The master's URI: ROS_MASTER_URI's, or a private roscore's (stopped on exit).
+
+    The private master's ROS home is a temporary folder, not the run folder: that is created
+    only once the input is checked.
+    """
     from testbed.ros.graph import master_uri_from_env
     from testbed.ros.master import RosMaster
 
     if not start:
         yield master_uri_from_env()
         return
-    with RosMaster.start(folder) as master:
+    with (
+        tempfile.TemporaryDirectory(prefix="testbed-roscore-") as home,
+        RosMaster.start(Path(home)) as master,
+    ):
         os.environ.update({k: v for k, v in master.env().items() if k.startswith("ROS_")})
         yield master.uri
 
@@ -162,12 +170,7 @@ def run(args: argparse.Namespace) -> int:
     import_rospy()  # a missing ROS is a one-line error here, not after the world is built
     out = args.out
     with contextlib.ExitStack() as stack:
-        if args.start_master:
-            from testbed.runs import default_out
-
-            out = out if out is not None else default_out(NAME, scenario.name)
-            Path(out).mkdir(parents=True, exist_ok=True)
-        uri = stack.enter_context(_master(args.start_master, Path(out or ".") / "roscore"))
+        uri = stack.enter_context(_master(args.start_master))
         master = MasterClient(uri)
         if args.sim_time and master.answers():
             master.set_param("/use_sim_time", True)
