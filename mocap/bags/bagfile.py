@@ -137,6 +137,19 @@ class SpaceGuard:
 QUOTED_MAX_CHARS = 240
 
 
+def _bound_sqlite_cache(writer: Ros1Writer | Ros2Writer) -> None:
+    """Keep sqlite3's unwritten pages within the chunk allowance of the space reserve.
+
+    rosbags writes a sqlite3 bag in one transaction: pages beyond sqlite's page cache (2 MiB
+    by default) spill into the file as it grows, the rest is written at the commit in
+    ``close``. A cache of :data:`CHUNK_BYTES` keeps what the commit adds within the reserve
+    that :class:`SpaceGuard` keeps free.
+    """
+    conn = getattr(getattr(writer, "storage", None), "conn", None)
+    if conn is not None and hasattr(conn, "execute"):
+        conn.execute(f"PRAGMA cache_size = -{CHUNK_BYTES // 1024}")
+
+
 class BagError(InputError):
     """A bag that cannot be used (one line: the bag and what was expected).
 
@@ -225,6 +238,7 @@ class BagWriter:
         self._space.check()  # no room to start: refused before the first message
         writer.open()
         self._writer = writer
+        _bound_sqlite_cache(writer)
         log.debug("bag %s opened (%s)", self.path, self.format)
 
     @property

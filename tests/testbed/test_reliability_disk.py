@@ -46,7 +46,9 @@ def _scenario(folder: Path, fmt: str, writer: str) -> Path:
     return path
 
 
-@pytest.mark.parametrize(("fmt", "writer"), [("mcap", "process"), ("ros1", "inline")])
+@pytest.mark.parametrize(
+    ("fmt", "writer"), [("mcap", "process"), ("ros1", "inline"), ("sqlite3", "process")]
+)
 def test_trial_on_a_full_disk_fails_cleanly(
     tmp_path: Path, small_fs: Path, fmt: str, writer: str
 ) -> None:
