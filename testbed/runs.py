@@ -70,9 +70,17 @@ def is_disk_full(exc: BaseException) -> bool:
 
 
 def default_out(command: str, label: str = "") -> Path:
-    """``runs/<command>/<UTC timestamp>[-label]`` under the current directory."""
+    """A new folder ``runs/<command>/<UTC timestamp>[-label]`` under the current directory.
+
+    ``-2``, ``-3``, ... is appended when a run started in the same second has the folder.
+    """
     stamp = dt.datetime.now(dt.UTC).strftime("%Y%m%d-%H%M%S")
-    return Path("runs") / command / (f"{stamp}-{label}" if label else stamp)
+    base = Path("runs") / command / (f"{stamp}-{label}" if label else stamp)
+    path, k = base, 1
+    while path.exists():
+        k += 1
+        path = base.with_name(f"{base.name}-{k}")
+    return path
 
 
 def to_jsonable(value: Any) -> Any:
