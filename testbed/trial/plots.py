@@ -161,8 +161,8 @@ def plot_tracking(path: Path, loop: FlightLoop, result: TrialResult | None = Non
             if np.isfinite(lo) and np.isfinite(hi) and hi > lo:
                 for ax in (a1, a2):
                     ax.axvspan(lo, hi, color="0.9", lw=0)
-                a1.text(0.5 * (lo + hi), 0.98, what, transform=a1.get_xaxis_transform(),
-                        ha="center", va="top", fontsize=7, color="0.4")  # fmt: skip
+                a1.text(0.5 * (lo + hi), 0.5, what, transform=a1.get_xaxis_transform(),
+                        ha="center", va="center", rotation=90, fontsize=7, color="0.4")  # fmt: skip
     a1.axhline(loop.s.trial.settle_position_tol_m, color="grey", ls=":", lw=0.8)
     a1.set_ylabel("|true - reference| (m)")
     a1.legend(fontsize=7, ncol=2)
