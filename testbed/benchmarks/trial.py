@@ -3,7 +3,7 @@
 Measured side by side in one run, on the same trial (``lab_2drone``, the same pretrained
 policy, seed and episodes, so the same flight):
 
-- ``rtf_trial_full``: physics 240 Hz, firmware, link, control 48 Hz, mocap 120 Hz, filters,
+- ``rtf_trial_full``: physics 400 Hz, firmware 200 Hz, link, control 50 Hz, mocap 100 Hz, filters,
   learner and the bag (simulated seconds per wall second of the flight, training excluded);
 - ``rtf_trial_no_recording``: the same trial with ``recording.enabled = false``;
 - ``rtf_trial_filterpy_filters``: the full trial with ``filter.backend = "filterpy"``, one
