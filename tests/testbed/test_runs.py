@@ -67,13 +67,15 @@ def test_out_a_file_under_a_file_or_read_only_refused_before_work(
         _one_line_exit_2(capsys, [*LEARN, "--out", str(ro)], "cannot be created")
 
 
-@pytest.mark.parametrize("command", ["trial", "fit", "replay"])
+@pytest.mark.parametrize("command", ["trial", "fit", "replay", "sweep"])
 def test_out_a_file_refused_by_every_command(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], command: str
 ) -> None:
     f = tmp_path / "f"
     f.write_text("hi\n")
-    first = "lab_2drone" if command == "trial" else str(tmp_path / "no.bag")
+    spec = tmp_path / "spec.toml"
+    spec.write_text('command = "learn"\nscenario = "lab_2drone"\nfigures = ["wall_s"]\n')
+    first = {"trial": "lab_2drone", "sweep": str(spec)}.get(command, str(tmp_path / "no.bag"))
     _one_line_exit_2(capsys, [command, first, "--out", str(f)], "is a file")
 
 
