@@ -13,8 +13,12 @@ Paths (:func:`solve_ce`):
 
 - ``closed``: when all Q_i coincide (detected, to a relative 1e-12), uCE, eCE and rCE are
   argmax_A Q(A): a point mass on an argmax is a pure equilibrium meeting the LP bound. Exact.
+- ``simplex``: max c.sigma (uCE, rCE, lCE) by the compiled dual simplex of
+  :mod:`learner.ce_simplex`, started from the objective's argmax; every answer is proved
+  optimal on the original data (a CE sigma and a dual bound meeting its value to 1e-9 of
+  |Q|), else HiGHS answers. The general-sum path of ``auto``.
 - ``highspy``: the LP built as sparse matrices and solved by HiGHS directly (dual simplex,
-  presolve off); the fast general path.
+  presolve off); eCE's general-sum path (its extra variable t), the simplex's fallback.
 - ``cvxpy``: the same LP in cvxpy with Parameters, compiled once per (m, objective), solved by
   HiGHS through cvxpy: the reference the tests compare against.
 - ``osqp``: a strictly convex variant, max c.sigma - (lam / 2) |sigma|^2 with a small lam,
@@ -33,7 +37,7 @@ import os
 import sys
 import time
 from collections.abc import Iterator
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 import scipy.sparse as sp
@@ -41,7 +45,7 @@ import scipy.sparse as sp
 from learner.game import N_ACTIONS
 
 OBJECTIVES = ("uCE", "eCE", "rCE", "lCE")
-SOLVERS = ("auto", "closed", "highspy", "cvxpy", "osqp")
+SOLVERS = ("auto", "closed", "simplex", "highspy", "cvxpy", "osqp")
 TIE_TOL = 1e-9
 
 
@@ -167,6 +171,7 @@ class CscPattern:
         self.start = np.arange(0, n * (per + 1) + 1, per + 1, dtype=np.int32)
         self.n_rows = m * len(_PAIRS) + 1
         self.per = per
+        self.rows_ce = np.ascontiguousarray(self.rows[:, :per])  # without the sum row
 
     @classmethod
     def get(cls, m: int) -> CscPattern:
@@ -242,9 +247,15 @@ def _quiet_fd1() -> Iterator[None]:
 
 
 class HighsLp:
-    """The CE LP solved by highspy directly; one Highs instance reused."""
+    """The CE LP solved by highspy directly; one Highs instance reused.
 
-    def __init__(self) -> None:
+    ``warm_start``: each solve starts from the previous solve's basis (the LPs of one team
+    size share their sparsity pattern). On fresh general-sum games it takes more simplex
+    iterations than HiGHS's own crash start (``testbed bench learner``:
+    ``ce_us_highspy_fresh``), so the solvers leave it off.
+    """
+
+    def __init__(self, warm_start: bool = False) -> None:
         import highspy
 
         self._hs = highspy
@@ -252,6 +263,8 @@ class HighsLp:
             self.h = highspy.Highs()
         self.h.setOptionValue("output_flag", False)
         self.h.setOptionValue("presolve", "off")
+        self.warm_start = warm_start
+        self._basis: Any = None  # highspy.HighsBasis of the previous solve
 
     def solve_q(self, qs: np.ndarray, c: np.ndarray) -> np.ndarray:
         """max c.sigma over the CEs of ``qs``.
@@ -321,11 +334,48 @@ class HighsLp:
         lp.a_matrix_.value_ = value
         self.h.clearModel()
         self.h.passModel(lp)
+        basis = self._basis
+        if self.warm_start and basis is not None and len(basis.col_status) == len(cost):
+            self.h.setBasis(basis)
         self.h.run()
         status = self.h.getModelStatus()
         if status != hs.HighsModelStatus.kOptimal:
             raise RuntimeError(f"HiGHS: CE LP not solved ({self.h.modelStatusToString(status)})")
+        if self.warm_start:
+            self._basis = self.h.getBasis()
         return _clean(np.asarray(self.h.getSolution().col_value, dtype=float)[:n])
+
+
+class SimplexLp:
+    """max c.sigma over the CEs by the compiled dual simplex, HiGHS when its proof fails.
+
+    :func:`learner.ce_simplex.solve_certified` answers with a proof of optimality checked on
+    the original data; when the proof fails (or its iteration cap is hit) HiGHS answers and
+    ``fallbacks`` counts it.
+    """
+
+    def __init__(self) -> None:
+        self._highs: HighsLp | None = None
+        self.fallbacks = 0
+
+    def solve_q(self, qs: np.ndarray, c: np.ndarray) -> np.ndarray:
+        """Sigma (n,) maximising ``c`` (n,) over the CEs of ``qs`` (m, n), to 1e-9 of |Q|."""
+        from learner.ce_simplex import solve_certified
+
+        m = qs.shape[0]
+        pat = CscPattern.get(m)
+        scale = 1.0 + float(np.abs(qs).max())
+        q = np.ascontiguousarray(qs, dtype=float)
+        cc = np.ascontiguousarray(c, dtype=float)
+        ok, x = solve_certified(
+            q, cc, pat.rows_ce, pat.agent, pat.alt, pat.n_rows - 1, 1e-9 * scale
+        )
+        if ok:
+            return _clean(np.asarray(x))
+        self.fallbacks += 1
+        if self._highs is None:
+            self._highs = HighsLp()
+        return self._highs.solve_q(qs, c)
 
 
 class CvxpyLp:
@@ -447,17 +497,19 @@ class CeSolver:
         self.n = N_ACTIONS**m
         self.objective = objective
         self.solver = solver
-        self._backends: dict[str, HighsLp | CvxpyLp | OsqpQp] = {}
+        self._backends: dict[str, SimplexLp | HighsLp | CvxpyLp | OsqpQp] = {}
         self.counts: dict[str, int] = {}
         # Optional: a dict shared by the solvers of agents in one process. Agents solving the
         # same stage game (same Q vectors, same path) get the identical result from the first
         # solve; in separate processes every agent solves its own.
         self.memo: dict | None = None
 
-    def _backend(self, name: str) -> HighsLp | CvxpyLp | OsqpQp:
+    def _backend(self, name: str) -> SimplexLp | HighsLp | CvxpyLp | OsqpQp:
         b = self._backends.get(name)
         if b is None:
-            if name == "highspy":
+            if name == "simplex":
+                b = SimplexLp()
+            elif name == "highspy":
                 b = HighsLp()
             elif name == "cvxpy":
                 b = CvxpyLp(self.m, self.objective)
@@ -508,7 +560,8 @@ class CeSolver:
             elif path == "closed":
                 raise ValueError("closed form asked for, but the agents' Q vectors differ")
             else:
-                path = "highspy"
+                # eCE's LP has the extra variable t (not a max c.sigma): HiGHS.
+                path = "highspy" if self.objective == "eCE" else "simplex"
         self.counts[path] = self.counts.get(path, 0) + 1
         if path == "closed":
             return closed_form(qs, self.objective)
@@ -526,28 +579,32 @@ class CeSolver:
         return hit
 
     def _solve_lp(self, qs: np.ndarray, path: str) -> CeResult:
-        backend = self._backend(path)
         obj = self.objective
+        if path == "simplex" and obj == "eCE":
+            path = "highspy"  # eCE's t is not a max c.sigma LP
+        backend = self._backend(path)
         G: np.ndarray | None = None
-        if isinstance(backend, HighsLp) and obj != "eCE":  # the highspy path
+        if isinstance(backend, HighsLp | SimplexLp) and obj != "eCE":  # highspy, simplex
             highs = backend
 
             def solve_c(c: np.ndarray) -> np.ndarray:
                 return highs.solve_q(qs, c)
 
         else:
+            assert not isinstance(backend, SimplexLp)
             G = ce_constraints(qs)
             dense = G
+            other = backend
 
             def solve_c(c: np.ndarray) -> np.ndarray:
-                return backend.solve(dense, c)
+                return other.solve(dense, c)
 
         if obj == "uCE":
             c = qs.sum(axis=0)
             sigma = solve_c(c)
             optimum = float(c @ sigma)
         elif obj == "eCE":
-            assert G is not None  # eCE never takes the highspy path without G
+            assert G is not None and not isinstance(backend, SimplexLp)  # eCE: never simplex
             sigma = backend.solve(G, np.zeros(self.n), egal=qs)
             optimum = float((qs @ sigma).min())
         else:

@@ -17,6 +17,12 @@ Figures (one run, same machine, same games):
 - ``ce_us_closed_form``, ``ce_us_highspy``, ``ce_us_cvxpy``, ``ce_us_osqp``: median
   microseconds per stage game for 3 UAVs (``_lab`` suffix: 2 UAVs); closed form on a shared
   Q, the LPs on random general-sum games; ``ratio_*`` between them.
+- ``ce_us_simplex_fresh`` / ``ce_us_highspy_fresh``: one uCE LP on a fresh random general-sum
+  game per call, by the compiled dual simplex with its proof of optimality (the ``auto``
+  path) and by HiGHS warm-started from the previous call's basis (as a learning run's
+  consecutive steps would); ``ce_simplex_fresh_failures``: answers the simplex could not
+  prove (HiGHS answered them). ``steps_per_s_paper_sim_3uav_lp_auto``: the fresh-LP case on
+  the ``auto`` path.
 - ``steps_per_s_lab_2drone_compiled``, ``steps_per_s_paper_sim_3uav_compiled``: the same
   training (same seeds, same episodes bit for bit) by the compiled team
   (:mod:`learner.compiled`), median of 5 fresh teams; ``speedup_compiled_*``: over the agent
@@ -37,7 +43,7 @@ import time
 import numpy as np
 
 from learner.agents import Team
-from learner.ce import CeSolver
+from learner.ce import CeSolver, HighsLp, SimplexLp
 from learner.compiled import compiled_team, warm_up
 from learner.game import CoverageGame
 from learner.train import random_start, train
@@ -175,6 +181,31 @@ def _ce_times(m: int, reps: int) -> dict[str, float]:
             ts.append((time.perf_counter() - t) * 1e6)
         out[path] = float(np.median(ts))
         out[f"{path}_failures"] = failed
+    out.update(_fresh_lp_times(general))
+    return out
+
+
+def _fresh_lp_times(games: list[np.ndarray]) -> dict[str, float]:
+    """Median us of one uCE LP on a fresh general-sum game per call, side by side.
+
+    ``simplex_fresh``: the compiled dual simplex with its proof (``auto``'s general-sum path);
+    ``highspy_fresh``: HiGHS warm-started from the previous call's basis, as consecutive
+    steps of a learning run would reuse it.
+    """
+    simplex = SimplexLp()
+    warm = HighsLp(warm_start=True)
+    c0 = games[0].sum(axis=0)
+    simplex.solve_q(games[0], c0)  # compiled code loaded
+    warm.solve_q(games[0], c0)
+    ts: dict[str, list[float]] = {"simplex_fresh": [], "highspy_fresh": []}
+    for qs in games[1:]:
+        c = qs.sum(axis=0)
+        for key, lp in (("simplex_fresh", simplex), ("highspy_fresh", warm)):
+            t = time.perf_counter()
+            lp.solve_q(qs, c)
+            ts[key].append((time.perf_counter() - t) * 1e6)
+    out = {k: float(np.median(v)) for k, v in ts.items()}
+    out["simplex_fresh_failures"] = simplex.fallbacks  # not proved: HiGHS answered
     return out
 
 
@@ -212,6 +243,7 @@ def run(args: argparse.Namespace) -> dict[str, float | int]:
         ("paper_sim_3uav_lp_each_agent", "paper_sim_3uav", "highspy", steps, False, True),
         ("paper_sim_3uav_cvxpy", "paper_sim_3uav", "cvxpy", 20 if quick else 60, True, True),
         ("lab_2drone_lp", "lab_2drone", "highspy", steps, True, True),
+        ("paper_sim_3uav_lp_auto", "paper_sim_3uav", "auto", steps, True, True),
     ):
         rate, lps = _lp_rate(scen, solver, n, share=share, fresh=fresh)
         fig[f"steps_per_s_{key}"] = rate
@@ -224,6 +256,7 @@ def run(args: argparse.Namespace) -> dict[str, float | int]:
             else:
                 fig[f"ce_us_{path}{suffix}"] = us
         fig[f"ratio_highspy_over_closed_form{suffix}"] = t["highspy"] / t["closed_form"]
+        fig[f"ratio_highspy_over_simplex_fresh{suffix}"] = t["highspy"] / t["simplex_fresh"]
         fig[f"ratio_cvxpy_over_highspy{suffix}"] = t["cvxpy"] / t["highspy"]
         fig[f"ratio_osqp_over_highspy{suffix}"] = t["osqp"] / t["highspy"]
     fig["ratio_steps_closed_over_lp_paper_sim_3uav"] = p_rate / fig["steps_per_s_paper_sim_3uav_lp"]

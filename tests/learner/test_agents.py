@@ -121,7 +121,7 @@ def test_general_sum_uses_the_lp_and_still_agrees(lab: CoverageGame) -> None:
         team.observe(0.0, False)
         assert len({a.joint for a in team.agents}) == 1
         state = lab.step_cells(state, actions)
-    assert team.agents[0].solver.counts.get("highspy", 0) == 15
+    assert team.agents[0].solver.counts.get("simplex", 0) == 15  # auto: the compiled LP
 
 
 def test_three_uavs_agree_with_ties() -> None:

@@ -87,9 +87,10 @@ def test_constraint_matrix_matches_definition() -> None:
     assert np.allclose(ce_constraints(qs), brute_ce_rows(qs))
 
 
+@pytest.mark.parametrize("path", ["highspy", "simplex"])
 @pytest.mark.parametrize("m", [2, 3])
-def test_lp_against_brute_force(m: int) -> None:
-    solver = CeSolver(m, "uCE", "highspy")
+def test_lp_against_brute_force(m: int, path: str) -> None:
+    solver = CeSolver(m, "uCE", path)
     for qs in games(m, 12 if m == 2 else 4, 10 + m):
         res = solver.solve(qs)
         rows = brute_ce_rows(qs)
@@ -172,7 +173,7 @@ def test_closed_form_detected_and_agrees(m: int) -> None:
     qs = np.repeat(rng.normal(size=(1, A**m)), m, axis=0)
     qs[-1, 5] += 1e-6
     assert not coincide(qs)
-    assert auto.solve(qs).path == "highspy"
+    assert auto.solve(qs).path == "simplex"
     with pytest.raises(ValueError):
         CeSolver(m, "uCE", "closed").solve(qs)
 
@@ -210,3 +211,21 @@ def test_mixed_sampling_shared_stream() -> None:
         3,
         3,
     ]
+
+
+@pytest.mark.parametrize("m", [2, 3])
+def test_simplex_proves_its_answers_and_matches_highspy(m: int) -> None:
+    """The compiled dual simplex answers random, tied and all-zero games itself (its proof of
+    optimality holds, no HiGHS fallback) with HiGHS's optimum and pure set."""
+    simplex = CeSolver(m, "uCE", "simplex")
+    hs = CeSolver(m, "uCE", "highspy")
+    cases = [*games(m, 30 if m == 2 else 12, 40 + m), np.zeros((m, A**m))]
+    for qs in cases:
+        a, b = simplex.solve(qs), hs.solve(qs)
+        assert a.path == "simplex"
+        assert a.objective == pytest.approx(b.objective, abs=1e-7)
+        assert (None if a.pure is None else a.pure.tolist()) == (
+            None if b.pure is None else b.pure.tolist()
+        )
+        assert (ce_constraints(qs) @ a.sigma).min() >= -1e-7
+    assert simplex._backend("simplex").fallbacks == 0

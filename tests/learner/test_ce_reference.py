@@ -60,11 +60,13 @@ def reference_rce(qs: np.ndarray) -> float:
 REFERENCE = {"eCE": (reference_ece, np.min), "rCE": (reference_rce, np.max)}
 
 
-@pytest.mark.parametrize("objective", ["eCE", "rCE"])
+@pytest.mark.parametrize(
+    ("objective", "path"), [("eCE", "highspy"), ("rCE", "highspy"), ("rCE", "simplex")]
+)
 @pytest.mark.parametrize("m", [2, 3])
-def test_objective_against_brute_force(objective: str, m: int) -> None:
+def test_objective_against_brute_force(objective: str, path: str, m: int) -> None:
     reference, pure_value = REFERENCE[objective]
-    solver = CeSolver(m, objective, "highspy")
+    solver = CeSolver(m, objective, path)
     # Plus a game with a known optimal pure equilibrium: one joint action best for everyone.
     planted = np.random.default_rng(m).normal(size=(m, 6**m))
     planted[:, 7] = planted.max() + 1.0

@@ -170,7 +170,8 @@ def test_general_sum_learning_reaches_the_lp(objective: str) -> None:
 
     team = _learn_own_rewards(objective, 4)
     counts = team.agents[0].solver.counts
-    assert counts.get("highspy", 0) > 10, counts  # the LP decided and backed up
+    lp = "highspy" if objective == "eCE" else "simplex"  # auto's general-sum path
+    assert counts.get(lp, 0) > 10, counts  # the LP decided and backed up
     a, b = (ag.theta for ag in team.agents)
     assert not np.array_equal(a, b) and np.isfinite(a).all() and np.isfinite(b).all()
     # The learned Q of the last state seen differ between the agents: the LP, not the closed

@@ -1,7 +1,8 @@
 """Every ``testbed bench NAME --quick`` runs end to end and writes its figures (no timing asserted).
 
 ``physics``, ``mocap`` and ``trial`` have their smoke tests beside their subsystems
-(``test_drone_bench.py``, ``tests/mocap/test_filter_benchmark.py``, ``test_trial_bench.py``);
+(``test_drone_bench.py``, ``tests/mocap/test_filter_benchmark.py``, ``test_trial_bench.py``),
+``fit`` in ``test_fit_kernels.py`` (on a short bag it records);
 the others are here. Each checks a required subset of the figures' keys (benchmarks may add
 more), that the figures are finite numbers, and the run folder's summary.
 """
@@ -19,7 +20,7 @@ from testbed.cli import main
 from testbed.commands.bench import benchmark_modules
 
 # Smoke tests elsewhere (see the module doc).
-TESTED_ELSEWHERE = frozenset({"physics", "mocap", "trial"})
+TESTED_ELSEWHERE = frozenset({"physics", "mocap", "trial", "fit"})
 
 # Per benchmark: options beyond --quick that keep the smoke run short, and the figures it must
 # write. None-valued figures are allowed only where listed in OPTIONAL_NONE.
@@ -65,6 +66,10 @@ QUICK: dict[str, tuple[list[str], frozenset[str]]] = {
                 "speedup_compiled_lab_2drone",
                 "theta_bytes_per_agent_paper_sim_3uav_rbf_paper",
                 "steps_per_s_paper_sim_3uav_lp",
+                "lps_per_step_paper_sim_3uav_lp",
+                "steps_per_s_paper_sim_3uav_lp_cached",
+                "ce_us_simplex_fresh",
+                "ce_us_highspy_fresh",
                 "ce_us_closed_form",
                 "ce_us_highspy",
                 "ce_us_cvxpy",
@@ -93,6 +98,12 @@ QUICK: dict[str, tuple[list[str], frozenset[str]]] = {
         [],
         frozenset(
             {
+                "tune_wall_s_warm",
+                "tune_cpu_s_warm",
+                "design_s_serial",
+                "design_s_pool",
+                "pool_start_s_spawn",
+                "pool_start_s_fork",
                 "candidates_flown",
                 "candidates_per_s",
                 "candidates_per_s_1_worker",
@@ -164,6 +175,7 @@ def test_bench_learner_quick(tmp_path: Path) -> None:
     f = _figures("learner", tmp_path)
     for solver in ("closed_form", "highspy"):
         assert f[f"ce_{solver}_failures"] == 0, solver  # exact solvers never refuse
+    assert f["lps_per_step_paper_sim_3uav_lp"] >= 0.95  # a fresh LP every step
 
 
 def test_bench_sweep_quick(tmp_path: Path) -> None:
