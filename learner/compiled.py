@@ -32,7 +32,7 @@ cache in about 1 s (:func:`warm_up` does it before timed work, ``compiled_load_s
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
@@ -818,39 +818,97 @@ class AgentTheta:
     theta: np.ndarray
 
 
-@dataclass
+@dataclass(frozen=True)
+class KernelSetup:
+    """What the kernels read besides the team's parameters and streams.
+
+    Attributes:
+        arrays: the game's tables.
+        kind: KIND_FSR, KIND_RBF or KIND_RBF_PAPER (the baseline: FSR).
+        off: (m, 3) int64 FSR offsets of each UAV's x, y and z one-hots.
+        table: (n_cells, l) the bells of each cell (RBFs; (1, 1) zeros otherwise).
+        alpha: the TD step size.
+        gamma: the discount.
+        penalty: the baseline's penalty per overlapping point.
+    """
+
+    arrays: GameArrays
+    kind: int
+    off: np.ndarray
+    table: np.ndarray
+    alpha: float
+    gamma: float
+    penalty: float
+
+
+@dataclass(frozen=True)
+class CeqState:
+    """A CE-Q team's state: the one theta every agent holds and the shared stream.
+
+    Attributes:
+        theta: (n_features, n_columns) updated in place by the kernels.
+        rng: the shared stream's generator (the correlation device), advanced by them.
+    """
+
+    theta: np.ndarray
+    rng: np.random.Generator
+
+
+@dataclass(frozen=True)
+class BaselineState:
+    """The baseline's state: each UAV's theta and its own generator.
+
+    Attributes:
+        thetas: (m, n_features, 6) updated in place by the kernels.
+        rngs: one generator per UAV, advanced by them.
+    """
+
+    thetas: np.ndarray
+    rngs: tuple[np.random.Generator, ...]
+
+
 class CompiledTeam:
     """A team of one process whose episodes run in the kernels.
 
     Built from an agent :class:`~learner.agents.Team` by :func:`compiled_team` (its thetas,
     its streams' generators and settings): the same episodes as the agents would run.
-    :func:`learner.train.run_episode` hands whole episodes to :meth:`run_episode`.
+    :func:`learner.train.train` hands it batches of episodes (:meth:`run_episodes`).
+
+    Args:
+        game: the game.
+        approx: ``fsr``, ``rbf``, ``rbf_paper`` or ``baseline``.
+        seed: the team's seed (for checkpoints).
+        setup: the kernels' tables and settings.
+        state: the parameters and generators the kernels advance.
 
     Attributes:
-        game: the game; approx: ``fsr``, ``rbf``, ``rbf_paper`` or ``baseline``; seed: the
-            team's seed (for checkpoints).
-        agents: one :class:`AgentTheta` per UAV (team order); for CE-Q all share one array.
-        counts: decisions by path: ``closed`` (one per agent, as the agents' solvers count
-            them) and ``explore``.
+        game: the game.
+        approx: the approximation.
+        seed: the team's seed.
+        agents: one :class:`AgentTheta` per UAV (team order); for CE-Q all views of one array.
+        learning: whether episodes update theta.
     """
 
-    game: CoverageGame
-    approx: str
-    seed: int
-    agents: list[AgentTheta]
-    learning: bool = True
-    counts: dict[str, int] = field(default_factory=dict)
-    _kind: int = KIND_FSR
-    _theta: np.ndarray | None = None
-    _thetas3: np.ndarray | None = None
-    _rng: np.random.Generator | None = None
-    _rngs: tuple[np.random.Generator, ...] = ()
-    _alpha: float = 0.1
-    _gamma: float = 0.9
-    _arrays: GameArrays | None = None
-    _off: np.ndarray | None = None
-    _table: np.ndarray | None = None
-    _counts: np.ndarray = field(default_factory=lambda: np.zeros(2, dtype=np.int64))
+    def __init__(
+        self,
+        game: CoverageGame,
+        approx: str,
+        seed: int,
+        setup: KernelSetup,
+        state: CeqState | BaselineState,
+    ) -> None:
+        self.game = game
+        self.approx = approx
+        self.seed = seed
+        self.setup = setup
+        self.state = state
+        self.learning = True
+        self._counts = np.zeros(2, dtype=np.int64)  # closed-form decisions, explorations
+        if isinstance(state, BaselineState):
+            views = [state.thetas[i] for i in range(game.m)]
+        else:
+            views = [state.theta] * game.m
+        self.agents = [AgentTheta(i, n, views[i]) for i, n in enumerate(game.names)]
 
     @property
     def thetas(self) -> list[np.ndarray]:
@@ -885,29 +943,24 @@ class CompiledTeam:
         Returns:
             ``(steps, reached)``: (E,) int64 steps taken and (E,) bool goal reached.
         """
-        g, off, table = self._arrays, self._off, self._table
-        assert g is not None and off is not None and table is not None, "built by compiled_team"
-        m = self.game.m
-        cells = np.asarray(starts, dtype=np.int64).reshape(-1, m, 3)
+        k, g = self.setup, self.setup.arrays
+        cells = np.asarray(starts, dtype=np.int64).reshape(-1, self.game.m, 3)
         flat = np.ascontiguousarray(self.game.flat_many(cells), dtype=np.int64)
         eps = np.ascontiguousarray(epsilons, dtype=float).reshape(len(flat))
         steps = np.zeros(len(flat), dtype=np.int64)
         reached = np.zeros(len(flat), dtype=np.bool_)
-        lr = self.game.scenario.learner
-        if self.approx == "baseline":
-            assert self._thetas3 is not None
+        st = self.state
+        if isinstance(st, BaselineState):
             baseline_episodes(
-                self._thetas3, flat, eps, int(max_steps), self.learning, self._alpha,
-                self._gamma, self._rngs, g.coords, g.targets, g.bits, g.f_counts, g.fb,
-                g.reward, max(g.n_points, 1), float(lr.baseline_overlap_penalty),
-                g.rank_order, off, steps, reached,
+                st.thetas, flat, eps, int(max_steps), self.learning, k.alpha, k.gamma, st.rngs,
+                g.coords, g.targets, g.bits, g.f_counts, g.fb, g.reward, max(g.n_points, 1),
+                k.penalty, g.rank_order, k.off, steps, reached,
             )  # fmt: skip
         else:
-            assert self._theta is not None and self._rng is not None
             ceq_episodes(
-                self._kind, self._theta, flat, eps, int(max_steps), self.learning,
-                self._alpha, self._gamma, self._rng, g.coords, g.targets, g.bits, g.f_counts,
-                g.fb, g.reward, g.rank_order, g.pow6, off, table, self._counts, steps, reached,
+                k.kind, st.theta, flat, eps, int(max_steps), self.learning, k.alpha, k.gamma,
+                st.rng, g.coords, g.targets, g.bits, g.f_counts, g.fb, g.reward, g.rank_order,
+                g.pow6, k.off, k.table, self._counts, steps, reached,
             )  # fmt: skip
         return steps, reached
 
@@ -953,39 +1006,38 @@ def compiled_team(team: Team) -> CompiledTeam | None:
     game = team.game
     lr = game.scenario.learner
     feats = team.features
-    arrays = game_arrays(game)
     off = (
         np.ascontiguousarray(feats._off, dtype=np.int64)
         if isinstance(feats, Fsr)
         else np.zeros((game.m, 3), dtype=np.int64)
     )
-    table = np.array(feats.table, order="C") if isinstance(feats, Rbf) else np.zeros((1, 1))
-    kind = {"fsr": KIND_FSR, "rbf": KIND_RBF, "rbf_paper": KIND_RBF_PAPER}.get(team.approx, 0)
-    out = CompiledTeam(game=game, approx=team.approx, seed=team.seed, agents=[])
-    out._kind = kind
-    out._alpha = float(lr.alpha)
-    out._gamma = float(lr.gamma)
-    out._arrays = arrays
-    out._off = off
-    out._table = table
+    setup = KernelSetup(
+        arrays=game_arrays(game),
+        kind={"fsr": KIND_FSR, "rbf": KIND_RBF, "rbf_paper": KIND_RBF_PAPER}.get(team.approx, 0),
+        off=off,
+        table=np.array(feats.table, order="C") if isinstance(feats, Rbf) else np.zeros((1, 1)),
+        alpha=float(lr.alpha),
+        gamma=float(lr.gamma),
+        penalty=float(lr.baseline_overlap_penalty),
+    )
+    state: CeqState | BaselineState
     if team.approx == "baseline":
-        out._thetas3 = np.stack([np.asarray(a.theta, dtype=float) for a in team.agents])
         base = [a for a in team.agents if isinstance(a, BaselineAgent)]
-        out._rngs = tuple(a.rng for a in base)
-        out.agents = [AgentTheta(a.i, a.name, out._thetas3[a.i]) for a in team.agents]
+        state = BaselineState(
+            np.stack([np.asarray(a.theta, dtype=float) for a in base]), tuple(a.rng for a in base)
+        )
     else:
         first = team.agents[0]
         assert isinstance(first, CeqAgent)
-        out._theta = np.array(first.theta, dtype=float, order="C")
         try:
-            out._rng = first.stream.generator()
+            rng = first.stream.generator()
         except RuntimeError as exc:
             log.info("compiled learner not used: %s; the agent objects run", exc)
             return None
-        out.agents = [AgentTheta(a.i, a.name, out._theta) for a in team.agents]
-    if isinstance(feats, RbfPaper):
-        assert out._theta is not None and out._theta.shape[1] == N_ACTIONS
-    return out
+        state = CeqState(np.array(first.theta, dtype=float, order="C"), rng)
+        if isinstance(feats, RbfPaper):
+            assert state.theta.shape[1] == N_ACTIONS
+    return CompiledTeam(game, team.approx, team.seed, setup, state)
 
 
 def warm_up(game: CoverageGame, approxes: tuple[str, ...]) -> None:
@@ -1003,8 +1055,11 @@ def warm_up(game: CoverageGame, approxes: tuple[str, ...]) -> None:
 __all__ = [
     "ENGINES",
     "AgentTheta",
+    "BaselineState",
+    "CeqState",
     "CompiledTeam",
     "GameArrays",
+    "KernelSetup",
     "compiled_team",
     "game_arrays",
     "warm_up",
