@@ -99,3 +99,11 @@ def test_fsr_reaches_greedy_success_0_9_on_paper_sim_3uav() -> None:
         )
         rates.append(ev["greedy_success_rate"])
     assert np.mean(rates) >= 0.9, rates
+
+
+def test_the_paper_figure_averages_each_seed_over_a_window() -> None:
+    from testbed.learning.plots import running_mean
+
+    d = np.array([[2.0, 4.0, 6.0, 8.0], [1.0, 1.0, 1.0, 1.0]])
+    np.testing.assert_allclose(running_mean(d, 2), [[2.0, 3.0, 5.0, 7.0], [1.0, 1.0, 1.0, 1.0]])
+    np.testing.assert_array_equal(running_mean(d, 1), d)
