@@ -90,8 +90,9 @@ def cover_check(game: CoverageGame, source: str) -> dict[str, Any]:
         ``cover_searched`` True, ``cover_configurations`` (sets of m distinct cells that reach
         the goal), ``solo_cover_cells`` (cells ``[x, y, z]`` from which one UAV covers
         everything), ``solo_cover_configurations`` (the goal configurations in which one UAV
-        covers everything), ``min_team_size`` (fewest UAVs that cover the field without
-        overlap) and ``fewer_uavs_can_cover`` (``min_team_size < m``).
+        covers everything), ``idle_uav_configurations`` (goal configurations in which at
+        least one UAV covers no field point), ``min_team_size`` (fewest UAVs that cover the
+        field without overlap) and ``fewer_uavs_can_cover`` (``min_team_size < m``).
 
     Raises:
         ScenarioError: on ``field.mask`` when no configuration of the m UAVs covers the field.
@@ -116,6 +117,9 @@ def cover_check(game: CoverageGame, source: str) -> dict[str, Any]:
         "cover_configurations": len(covers),
         "solo_cover_cells": [list(c) for c in solo],
         "solo_cover_configurations": sum(1 for cfg in covers if solo_flat.intersection(cfg)),
+        "idle_uav_configurations": sum(
+            1 for cfg in covers if any(game.f_list[c] == 0 for c in cfg)
+        ),
         "min_team_size": smallest,
         "fewer_uavs_can_cover": smallest is not None and smallest < game.m,
     }

@@ -35,6 +35,7 @@ def test_lab_field_needs_both_drones(name: str) -> None:
     cover = cover_check(g, name)
     assert cover["cover_configurations"] == len(goals)
     assert cover["solo_cover_cells"] == [] and cover["solo_cover_configurations"] == 0
+    assert cover["idle_uav_configurations"] == 0
     assert cover["min_team_size"] == 2 and cover["fewer_uavs_can_cover"] is False
 
 
@@ -46,6 +47,8 @@ def test_one_drone_field_reported() -> None:
     solo_flat = g.flat((3, 3, 3))
     brute = [c for c in g.full_cover_configurations() if solo_flat in c]
     assert cover["solo_cover_configurations"] == len(brute) > 0
+    # With two UAVs, one idle UAV means the other covers everything.
+    assert cover["idle_uav_configurations"] == len(brute)
     assert cover["min_team_size"] == 1 and cover["fewer_uavs_can_cover"] is True
 
 
@@ -63,6 +66,10 @@ def test_min_team_size_by_brute_force() -> None:
         assert can_cover_with(g, k) == ok
     assert min_team_size(g) == min(k for k, ok in brute.items() if ok)
     assert brute[3]
+    cover = cover_check(g, "corners")
+    idle = sum(1 for cfg in g.full_cover_configurations() if (g.f_counts[list(cfg)] == 0).any())
+    assert cover["idle_uav_configurations"] == idle > 0
+    assert cover["fewer_uavs_can_cover"] is True
 
 
 def test_warning_is_one_line(caplog: pytest.LogCaptureFixture) -> None:
