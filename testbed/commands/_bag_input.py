@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from pathlib import Path
+from typing import Any
 
 from mocap.bags import CorruptBagError, Recorded, load_topic_map, open_bag, read_recorded
 from testbed.runs import RunFolder
@@ -25,17 +27,27 @@ def add_bag_input(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def read_bag(run: RunFolder, args: argparse.Namespace, *, listing: bool = False) -> Recorded:
+def read_bag(
+    run: RunFolder,
+    args: argparse.Namespace,
+    *,
+    listing: bool = False,
+    skip: tuple[str, ...] = (),
+) -> Recorded:
     """Read ``args.bag`` with the ``args.topics`` map into a :class:`Recorded`.
 
     The run's summary gets ``bag``, ``format``, ``topics`` (type, count, decodable) and
     ``messages``, saved before the messages are read, and ``read_before_damage`` when the
     bag is damaged part way (the error then propagates). ``listing`` prints the bag's
-    format and topics first (so they show even when reading then fails).
+    format and topics first (so they show even when reading then fails). ``skip``: topic
+    kinds (``TopicMap`` fields, e.g. ``estimate``) the command does not use, left unread
+    unless the map file names them.
     """
     s = run.summary
     s["bag"] = str(args.bag)
     tmap = load_topic_map(args.topics)
+    unused: dict[str, Any] = {k: "" for k in skip if k not in tmap.given}  # "" matches none
+    tmap = dataclasses.replace(tmap, **unused) if unused else tmap
     try:
         with open_bag(args.bag) as bag:
             s["format"] = bag.format

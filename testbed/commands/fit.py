@@ -45,7 +45,8 @@ def run(args: argparse.Namespace) -> int:
     """Run the command (see the module doc); the exit status."""
     with open_run(args.out, NAME) as run:
         s = run.summary
-        rec = read_bag(run, args)
+        # The fit uses poses, commands and requests: the recorded odometry stays unread.
+        rec = read_bag(run, args, skip=("estimate", "ground_truth"))
         scenario, source = resolve_scenario(rec, args.scenario, args.bag)
         s["scenario"], s["scenario_source"] = scenario.name, source
         # The scenario fitted with, which the fragment extends (so tune can fly the fragment).
