@@ -386,6 +386,8 @@ def plot_fit(path: Path, body: str, s: FitSeries, fits: Mapping[str, AxisFit]) -
     axes[0].set_title(f"{body}: first-order fits from the bag")
     # Margins set for the figure's height (tight_layout would draw it once more to measure).
     height = fig.get_figheight()
-    fig.subplots_adjust(left=0.1, right=0.98, top=1 - 0.4 / height, bottom=0.5 / height, hspace=0.3)
+    fig.subplots_adjust(
+        left=0.12, right=0.98, top=1 - 0.4 / height, bottom=0.5 / height, hspace=0.3
+    )
     fig.savefig(path, dpi=110)
     plt.close(fig)
