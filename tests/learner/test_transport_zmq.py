@@ -327,6 +327,7 @@ def test_learn_command_with_agent_processes(tmp_path: Path) -> None:
     varying = {"wall_s", "train_wall_s", "steps_per_s", "started_utc", "argv"}
     agents = {
         "agents_mode",
+        "engine",  # what stepped the team: compiled in process, the agents as processes
         "agent_rounds",
         "agent_fallbacks",
         "agent_fallback_reasons",
