@@ -46,6 +46,7 @@ from mocap.frames import FrameBatch
 from scenarios import Scenario, to_toml
 from scenarios.run import Recording
 from testbed.drone.state import WorldState
+from testbed.live.server import LiveView
 
 log = logging.getLogger(__name__)
 
@@ -88,11 +89,15 @@ class Recorder:
             :class:`mocap.bags.writer_process.ProcessBagWriter`, or None when recording is disabled
             (every call is then a no-op).
         recording: the scenario's ``[recording]`` section (ground truth on/off and its rate).
+        live: the live view (``--live``) every call is also handed to, or None.
     """
 
-    def __init__(self, writer: AnyBagWriter | None, recording: Recording) -> None:
+    def __init__(
+        self, writer: AnyBagWriter | None, recording: Recording, live: LiveView | None = None
+    ) -> None:
         self.writer = writer
         self.recording = recording
+        self.live = live
         self._gt_period_ns = msgs.NS_PER_S // recording.ground_truth_hz
         self._gt_next_ns: int | None = None
         # Below this time (seconds) a ground-truth call certainly falls in the period of
@@ -103,8 +108,8 @@ class Recorder:
 
     @property
     def enabled(self) -> bool:
-        """Whether a bag is being written."""
-        return self.writer is not None
+        """Whether anything is recorded: a bag being written, or a live view streamed."""
+        return self.writer is not None or self.live is not None
 
     @property
     def path(self) -> Path | None:
@@ -145,6 +150,8 @@ class Recorder:
 
     def record_frames(self, frames: FrameBatch) -> None:
         """Mocap frames as emitted (lost frames are simply absent), logged at their arrival time."""
+        if self.live is not None and len(frames):
+            self.live.frames(frames)
         w = self.writer
         if w is None or not len(frames):
             return
@@ -157,6 +164,8 @@ class Recorder:
         The order is ardrone_autonomy's ``(linear.y, linear.x, linear.z, angular.z)``
         (``testbed.drone.firmware``); one ``/<name>/cmd_vel`` Twist per drone.
         """
+        if self.live is not None:
+            self.live.commands(t_s, names, cmd)
         w = self.writer
         if w is None:
             return
@@ -185,6 +194,8 @@ class Recorder:
 
     def record_estimates(self, t_s: float, estimate: Estimate) -> None:
         """The filter bank's estimates at ``t_s`` (bodies without an accepted frame skipped)."""
+        if self.live is not None:
+            self.live.estimates(t_s, estimate)
         w = self.writer
         if w is None:
             return
@@ -214,6 +225,8 @@ class Recorder:
 
         Call it every tick: the recorder keeps one state per ground-truth period.
         """
+        if self.live is not None:
+            self.live.ground_truth(t_s, state.names, state.position_m, state.quaternion_xyzw)
         w = self.writer
         if w is None or t_s < self._gt_skip_below_s or not self.recording.ground_truth:
             return
@@ -261,6 +274,10 @@ class Recorder:
             episode: which episode.
             uavs: UAV names in the order of the rows (default: none recorded).
         """
+        if self.live is not None:
+            self.live.decision(
+                t_s, episode, step, next_state, reward, coverage, overlap, tuple(uavs)
+            )
         w = self.writer
         if w is None:
             return
@@ -285,16 +302,18 @@ def open_recorder(
     scenario: Scenario,
     fmt: str | None = None,
     stem: str = BAG_STEM,
+    live: LiveView | None = None,
 ) -> Iterator[Recorder]:
     """A recorder writing ``folder/<stem>[.bag]``; the bag is closed readable on every exit.
 
     With ``recording.enabled = false`` the recorder writes nothing (``rec.path`` is None).
     ``recording.writer`` chooses who writes the bag: a writer process (``process``, the
     default) or this process (``inline``). The resolved scenario is written first, at stamp 0.
+    ``live`` (``--live``): every call is also streamed to it (with or without a bag).
     """
     recording = scenario.recording
     if not recording.enabled:
-        yield Recorder(None, recording)
+        yield Recorder(None, recording, live)
         return
     bag_format = resolve_format(recording, fmt)
     path = bag_path(Path(folder), bag_format, stem)
@@ -305,7 +324,7 @@ def open_recorder(
     )
     writer.open()
     try:
-        rec = Recorder(writer, recording)
+        rec = Recorder(writer, recording, live)
         rec.record_scenario(scenario)
         yield rec
     finally:

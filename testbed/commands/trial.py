@@ -1,7 +1,8 @@
 """``testbed trial``: the hardware-in-the-loop trial.
 
 ``testbed trial SCENARIO [--policy FILE] [--episodes N] [--learn | --no-learn] [--greedy]
-[--gui] [--seed S] [--out DIR] [--quiet] [--bag-format F]``: the hardware-in-the-loop trial.
+[--gui] [--seed S] [--out DIR] [--quiet] [--bag-format F] [--live [PORT]]``: the
+hardware-in-the-loop trial.
 
 Two (or more) emulated AR.Drones take off from their pads, fly each episode from random
 cells, and cover the field as the CE-Q team decides, through the PD controllers, the mocap
@@ -20,6 +21,9 @@ sqlite3), ``footprints.png``, ``trajectories.png``, ``tracking_error.png``,
 see ``goal_reached``), 1 after a crash (or a dead agent, or when no safe path exists), 2 for
 a bad flag or scenario, 130 when interrupted. Drones over each other fly back over their
 pads before they land (at the end and after an interruption).
+
+``--live [PORT]`` streams the trial to Foxglove while it flies (:mod:`testbed.live.server`;
+default port 8765; a busy port: one line, exit 2, before any work).
 
 ``--plant ros [--topics MAP.toml] [--root-namespace] [--dry-run]``: the same trial, but the
 plant is the ROS graph at ``ROS_MASTER_URI`` (:mod:`testbed.ros.plant`): poses from the
@@ -56,6 +60,7 @@ from learner.train import save_policy
 from mocap.bags import DiskFullError
 from scenarios import InputError, Scenario, load_scenario, with_overrides
 from testbed.commands._common import add_agents, add_out, add_quiet, add_seed
+from testbed.live.server import LiveServer, LiveView, add_live, start_live
 from testbed.progress import bar
 from testbed.recorder import add_bag_format, open_recorder
 from testbed.runs import DISK_FULL, Interrupted, RunFolder, open_run
@@ -124,6 +129,7 @@ def register(parser: argparse.ArgumentParser) -> None:
     add_out(parser)
     add_quiet(parser)
     add_bag_format(parser)
+    add_live(parser)
 
 
 def _register_plant(parser: argparse.ArgumentParser) -> None:
@@ -231,16 +237,33 @@ def run(args: argparse.Namespace) -> int:
     topics = _ros_topics(args, scenario)
     if topics is not None and args.dry_run:
         return _dry_run(args, scenario, topics)
-    plant: Plant | None = None
-    if topics is not None:
-        from testbed.ros.plant import connect
+    # --live: the port is taken (or refused in one line, exit 2) before any work.
+    live = start_live(args.live) if getattr(args, "live", None) is not None else None
+    try:
+        plant: Plant | None = None
+        if topics is not None:
+            from testbed.ros.plant import connect
 
-        # Before any work: the graph checked, every drone heard (one line, exit 2, else).
-        plant = connect(scenario, topics)
-    # The field check before any work: refuses an uncoverable field, warns when fewer UAVs
-    # than the team can cover it.
-    cover = cover_check(CoverageGame(scenario), str(args.scenario))
-    log_cover(cover, len(scenario.uavs), str(args.scenario))
+            # Before any work: the graph checked, every drone heard (one line, exit 2, else).
+            plant = connect(scenario, topics)
+        # The field check before any work: refuses an uncoverable field, warns when fewer
+        # UAVs than the team can cover it.
+        cover = cover_check(CoverageGame(scenario), str(args.scenario))
+        log_cover(cover, len(scenario.uavs), str(args.scenario))
+        return _run(args, scenario, plant, cover, live)
+    finally:
+        if live is not None:
+            live.stop()
+
+
+def _run(
+    args: argparse.Namespace,
+    scenario: Scenario,
+    plant: Plant | None,
+    cover: dict[str, Any],
+    live: LiveServer | None,
+) -> int:
+    """The trial itself, once every input is checked (see the module doc)."""
     learn = scenario.trial.learn_online if args.learn is None else bool(args.learn)
     greedy = bool(getattr(args, "greedy", False))
     t_start = time.perf_counter()
@@ -261,8 +284,13 @@ def run(args: argparse.Namespace) -> int:
             first_episode=int(info.get("episodes_done", 0)),
             greedy=greedy,
         )
+        view = None
+        if live is not None:
+            view = LiveView(live, scenario)
+            summary["live"] = live.url
+            print(f"live: {live.url} (Foxglove: Open connection, Foxglove WebSocket)", flush=True)
         with (
-            open_recorder(run_folder.path, scenario, fmt=args.bag_format) as rec,
+            open_recorder(run_folder.path, scenario, fmt=args.bag_format, live=view) as rec,
             (
                 FlightLoop.create(scenario, rec, gui=args.gui)
                 if plant is None

@@ -1,0 +1,187 @@
+"""``--live``: a Foxglove WebSocket server streaming a trial, and its scene.
+
+A real trial in a subprocess with ``--live PORT``; a client speaking the Foxglove protocol
+(``websockets``, subprotocol ``foxglove.websocket.v1``) connects, reads the server's
+advertisements, subscribes to ``/scene`` and ``/tf`` and receives their messages. A busy port
+is refused in one line (exit 2) before any run folder is made.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import signal
+import socket
+import struct
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from websockets.asyncio.client import connect
+from websockets.exceptions import ConnectionClosed
+
+from scenarios import load_scenario
+from testbed.cli import main
+from testbed.live import scene as sc
+from testbed.trial.run import prepare_team
+
+# foxglove-sdk's name for the Foxglove WebSocket protocol (the same messages as
+# foxglove.websocket.v1, which older servers speak): a client offers both.
+SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
+OP_MESSAGE_DATA = 0x01
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+async def _watch(port: int, deadline_s: float) -> dict[str, list[bytes]]:
+    """Connect (retrying until the server is up), subscribe to /scene and /tf, collect."""
+    end = time.monotonic() + deadline_s
+    while True:
+        try:
+            ws = await connect(f"ws://127.0.0.1:{port}", subprotocols=SUBPROTOCOLS)  # type: ignore[arg-type]
+            break
+        except OSError:
+            if time.monotonic() > end:
+                raise
+            await asyncio.sleep(0.1)
+    got: dict[str, list[bytes]] = {"/scene": [], "/tf": []}
+    channels: dict[str, dict] = {}
+    subs: dict[int, str] = {}
+    info: dict = {}
+    async with ws:
+        assert ws.subprotocol in SUBPROTOCOLS
+        while time.monotonic() < end and not _seen_all(got):
+            try:
+                raw = await asyncio.wait_for(ws.recv(), timeout=max(0.1, end - time.monotonic()))
+            except (TimeoutError, ConnectionClosed):
+                break  # the trial ended (its server stops with it)
+            if isinstance(raw, str):
+                msg = json.loads(raw)
+                if msg["op"] == "serverInfo":
+                    info = msg
+                elif msg["op"] == "advertise":
+                    new = []
+                    for ch in msg["channels"]:
+                        channels[ch["topic"]] = ch
+                        if ch["topic"] in got:
+                            sub_id = len(subs) + 1
+                            subs[sub_id] = ch["topic"]
+                            new.append({"id": sub_id, "channelId": ch["id"]})
+                    if new:
+                        await ws.send(json.dumps({"op": "subscribe", "subscriptions": new}))
+            elif raw[0] == OP_MESSAGE_DATA:
+                sub_id, _log_time = struct.unpack_from("<IQ", raw, 1)
+                got[subs[sub_id]].append(bytes(raw[13:]))
+    got["_info"] = [json.dumps(info).encode()]
+    got["_channels"] = [json.dumps(channels).encode()]
+    return got
+
+
+SCENE_IDS = (b"capture_volume", b"field", b"levels", b"ardrone1/hull", b"ardrone2/footprint")
+
+
+def _seen_all(got: dict[str, list[bytes]]) -> bool:
+    """Every entity of the scene and both kinds of frame on /tf received."""
+    scenes = b"".join(got["/scene"])
+    tfs = b"".join(got["/tf"])
+    return all(e in scenes for e in SCENE_IDS) and b"ardrone1/estimate" in tfs
+
+
+@pytest.fixture(scope="module")
+def policy(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("policy")
+    prepare_team(load_scenario("lab_2drone"), None, out)
+    return out / "policy.npz"
+
+
+def test_a_live_trial_streams_the_scene_and_tf_to_a_foxglove_client(
+    policy: Path, tmp_path: Path
+) -> None:
+    port = _free_port()
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "testbed", "trial", "lab_2drone", "--policy", str(policy),
+           "--episodes", "1", "--live", str(port), "--out", str(out), "--quiet"]  # fmt: skip
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ)
+    )
+    try:
+        got = asyncio.run(_watch(port, 60.0))
+    finally:
+        # Seen enough: the trial is interrupted (it lands the drones and closes its folder).
+        proc.send_signal(signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=120)
+    # Interrupted when it had shown everything; completed if it ended first.
+    assert proc.returncode in (0, 130), stderr
+    assert f"ws://127.0.0.1:{port}" in stdout
+    channels = json.loads(got["_channels"][0])
+    assert channels["/scene"]["schemaName"] == "foxglove.SceneUpdate"
+    assert channels["/tf"]["schemaName"] == "foxglove.FrameTransforms"
+    for topic in ("/decision", "/tracking_error", "/estimate/ardrone1", "/cmd/ardrone2"):
+        assert topic in channels, sorted(channels)
+    # Protobuf keeps strings as they are: the entity ids and frame names are in the bytes.
+    assert _seen_all(got)
+    assert b"world" in got["/tf"][-1] and b"ardrone2" in got["/tf"][-1]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == ("completed" if proc.returncode == 0 else "interrupted")
+    assert summary["live"] == f"ws://127.0.0.1:{port}"
+
+
+def test_a_busy_port_is_refused_in_one_line_before_the_run(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        out = tmp_path / "run"
+        code = main(["trial", "lab_2drone", "--live", str(port), "--out", str(out), "--quiet"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2
+    assert len(err.splitlines()) == 1 and "--live" in err and str(port) in err
+    assert not out.exists()
+
+
+def test_a_port_out_of_range_is_refused(tmp_path: Path) -> None:
+    assert main(["trial", "lab_2drone", "--live", "70000", "--out", str(tmp_path / "r")]) == 2
+
+
+def test_footprints_grow_with_altitude_and_overlap_only_when_they_meet() -> None:
+    s = load_scenario("lab_2drone")
+    t = np.tan(np.radians(s.fov.half_angle_deg))
+    rect = sc.footprints_m(s, np.array([[1.0, 2.0, 1.5]]))[0]
+    np.testing.assert_allclose(
+        rect, [1 - 1.5 * t[0], 2 - 1.5 * t[1], 1 + 1.5 * t[0], 2 + 1.5 * t[1]]
+    )
+    apart = np.array([[0.0, 0.0, 1.0], [2 * t[0] + 0.01, 0.0, 1.0]])
+    assert not sc.overlapping(sc.footprints_m(s, apart)).any()
+    close = np.array([[0.0, 0.0, 1.0], [2 * t[0] - 0.01, 0.0, 1.0], [5.0, 5.0, 1.0]])
+    assert sc.overlapping(sc.footprints_m(s, close)).tolist() == [True, True, False]
+
+
+def test_the_scene_has_the_lab_and_each_drone() -> None:
+    s = load_scenario("lab_2drone")
+    static = {e.id: e for e in sc.static_entities(s)}
+    assert set(static) == {"capture_volume", "grid", "levels", "field"}
+    assert len(static["field"].boxes) == len(s.field_cells())
+    assert len(static["levels"].lines) == s.grid.nz
+    assert static["capture_volume"].segments[0].points.shape == (24, 3)
+    paths = sc.Paths()
+    names = [u.name for u in s.uavs]
+    pos = np.array([[0.0, 0.0, 1.0], [0.5, 0.0, 1.0]])
+    paths.add(names, pos)
+    paths.add(names, pos + 0.1)
+    wp = {names[0]: sc.cell_centre_m(s, 0, 0, 0)}
+    ents = {e.id: e for e in sc.dynamic_entities(s, names, pos, wp, paths)}
+    assert ents[f"{names[0]}/hull"].frame_id == names[0]
+    assert f"{names[0]}/waypoint" in ents and f"{names[1]}/waypoint" not in ents
+    assert ents[f"{names[1]}/path"].lines[0].points.shape == (2, 3)
+    # Both footprints overlap: drawn in the overlap colour.
+    assert ents[f"{names[0]}/footprint"].triangles[0].colour == sc.OVERLAP_COLOUR
