@@ -8,7 +8,7 @@ from scenarios.base import Section
 from scenarios.control import Controller
 from scenarios.game import FieldOfInterest, Fov, Grid, Uav
 from scenarios.learning import Learner
-from scenarios.run import Agents, Faults, Recording, Trial
+from scenarios.run import Agents, Faults, Recording, Ros, Trial
 from scenarios.sensing import Filter, Mocap
 from scenarios.vehicle import Drone, Firmware, Link, Physics, World
 
@@ -36,6 +36,7 @@ class Scenario(Section):
     trial: Trial = Trial()
     faults: Faults = Faults()
     agents: Agents = Agents()
+    ros: Ros = Ros()
 
     def field_cells(self) -> tuple[tuple[int, int], ...]:
         """The field's cells as (x, y) grid indices, x east, y north, sorted by (x, y)."""

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import Field, model_validator
+from pydantic import AwareDatetime, Field, model_validator
 
 from scenarios.base import Section
 
@@ -22,6 +22,9 @@ class Recording(Section):
     writer: Literal["process", "inline"] = "process"
     ground_truth: bool = True
     ground_truth_hz: int = Field(48, ge=1)
+    # The bags' clock: every stamp is this epoch time plus the run's time; unset, the run's
+    # wall-clock start (set it for bags that repeat byte for byte).
+    start_time: AwareDatetime | None = None
 
 
 class Trial(Section):
@@ -131,3 +134,46 @@ class Agents(Section):
     def address_map(self) -> dict[str, str]:
         """``addresses`` as ``{name: address}``."""
         return dict(e.split("=", 1) for e in self.addresses)
+
+
+class Ros(Section):
+    """The lab's ROS graph: topic names, namespaces and body names, as the lab's launch files have them.
+
+    The same keys as the topic-map file ``testbed replay --topics`` reads: a topic pattern per
+    kind with ``{body}`` for the body name (unset: the drivers' defaults,
+    ``/vrpn_client_node/{body}/pose`` of vrpn_client_ros and ``/{body}/cmd_vel``,
+    ``/{body}/ardrone/...`` of ardrone_autonomy), and ``bodies`` mapping a ROS body name
+    (mocap rigid body and drone namespace) to a UAV name. ``root_namespace`` serves or flies a
+    single drone in ardrone_autonomy's root namespace (``/cmd_vel``, ``/ardrone/...``).
+    ``testbed serve`` and ``testbed trial --plant ros`` use them; ``--topics MAP.toml`` overrides.
+    """
+
+    pose: str | None = None
+    cmd_vel: str | None = None
+    takeoff: str | None = None
+    land: str | None = None
+    reset: str | None = None
+    navdata: str | None = None
+    imu: str | None = None
+    odometry: str | None = None
+    bodies: dict[str, str] = Field(default_factory=dict)
+    root_namespace: bool = False
+
+    @model_validator(mode="after")
+    def _patterns(self) -> Ros:
+        for key in ("pose", "cmd_vel", "takeoff", "land", "reset", "navdata", "imu", "odometry"):
+            value = getattr(self, key)
+            if value is not None and (not value.startswith("/") or "{body}" not in value):
+                raise ValueError(
+                    f"{key} = {value!r}: expected a topic pattern starting with '/' and "
+                    "holding {body}"
+                )
+        return self
+
+    def patterns(self) -> dict[str, str]:
+        """The topic patterns this section sets (kind -> pattern)."""
+        return {
+            k: v
+            for k in ("pose", "cmd_vel", "takeoff", "land", "reset", "navdata", "imu", "odometry")
+            if (v := getattr(self, k)) is not None
+        }

@@ -156,16 +156,17 @@ def run(args: argparse.Namespace) -> int:
         parse_silence,
         serve,
     )
-    from testbed.ros.topics import driver_topics, load_ros_topic_map
+    from testbed.ros.topics import driver_topics, resolve_topic_map
 
     scenario = load_scenario(args.scenario)
     if args.seed is not None:
         if args.seed < 0:
             raise InputError(f"--seed: {args.seed}; expected a whole number >= 0")
         scenario = with_overrides(scenario, {"seed": args.seed}, "--seed")
-    tmap = load_ros_topic_map(args.topics)
+    tmap = resolve_topic_map(scenario, args.topics)
     uavs = [u.name for u in scenario.uavs]
-    topics = driver_topics(tmap, uavs, root_namespace=args.root_namespace)
+    root_namespace = bool(args.root_namespace or scenario.ros.root_namespace)
+    topics = driver_topics(tmap, uavs, root_namespace=root_namespace)
     silence = tuple(parse_silence(s, [t.body for t in topics]) for s in args.silence_mocap)
     import_rospy()  # a missing ROS is a one-line error here, not after the world is built
     out = args.out
@@ -195,7 +196,7 @@ def run(args: argparse.Namespace) -> int:
                 master_uri=uri,
                 sim_time=sim_time,
                 topic_map=tmap.source,
-                root_namespace=args.root_namespace,
+                root_namespace=root_namespace,
                 topics={t.uav: dict(t.items()) for t in topics},
                 navdata_md5=navdata.NAVDATA_MD5,
                 ros_msgs=str(msgs_dir),
@@ -220,7 +221,7 @@ def run(args: argparse.Namespace) -> int:
                         options,
                         topics,
                         rec,
-                        root_namespace=args.root_namespace,
+                        root_namespace=root_namespace,
                         on_ready=ready,
                     )
                 except (KeyboardInterrupt, Interrupted) as exc:

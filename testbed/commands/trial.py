@@ -166,11 +166,12 @@ def _ros_topics(args: argparse.Namespace, scenario: Scenario) -> Any:
         return None
     if args.gui:
         raise InputError("--gui: the simulated lab's window; expected no --gui with --plant ros")
-    from testbed.ros.topics import driver_topics, load_ros_topic_map
+    from testbed.ros.topics import driver_topics, resolve_topic_map
 
-    tmap = load_ros_topic_map(args.topics)
+    tmap = resolve_topic_map(scenario, args.topics)
     names = [u.name for u in scenario.uavs]
-    return driver_topics(tmap, names, root_namespace=args.root_namespace)
+    root_namespace = bool(args.root_namespace or scenario.ros.root_namespace)
+    return driver_topics(tmap, names, root_namespace=root_namespace)
 
 
 def _dry_run(args: argparse.Namespace, scenario: Scenario, topics: Any) -> int:

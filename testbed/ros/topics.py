@@ -26,7 +26,7 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 
 from mocap.bags.recorded import TopicMap, TopicMapError, load_topic_map
-from scenarios import InputError
+from scenarios import InputError, Scenario
 
 # The keys of a driver's topic set and their ROS 1 types (ROS 1 spelling: no "/msg/").
 TOPIC_TYPES: dict[str, str] = {
@@ -80,6 +80,27 @@ class DriverTopics:
     def items(self) -> list[tuple[str, str]]:
         """``(key, topic)`` for every key of :data:`TOPIC_TYPES`, in its order."""
         return [(k, self.topic(k)) for k in TOPIC_TYPES]
+
+
+def scenario_topic_map(scenario: Scenario) -> TopicMap:
+    """The topic map of the scenario's ``[ros]`` section (the drivers' defaults where unset)."""
+    ros = scenario.ros
+    patterns = ros.patterns()
+    return TopicMap(
+        **patterns,
+        bodies=dict(ros.bodies),
+        source=f"scenario {scenario.name}: [ros]",
+        given=tuple(patterns),
+    )
+
+
+def resolve_topic_map(scenario: Scenario, path: Path | None) -> TopicMap:
+    """The topic map a ROS command uses: the ``--topics`` file if given, else the scenario's.
+
+    Raises:
+        mocap.bags.recorded.TopicMapError: a missing file, bad TOML or an unknown key.
+    """
+    return load_topic_map(path) if path is not None else scenario_topic_map(scenario)
 
 
 def load_ros_topic_map(path: Path | None) -> TopicMap:

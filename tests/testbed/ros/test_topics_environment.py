@@ -5,9 +5,9 @@ from __future__ import annotations
 import pytest
 
 from mocap.bags.recorded import TopicMapError
-from scenarios import InputError
+from scenarios import InputError, ScenarioError, load_scenario
 from testbed.ros import environment
-from testbed.ros.topics import driver_topics, load_ros_topic_map
+from testbed.ros.topics import driver_topics, load_ros_topic_map, resolve_topic_map
 
 
 def test_default_topics_are_the_lab_drivers():
@@ -41,6 +41,33 @@ def test_map_file_renames_bodies_and_patterns(tmp_path):
         "/drone_a/cmd_vel",
     )
     assert b.pose == "/mocap/ardrone2/pose"
+
+
+def _lab_with(tmp_path, ros_table: str):
+    path = tmp_path / "lab.toml"
+    path.write_text(f'extends = "lab_2drone"\nname = "ourlab"\n[ros]\n{ros_table}\n')
+    return load_scenario(path)
+
+
+def test_scenario_ros_section_names_the_topics_and_a_file_overrides_it(tmp_path):
+    s = _lab_with(
+        tmp_path, 'pose = "/mocap/{body}/pose"\nbodies = { cf1 = "ardrone1", cf2 = "ardrone2" }'
+    )
+    (a, b) = driver_topics(resolve_topic_map(s, None), [u.name for u in s.uavs])
+    assert (a.body, a.pose, a.cmd_vel) == ("cf1", "/mocap/cf1/pose", "/cf1/cmd_vel")
+    assert (b.body, b.navdata) == ("cf2", "/cf2/ardrone/navdata")
+    override = tmp_path / "map.toml"
+    override.write_text('pose = "/other/{body}"\n')
+    (a, _) = driver_topics(resolve_topic_map(s, override), [u.name for u in s.uavs])
+    assert (a.body, a.pose) == ("ardrone1", "/other/ardrone1")
+    # Without a [ros] section: the drivers' defaults.
+    (d, _) = driver_topics(resolve_topic_map(load_scenario("lab_2drone"), None), ["ardrone1", "x"])
+    assert d.pose == "/vrpn_client_node/ardrone1/pose"
+
+
+def test_scenario_ros_pattern_without_body_is_refused_at_load(tmp_path):
+    with pytest.raises(ScenarioError, match=r"ros.*navdata.*\{body\}"):
+        _lab_with(tmp_path, 'navdata = "/nav"')
 
 
 def test_bad_maps_are_one_line_errors(tmp_path):
