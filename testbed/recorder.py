@@ -14,8 +14,10 @@ Usage (a trial, a tuning run, a replay's re-simulation)::
 Topics (``mocap.bags.messages``): ``/vrpn_client_node/<body>/pose``, ``/<body>/cmd_vel``,
 ``/<body>/estimate``, ``/<body>/ground_truth``, ``/<body>/ardrone/{takeoff,land,reset}``
 (``std_msgs/Empty``, as ardrone_autonomy receives them), ``/testbed/decision`` and the resolved
-scenario on ``/testbed/scenario`` at stamp 0. Stamps are simulation time in integer
-nanoseconds; a mocap frame is logged at its arrival time with its capture time in the header.
+scenario on ``/testbed/scenario`` at the run's start. Stamps are integer nanoseconds on an epoch
+clock: the run's time plus its start (``recording.start_time``, else the wall clock when the
+bag opens, :func:`epoch_ns_of`); a mocap frame is logged at its arrival time with its capture
+time in the header.
 
 Who writes the bag: by default a writer process (``[recording] writer = "process"``,
 :class:`mocap.bags.writer_process.ProcessBagWriter`), as a lab records with ``rosbag record``; each
@@ -28,9 +30,11 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import datetime as dt
 import functools
 import logging
 import math
+import time
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
@@ -75,6 +79,14 @@ def _to_ns(t_s: float) -> int:
     return round(float(t_s) * msgs.NS_PER_S)
 
 
+def epoch_ns_of(recording: Recording) -> int:
+    """The bag's clock at the run's t = 0: ``recording.start_time``, else now (epoch ns)."""
+    if recording.start_time is None:
+        return time.time_ns()
+    d = recording.start_time - dt.datetime(1970, 1, 1, tzinfo=dt.UTC)
+    return (d.days * 86_400 + d.seconds) * msgs.NS_PER_S + d.microseconds * 1000
+
+
 @functools.cache
 def _rows(n: int) -> list[int]:
     """``[0, 1, ..., n - 1]``: every row of a group (shared, never changed)."""
@@ -90,14 +102,21 @@ class Recorder:
             (every call is then a no-op).
         recording: the scenario's ``[recording]`` section (ground truth on/off and its rate).
         live: the live view (``--live``) every call is also handed to, or None.
+        epoch_ns: the bag's clock at the run's t = 0 (integer epoch nanoseconds): every stamp
+            is this plus the run's time.
     """
 
     def __init__(
-        self, writer: AnyBagWriter | None, recording: Recording, live: LiveView | None = None
+        self,
+        writer: AnyBagWriter | None,
+        recording: Recording,
+        live: LiveView | None = None,
+        epoch_ns: int = 0,
     ) -> None:
         self.writer = writer
         self.recording = recording
         self.live = live
+        self.epoch_ns = int(epoch_ns)
         self._gt_period_ns = msgs.NS_PER_S // recording.ground_truth_hz
         self._gt_next_ns: int | None = None
         # Below this time (seconds) a ground-truth call certainly falls in the period of
@@ -105,6 +124,10 @@ class Recorder:
         self._gt_skip_below_s = -math.inf
         self._topics: dict[tuple[str, str], str] = {}
         self._groups: dict[tuple[str, tuple[str, ...]], tuple[str, ...]] = {}
+
+    def _ns(self, t_s: float) -> int:
+        """The stamp of the run's time ``t_s`` (seconds): epoch integer nanoseconds."""
+        return self.epoch_ns + round(float(t_s) * msgs.NS_PER_S)
 
     @property
     def enabled(self) -> bool:
@@ -145,7 +168,10 @@ class Recorder:
         """The resolved scenario as TOML text on ``/testbed/scenario``."""
         if self.writer is not None:
             self.writer.write(
-                msgs.SCENARIO_TOPIC, msgs.STRING, _to_ns(t_s), msgs.string_msg(to_toml(scenario))
+                msgs.SCENARIO_TOPIC,
+                msgs.STRING,
+                self._ns(t_s),
+                msgs.string_msg(to_toml(scenario)),
             )
 
     def record_frames(self, frames: FrameBatch) -> None:
@@ -155,7 +181,7 @@ class Recorder:
         w = self.writer
         if w is None or not len(frames):
             return
-        payload = msgs.pose_group_payload(frames)
+        payload = msgs.pose_group_payload(frames, self.epoch_ns)
         w.write_group("pose", POSE_MSGTYPE, msgs.pose_topics(frames.bodies), payload[0], payload)
 
     def record_commands(self, t_s: float, names: Sequence[str], cmd: FloatArray) -> None:
@@ -172,7 +198,7 @@ class Recorder:
         n = len(names)
         raw = np.asarray(cmd, dtype=np.float64).reshape(n, 4).tobytes()
         topics = self._group_topics("cmd", names)
-        w.write_group("twist", msgs.TWIST, topics, _rows(n), (_to_ns(t_s), raw))
+        w.write_group("twist", msgs.TWIST, topics, _rows(n), (self._ns(t_s), raw))
 
     def record_request(self, t_s: float, names: Sequence[str], kind: str) -> None:
         """Requests sent at ``t_s`` to the drones ``names``.
@@ -187,7 +213,7 @@ class Recorder:
         w = self.writer
         if w is None:
             return
-        stamp = _to_ns(t_s)
+        stamp = self._ns(t_s)
         data = msgs.empty_bytes(w.encoding)
         for name in names:
             w.write_raw(msgs.request_topic(name, kind), msgs.EMPTY, stamp, data)
@@ -217,7 +243,7 @@ class Recorder:
             estimate.covariance,
         ).tobytes()
         bodies = estimate.bodies
-        payload = (_to_ns(t_s), bodies, rows, raw)
+        payload = (self._ns(t_s), bodies, rows, raw)
         w.write_group("odometry", msgs.ODOMETRY, self._group_topics("est", bodies), rows, payload)
 
     def record_ground_truth(self, t_s: float, state: WorldState) -> None:
@@ -244,7 +270,8 @@ class Recorder:
         bodies = state.names
         rows = _rows(len(bodies))
         topics = self._group_topics("gt", bodies)
-        w.write_group("odometry", msgs.ODOMETRY, topics, rows, (stamp, bodies, rows, raw))
+        payload = (stamp + self.epoch_ns, bodies, rows, raw)
+        w.write_group("odometry", msgs.ODOMETRY, topics, rows, payload)
 
     def record_decision(
         self,
@@ -282,7 +309,7 @@ class Recorder:
         if w is None:
             return
         d = msgs.Decision(
-            stamp_ns=_to_ns(t_s),
+            stamp_ns=self._ns(t_s),
             episode=int(episode),
             step=int(step),
             uavs=tuple(uavs),
@@ -308,12 +335,16 @@ def open_recorder(
 
     With ``recording.enabled = false`` the recorder writes nothing (``rec.path`` is None).
     ``recording.writer`` chooses who writes the bag: a writer process (``process``, the
-    default) or this process (``inline``). The resolved scenario is written first, at stamp 0.
+    default) or this process (``inline``). The resolved scenario is written first, at the run's
+    start (:func:`epoch_ns_of`).
     ``live`` (``--live``): every call is also streamed to it (with or without a bag).
     """
     recording = scenario.recording
+    epoch_ns = epoch_ns_of(recording)
+    if live is not None:
+        live.epoch_ns = epoch_ns  # the live view on the bag's clock
     if not recording.enabled:
-        yield Recorder(None, recording, live)
+        yield Recorder(None, recording, live, epoch_ns)
         return
     bag_format = resolve_format(recording, fmt)
     path = bag_path(Path(folder), bag_format, stem)
@@ -324,7 +355,7 @@ def open_recorder(
     )
     writer.open()
     try:
-        rec = Recorder(writer, recording, live)
+        rec = Recorder(writer, recording, live, epoch_ns)
         rec.record_scenario(scenario)
         yield rec
     finally:

@@ -17,7 +17,7 @@ Reading (any ROS 1 ``.bag`` or ROS 2 bag folder, whoever wrote it)::
 Messages are written as ROS 2 typestore objects (``mocap.bags.rosmsg`` / ``mocap.bags.messages``). A ROS 1
 bag stores the ROS 1 definitions (``std_msgs/Header`` with its ``seq``, the md5 sums a ROS 1 tool
 expects); ROS 2 bags store the ROS 2 definitions. Stamps are integer nanoseconds (simulation
-time for the testbed's bags). Both writers stream: rosbags flushes a chunk to disk every 1 MiB
+time for the testbed's bags). MCAP chunks are zstd-compressed. Both writers stream: rosbags flushes a chunk to disk every 1 MiB
 (MCAP, ROS 1) and sqlite3 spills its transaction to the file, so memory stays flat.
 
 Bad input raises :class:`BagError` subclasses (all :class:`scenarios.InputError`): one line
@@ -44,8 +44,8 @@ from rosbags.highlevel import AnyReader, AnyReaderError
 from rosbags.interfaces import Connection, Nodetype
 from rosbags.rosbag1 import ReaderError as Ros1ReaderError
 from rosbags.rosbag1 import Writer as Ros1Writer
+from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin
 from rosbags.rosbag2 import ReaderError as Ros2ReaderError
-from rosbags.rosbag2 import StoragePlugin
 from rosbags.rosbag2 import Writer as Ros2Writer
 from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, get_typestore
@@ -234,6 +234,9 @@ class BagWriter:
         else:
             plugin = StoragePlugin.MCAP if self.format == "mcap" else StoragePlugin.SQLITE3
             writer = Ros2Writer(self.path, version=ROS2_BAG_VERSION, storage_plugin=plugin)
+            if self.format == "mcap":
+                # zstd chunks, as ``ros2 bag record --storage-preset-profile zstd_fast``.
+                writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
         self._space = SpaceGuard(self.path.parent)
         self._space.check()  # no room to start: refused before the first message
         writer.open()

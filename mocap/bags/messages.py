@@ -130,11 +130,12 @@ GroupMessages = list[tuple[int, int, bytes]]
 _ROW_BYTES = 8 * 85  # one Odometry row of 85 doubles (ODOM_VALUES)
 
 
-def pose_group_payload(batch: FrameBatch) -> tuple[Any, ...]:
+def pose_group_payload(batch: FrameBatch, offset_ns: int = 0) -> tuple[Any, ...]:
     """The ``pose`` group of ``batch``.
 
     (body index list, capture and arrival times in seconds, (m, 3) positions and (m, 4)
-    quaternions as float64 bytes).
+    quaternions as float64 bytes, and ``offset_ns``: integer nanoseconds added to every
+    stamp, the bag's epoch clock at the run's t = 0).
     """
     return (
         batch.body_index.tolist(),
@@ -142,12 +143,13 @@ def pose_group_payload(batch: FrameBatch) -> tuple[Any, ...]:
         batch.arrival_time_s.tolist(),
         np.asarray(batch.position_m, dtype=np.float64).tobytes(),
         np.asarray(batch.quaternion_xyzw, dtype=np.float64).tobytes(),
+        int(offset_ns),
     )
 
 
 def _pose_group(
     encoding: str, index: list[int], capture_s: list[float], arrival_s: list[float],
-    position: bytes, quaternion: bytes,
+    position: bytes, quaternion: bytes, offset_ns: int = 0,
 ) -> GroupMessages:  # fmt: skip
     stamp, before, between = wire.pose_stamped_parts(encoding, rosmsg.FRAME_ID)
     pack = stamp.pack
@@ -155,9 +157,10 @@ def _pose_group(
     for k, (i, c, a) in enumerate(zip(index, capture_s, arrival_s, strict=True)):
         # round() on the same doubles is np.rint (half to even): mocap.frames.to_ns,
         # without numpy's per-call cost on a handful of frames.
-        sec_nsec = divmod(round(c * NS_PER_S), NS_PER_S)
+        sec_nsec = divmod(round(c * NS_PER_S) + offset_ns, NS_PER_S)
         p, q = position[24 * k : 24 * k + 24], quaternion[32 * k : 32 * k + 32]
-        out.append((i, round(a * NS_PER_S), b"".join((before, pack(*sec_nsec), between, p, q))))
+        stamp_ns = round(a * NS_PER_S) + offset_ns
+        out.append((i, stamp_ns, b"".join((before, pack(*sec_nsec), between, p, q))))
     return out
 
 

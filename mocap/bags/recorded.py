@@ -272,6 +272,32 @@ class Recorded:
         """The bodies' names, in the bag's order."""
         return tuple(b.body for b in self.bodies)
 
+    @property
+    def start_s(self) -> float:
+        """The earliest stamp read (frames' capture, commands, states, requests), seconds.
+
+        The zero of the time axes of replay's and fit's plots: lab bags are stamped on the
+        epoch clock (``rosbag record``), the testbed's on the run's start, older ones from 0.
+        0.0 when nothing is stamped.
+        """
+        firsts = [
+            int(arr[0])
+            for b in self.bodies
+            for arr in (
+                b.commands.t_ns,
+                b.estimate.t_ns,
+                b.ground_truth.t_ns,
+                b.requests.t_ns,
+            )
+            if len(arr)
+        ]
+        firsts += [
+            round(float(b.frames.capture_time_s.min()) * NS_PER_S)
+            for b in self.bodies
+            if len(b.frames)
+        ]
+        return min(firsts) / NS_PER_S if firsts else 0.0
+
 
 def _odom_row(m: Any) -> tuple[float, ...]:
     """Position, quaternion, body-frame linear velocity of an Odometry (rotated later, batched)."""

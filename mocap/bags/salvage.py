@@ -5,7 +5,7 @@ or summary, so rosbags refuses it. Both formats write self-describing records in
 forward scan recovers the topics and counts of everything before the damage:
 
 - MCAP (ROS 2): magic, then records ``opcode u8, length u64, content``; rosbags writes the
-  schemas and channels inside the chunks (``0x06``), whose records are schema ``0x03``,
+  schemas and channels inside the chunks (``0x06``, zstd-compressed by the testbed), whose records are schema ``0x03``,
   channel ``0x04`` (id u16, schema u16, topic string, ...) and message ``0x05`` (channel u16).
 - ROS 1: ``#ROSBAG V2.0\n``, then records ``header_len u32, header, data_len u32, data`` with
   header fields ``len u32, name=value``; chunks (``op=0x05``, uncompressed, bz2 or lz4) hold
@@ -21,6 +21,13 @@ import contextlib
 import struct
 from collections import Counter
 from pathlib import Path
+
+from lz4.frame import decompress as lz4_decompress
+
+try:  # the standard library's from Python 3.14, its backport before (as rosbags reads it)
+    from compression import zstd  # type: ignore[import-not-found, unused-ignore]
+except ImportError:
+    from backports import zstd  # type: ignore[no-redef, unused-ignore]
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 ROS1_MAGIC = b"#ROSBAG V2.0\n"
@@ -53,6 +60,17 @@ def _mcap_records(buf: bytes, pos: int) -> list[tuple[int, bytes]]:
     return out
 
 
+def _decompress(compression: bytes, body: bytes) -> bytes:
+    """An MCAP chunk's records: ``zstd`` (the testbed's bags), ``lz4`` or uncompressed."""
+    if not compression:
+        return body
+    if compression == b"zstd":
+        return bytes(zstd.decompress(body))
+    if compression == b"lz4":
+        return bytes(lz4_decompress(body))
+    raise ValueError(f"chunk compression {compression!r}")
+
+
 def _mcap(data: bytes) -> Counter[str]:
     topics: dict[int, str] = {}
     counts: Counter[int] = Counter()
@@ -72,8 +90,10 @@ def _mcap(data: bytes) -> Counter[str]:
             compression = rec[32 : 32 + n]
             size = struct.unpack_from("<Q", rec, 32 + n)[0]
             body = rec[40 + n : 40 + n + size]
-            if compression:
-                continue  # zstd/lz4 chunks: not needed for the testbed's own bags
+            try:
+                body = _decompress(compression, body)
+            except Exception:  # a cut or damaged chunk: its messages are not counted
+                continue
             inner(_mcap_records(body, 0))
         else:
             inner([(op, rec)])

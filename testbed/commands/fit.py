@@ -89,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
                     "span_s": [float(series.t_s[0]), float(series.t_s[-1])],
                     "span_from_requests": span is not None,
                 }
-                plot_fit(run.file(f"fit_{b.body}.png"), b.body, series, good)
+                plot_fit(run.file(f"fit_{b.body}.png"), b.body, series, good, rec.start_s)
                 progress.update(1)
         s["bodies"] = bodies
         s["identified"], s["not_identified"] = kept, left_out

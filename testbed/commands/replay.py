@@ -73,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
             for name, r in resim.items():
                 bodies[name]["resim_rmse_m"] = r.rmse_m
                 bodies[name]["resim_reference"] = r.reference
-            plot_resim(run.file("resim.png"), resim)
+            plot_resim(run.file("resim.png"), resim, rec.start_s)
         decisions = check_decisions(scenario, rec.decisions)
         if decisions:
             s["decisions"] = decisions

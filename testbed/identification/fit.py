@@ -356,8 +356,13 @@ def fit_summary(
     return out
 
 
-def plot_fit(path: Path, body: str, s: FitSeries, fits: Mapping[str, AxisFit]) -> None:
-    """Measured responses against the fitted models, one panel per axis (PNG)."""
+def plot_fit(
+    path: Path, body: str, s: FitSeries, fits: Mapping[str, AxisFit], start_s: float = 0.0
+) -> None:
+    """Measured responses against the fitted models, one panel per axis (PNG).
+
+    Time on the axis is seconds from ``start_s`` (the bag's start, :attr:`Recorded.start_s`).
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -378,11 +383,13 @@ def plot_fit(path: Path, body: str, s: FitSeries, fits: Mapping[str, AxisFit]) -
         model = simulate_first_order(
             s.t_s, inputs[axis], f.tau_s, f.gain, y0=float(y[0]), delay_s=fits[axis].delay_s
         )
-        ax.plot(s.t_s, y, lw=1, label="measured")
-        ax.plot(s.t_s, model, "--", lw=1, label=f"fit tau {f.tau_s:.3f} s, gain {f.gain:.3g}")
+        ax.plot(s.t_s - start_s, y, lw=1, label="measured")
+        ax.plot(
+            s.t_s - start_s, model, "--", lw=1, label=f"fit tau {f.tau_s:.3f} s, gain {f.gain:.3g}"
+        )
         ax.set_ylabel(axis)
         ax.legend(fontsize=7, loc="upper right")
-    axes[-1].set_xlabel("time (s)")
+    axes[-1].set_xlabel("time from the bag's start (s)")
     axes[0].set_title(f"{body}: first-order fits from the bag")
     # Margins set for the figure's height (tight_layout would draw it once more to measure).
     height = fig.get_figheight()

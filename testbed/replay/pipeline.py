@@ -422,34 +422,72 @@ def check_decisions(scenario: Scenario, decisions: tuple[Any, ...]) -> dict[str,
 
 
 # -- plots ---------------------------------------------------------------------------------------
+def lost_spans(capture_time_s: FloatArray) -> FloatArray:
+    """(g, 2) ``[start, end]`` capture times (s) of the gaps where frames were lost.
+
+    A gap is a forward interval of at least 1.5 nominal periods (the median interval, as
+    :func:`stream_gaps` counts them).
+    """
+    t = np.maximum.accumulate(np.asarray(capture_time_s, dtype=np.float64))
+    if len(t) < 3:
+        return np.zeros((0, 2))
+    dt = np.diff(t)
+    forward = dt[dt > 0]
+    if not len(forward):
+        return np.zeros((0, 2))
+    gap = dt >= 1.5 * float(np.median(forward))
+    return np.stack([t[:-1][gap], t[1:][gap]], axis=1)
+
+
 def plot_tracks(path: Path, rec: Recorded, tracks: dict[str, FilterTrack]) -> None:
-    """Floor-plane tracks: raw mocap and filtered, per body (PNG)."""
+    """Tracks per body, raw mocap and filtered: the floor plane, and altitude over time (PNG).
+
+    The altitude panel's time axis is seconds from the bag's start (:attr:`Recorded.start_s`);
+    the gaps where mocap frames were lost are shaded in the body's colour.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6, 5))
+    t0 = rec.start_s
+    fig, (ax, az) = plt.subplots(2, 1, figsize=(7, 8), gridspec_kw={"height_ratios": [3, 1.4]})
     for b in rec.bodies:
-        ax.plot(
+        (dots,) = ax.plot(
             b.frames.position_m[:, 0], b.frames.position_m[:, 1], ".", ms=2, label=f"{b.body} mocap"
         )
+        colour = dots.get_color()
+        tc = b.frames.capture_time_s - t0
+        az.plot(tc, b.frames.position_m[:, 2], ".", ms=2, color=colour, label=f"{b.body} mocap")
         tr = tracks.get(b.body)
         if tr is not None and len(tr.t_s):
             ax.plot(tr.position_m[:, 0], tr.position_m[:, 1], "-", lw=1, label=f"{b.body} filtered")
+            az.plot(tr.t_s - t0, tr.position_m[:, 2], "-", lw=1, color=colour)
+        spans = lost_spans(b.frames.capture_time_s)
+        for k, (s0, s1) in enumerate(spans.tolist()):
+            az.axvspan(
+                s0 - t0, s1 - t0, color=colour, alpha=0.25, lw=0,
+                label=f"{b.body} lost frames ({len(spans)} gaps)" if k == 0 else None,
+            )  # fmt: skip
     ax.set_xlabel("x east (m)")
     ax.set_ylabel("y north (m)")
     ax.set_aspect("equal", adjustable="datalim")
     ax.legend(fontsize=7)
     ax.set_title("recorded mocap and filtered tracks")
+    az.set_xlabel("time from the bag's start (s)")
+    az.set_ylabel("z altitude (m)")
+    az.legend(fontsize=7, ncol=2)
     fig.tight_layout()
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=110)
     plt.close(fig)
 
 
-def plot_resim(path: Path, resim: dict[str, Resim]) -> None:
-    """Per axis and drone: recorded against re-simulated position over time (PNG)."""
+def plot_resim(path: Path, resim: dict[str, Resim], start_s: float = 0.0) -> None:
+    """Per axis and drone: recorded against re-simulated position over time (PNG).
+
+    Time on the axis is seconds from ``start_s`` (the bag's start, :attr:`Recorded.start_s`).
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -459,10 +497,10 @@ def plot_resim(path: Path, resim: dict[str, Resim]) -> None:
     for body, r in resim.items():
         for a, name in enumerate("xyz"):
             (line,) = axes[a].plot(
-                r.t_s, r.recorded_m[:, a], "-", lw=1.2, label=f"{body} {r.reference}"
+                r.t_s - start_s, r.recorded_m[:, a], "-", lw=1.2, label=f"{body} {r.reference}"
             )
             axes[a].plot(
-                r.t_s,
+                r.t_s - start_s,
                 r.simulated_m[:, a],
                 "--",
                 lw=1,
@@ -470,7 +508,7 @@ def plot_resim(path: Path, resim: dict[str, Resim]) -> None:
                 label=f"{body} resim",
             )
             axes[a].set_ylabel(f"{name} (m)")
-    axes[-1].set_xlabel("simulation time (s)")
+    axes[-1].set_xlabel("time from the bag's start (s)")
     axes[0].legend(fontsize=7, ncol=2)
     axes[0].set_title("re-simulated (open loop) against recorded")
     fig.tight_layout()

@@ -34,7 +34,9 @@ def test_recorder_requests_round_trip(tmp_path, fmt):
         rec.record_request(4.125, NAMES[1:], "reset")
         with pytest.raises(ValueError, match="expected one of takeoff, land, reset"):
             rec.record_request(5.0, NAMES, "flip")
-        path = rec.path
+        path, epoch_ns = rec.path, rec.epoch_ns
+    # Stamps on the epoch clock: the recorder's start plus the run's time.
+    assert epoch_ns > 1_600_000_000 * 10**9
     with open_bag(path) as bag:
         assert bag.topics["/ardrone1/ardrone/takeoff"].msgtype.replace("/msg/", "/") == (
             "std_msgs/Empty"
@@ -44,9 +46,9 @@ def test_recorder_requests_round_trip(tmp_path, fmt):
         r = read_recorded(bag)
     one, two = r.body("ardrone1").requests, r.body("ardrone2").requests
     assert one.kinds == ("takeoff", "land")
-    np.testing.assert_array_equal(one.t_ns, [0, 2_250_000_000])
+    np.testing.assert_array_equal(one.t_ns - epoch_ns, [0, 2_250_000_000])
     assert two.kinds == ("takeoff", "reset", "reset")
-    np.testing.assert_allclose(two.t_s, [0.0, 3.0, 4.125])
+    np.testing.assert_array_equal(two.t_ns - epoch_ns, [0, 3_000_000_000, 4_125_000_000])
     assert r.body("ardrone1").topics["takeoff"] == "/ardrone1/ardrone/takeoff"
     assert r.body("ardrone2").topics["land"] is None
 

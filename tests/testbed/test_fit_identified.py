@@ -118,10 +118,11 @@ def test_flying_span_from_recorded_requests(tmp_path):
         rec = read_recorded(bag)
     b = rec.body("ardrone1")
     start, end = flying_span(b, scenario.firmware.takeoff_altitude_m)
-    assert end == pytest.approx(LAND_S, abs=0.01)
+    t0 = rec.start_s  # the bag's start (stamps on the epoch clock)
+    assert end - t0 == pytest.approx(LAND_S, abs=0.01)
     z_at_start = np.interp(start, b.frames.capture_time_s, b.frames.position_m[:, 2])
     assert z_at_start >= scenario.firmware.takeoff_altitude_m - 0.05
-    assert 0.5 < start < LAND_S
+    assert 0.5 < start - t0 < LAND_S
     # Before it, the drone was still climbing.
     before = b.frames.capture_time_s < start
     assert b.frames.position_m[before, 2].max() < scenario.firmware.takeoff_altitude_m - 0.05

@@ -49,7 +49,10 @@ def _inline(scenario):
 def test_a_flight_recorded_through_both_writers_gives_the_same_bag(tmp_path, fmt):
     """Two drones flown 0.6 s (physics, mocap, filters, commands), every tick's recorder calls
     made on an inline and a process recorder alike: the same topics, types, stamps and bytes."""
-    scenario = load_scenario("lab_2drone")
+    # One start time for both (recording.start_time: bags that repeat byte for byte).
+    scenario = with_overrides(
+        load_scenario("lab_2drone"), {"recording.start_time": "2026-05-04T10:00:00Z"}
+    )
     assert scenario.recording.writer == "process"  # the default
     emu = MocapEmulator(
         scenario.mocap, NAMES, scenario.world.capture_volume, mocap_rng(scenario.seed)

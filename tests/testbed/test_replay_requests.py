@@ -85,7 +85,9 @@ def test_trial_like_flight_replays_below_a_centimetre(trial_bag):
     assert set(resim) == set(NAMES)
     for name, r in resim.items():
         assert r.reference == "ground_truth"
-        assert r.t_s[0] == pytest.approx(0.0)  # compared from the first take-off on
+        # Compared from the first take-off on (stamps on the bag's epoch clock).
+        first = min(float(b.requests.t_s[0]) for b in rec.bodies)
+        assert r.t_s[0] == pytest.approx(first, abs=1e-6)
         assert np.all(r.rmse_m < 0.01), (name, r.rmse_m)
         # The re-flight really took off and landed: it climbed to take-off altitude and
         # ended on the floor, as recorded.

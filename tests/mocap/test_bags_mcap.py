@@ -1,0 +1,118 @@
+"""The recorder's MCAP bags read with the independent ``mcap`` library and its ROS 2 decoder.
+
+A few ticks of a recording (frames, commands, estimates, ground truth, a decision, the scene
+and ``/tf``) through the real recorder: the bag's schemas and channels, its zstd chunks, and
+stamps on the epoch clock (the run's wall-clock start, or ``recording.start_time``).
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+
+from mocap.frames import Frame, FrameBatch
+from scenarios import load_scenario, with_overrides
+from testbed.drone.world import LabWorld
+from testbed.recorder import epoch_ns_of, open_recorder
+
+NAMES = ("ardrone1", "ardrone2")
+START = "2026-05-04T10:00:00Z"
+START_NS = int(dt.datetime(2026, 5, 4, 10, tzinfo=dt.UTC).timestamp()) * 10**9
+
+
+def _record(folder: Path, overrides: dict | None = None) -> tuple[Path, int]:
+    """A short recording of two hovering drones (real world, filters and recorder)."""
+    s = with_overrides(
+        load_scenario("lab_2drone"), {"recording.writer": "inline", **(overrides or {})}
+    )
+    pads = np.array([[-0.6, 0.0, 0.9], [0.6, 0.0, 0.9]])
+    with (
+        LabWorld.create(s, NAMES, initial_positions=pads, airborne=True) as w,
+        open_recorder(folder, s) as rec,
+    ):
+        rec.record_request(0.0, NAMES, "takeoff")
+        for k in range(40):
+            st = w.state()
+            t = st.t_s
+            frames = FrameBatch.from_frames(
+                NAMES,
+                [
+                    Frame(n, t, t + 0.01, st.position_m[i], st.quaternion_xyzw[i])
+                    for i, n in enumerate(NAMES)
+                ],
+            )
+            rec.record_frames(frames)
+            rec.record_ground_truth(t, st)
+            rec.record_commands(t, NAMES, np.zeros((2, 4)))
+            if k == 20:
+                rec.record_decision(
+                    t,
+                    0,
+                    np.zeros((2, 3), int),
+                    np.zeros(2, int),
+                    np.ones((2, 3), int),
+                    0.1,
+                    3,
+                    0,
+                    uavs=NAMES,
+                )
+            w.step()
+        assert rec.path is not None
+        return rec.path, rec.epoch_ns
+
+
+def _read(bag: Path) -> tuple[dict, dict, list, set[str]]:
+    (storage,) = bag.glob("*.mcap")
+    with storage.open("rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        summary = reader.get_summary()
+        assert summary is not None
+        schemas = {s.id: s.name for s in summary.schemas.values()}
+        channels = {c.topic: schemas[c.schema_id] for c in summary.channels.values()}
+        compression = {ci.compression for ci in summary.chunk_indexes}
+        decoded = list(reader.iter_decoded_messages())
+    return channels, summary.statistics.__dict__, decoded, compression
+
+
+def test_an_mcap_bag_has_zstd_chunks_its_schemas_and_epoch_stamps(tmp_path: Path) -> None:
+    before = time.time_ns()
+    bag, epoch_ns = _record(tmp_path / "now")
+    assert before <= epoch_ns <= time.time_ns()
+    channels, stats, decoded, compression = _read(bag)
+    assert compression == {"zstd"}
+    assert channels["/vrpn_client_node/ardrone1/pose"] == "geometry_msgs/msg/PoseStamped"
+    assert channels["/ardrone2/cmd_vel"] == "geometry_msgs/msg/Twist"
+    assert channels["/ardrone1/ground_truth"] == "nav_msgs/msg/Odometry"
+    assert channels["/testbed/scenario"] == "std_msgs/msg/String"
+    # Every stamp on the run's clock: log times and header stamps from the start on.
+    assert stats["message_start_time"] >= epoch_ns
+    assert stats["message_end_time"] < epoch_ns + 10 * 10**9
+    poses = [d for d in decoded if d.channel.topic == "/vrpn_client_node/ardrone1/pose"]
+    assert len(poses) == 40
+    h = poses[0].decoded_message.header.stamp
+    assert h.sec * 10**9 + h.nanosec >= epoch_ns
+
+
+def test_recording_start_time_gives_reproducible_stamps(tmp_path: Path) -> None:
+    s = with_overrides(load_scenario("lab_2drone"), {"recording.start_time": START})
+    assert epoch_ns_of(s.recording) == START_NS
+    a, ea = _record(tmp_path / "a", {"recording.start_time": START})
+    b, eb = _record(tmp_path / "b", {"recording.start_time": START})
+    assert ea == eb == START_NS
+    _, sa, da, _ = _read(a)
+    _, sb, db, _ = _read(b)
+    assert sa["message_start_time"] == sb["message_start_time"] == START_NS
+    assert [(m.channel.topic, m.message.log_time) for m in da] == [
+        (m.channel.topic, m.message.log_time) for m in db
+    ]
+
+
+def test_a_start_time_without_a_zone_is_refused() -> None:
+    with pytest.raises(Exception, match="start_time"):
+        with_overrides(load_scenario("lab_2drone"), {"recording.start_time": "2026-05-04T10:00:00"})
