@@ -13,8 +13,10 @@ Usage (a trial, a tuning run, a replay's re-simulation)::
 
 Topics (``mocap.bags.messages``): ``/vrpn_client_node/<body>/pose``, ``/<body>/cmd_vel``,
 ``/<body>/estimate``, ``/<body>/ground_truth``, ``/<body>/ardrone/{takeoff,land,reset}``
-(``std_msgs/Empty``, as ardrone_autonomy receives them), ``/testbed/decision`` and the resolved
-scenario on ``/testbed/scenario`` at the run's start. Stamps are integer nanoseconds on an epoch
+(``std_msgs/Empty``, as ardrone_autonomy receives them), ``/testbed/decision``, the 3-D scene on
+``/testbed/scene`` (``visualization_msgs/MarkerArray``) and ``/tf`` (``tf2_msgs/TFMessage``:
+``world`` to each body, true, and to ``<body>/estimate``; :mod:`testbed.live.markers`), and the
+resolved scenario on ``/testbed/scenario`` at the run's start. Stamps are integer nanoseconds on an epoch
 clock: the run's time plus its start (``recording.start_time``, else the wall clock when the
 bag opens, :func:`epoch_ns_of`); a mocap frame is logged at its arrival time with its capture
 time in the header.
@@ -50,6 +52,8 @@ from mocap.frames import FrameBatch
 from scenarios import Scenario, to_toml
 from scenarios.run import Recording
 from testbed.drone.state import WorldState
+from testbed.live.markers import BagScene
+from testbed.live.scene import WORLD_FRAME, yaw_quaternions
 from testbed.live.server import LiveView
 
 log = logging.getLogger(__name__)
@@ -104,6 +108,7 @@ class Recorder:
         live: the live view (``--live``) every call is also handed to, or None.
         epoch_ns: the bag's clock at the run's t = 0 (integer epoch nanoseconds): every stamp
             is this plus the run's time.
+        scenario: the run's scenario, for the scene and ``/tf`` in the bag (None: neither).
     """
 
     def __init__(
@@ -112,11 +117,14 @@ class Recorder:
         recording: Recording,
         live: LiveView | None = None,
         epoch_ns: int = 0,
+        scenario: Scenario | None = None,
     ) -> None:
         self.writer = writer
         self.recording = recording
         self.live = live
         self.epoch_ns = int(epoch_ns)
+        # The 3-D scene and /tf in the bag (testbed.live.markers), built from what is recorded.
+        self._scene = None if writer is None or scenario is None else BagScene(scenario)
         self._gt_period_ns = msgs.NS_PER_S // recording.ground_truth_hz
         self._gt_next_ns: int | None = None
         # Below this time (seconds) a ground-truth call certainly falls in the period of
@@ -245,6 +253,13 @@ class Recorder:
         bodies = estimate.bodies
         payload = (self._ns(t_s), bodies, rows, raw)
         w.write_group("odometry", msgs.ODOMETRY, self._group_topics("est", bodies), rows, payload)
+        if self._scene is not None:
+            names = [bodies[i] for i in rows]
+            pos = np.asarray(estimate.position_m)[rows]
+            q = yaw_quaternions(np.asarray(estimate.yaw_rad)[rows])
+            self._write_tf(t_s, [f"{n}/estimate" for n in names], pos, q)
+            self._scene.estimate(names, pos)
+            self._write_scene(t_s)
 
     def record_ground_truth(self, t_s: float, state: WorldState) -> None:
         """The simulator's true state; written at ``recording.ground_truth_hz`` at most.
@@ -272,6 +287,38 @@ class Recorder:
         topics = self._group_topics("gt", bodies)
         payload = (stamp + self.epoch_ns, bodies, rows, raw)
         w.write_group("odometry", msgs.ODOMETRY, topics, rows, payload)
+        if self._scene is not None:
+            self._write_tf(t_s, bodies, state.position_m, state.quaternion_xyzw)
+            self._scene.truth(bodies, state.position_m)
+            self._write_scene(t_s)
+
+    def _write_tf(
+        self, t_s: float, children: Sequence[str], position_m: FloatArray, q_xyzw: FloatArray
+    ) -> None:
+        """``world`` to each of ``children`` on ``/tf`` (one TFMessage)."""
+        w = self.writer
+        if w is None:
+            return
+        values = np.hstack(
+            [np.asarray(position_m).reshape(-1, 3), np.asarray(q_xyzw).reshape(-1, 4)]
+        )
+        stamp = self._ns(t_s)
+        data = msgs.tf_bytes(w.encoding, stamp, WORLD_FRAME, list(children), values)
+        w.write_raw(msgs.TF_TOPIC, msgs.TF_MESSAGE, stamp, data)
+
+    def _write_scene(self, t_s: float) -> None:
+        """The scene's markers on ``/testbed/scene`` when due (testbed.live.markers)."""
+        w = self.writer
+        markers = None if self._scene is None else self._scene.due(t_s)
+        if w is None or not markers:
+            return
+        stamp = self._ns(t_s)
+        w.write_raw(
+            msgs.SCENE_TOPIC,
+            msgs.MARKER_ARRAY,
+            stamp,
+            msgs.marker_array_bytes(w.encoding, stamp, markers),
+        )
 
     def record_decision(
         self,
@@ -308,6 +355,8 @@ class Recorder:
         w = self.writer
         if w is None:
             return
+        if self._scene is not None:
+            self._scene.decision(next_state, tuple(uavs))
         d = msgs.Decision(
             stamp_ns=self._ns(t_s),
             episode=int(episode),
@@ -344,7 +393,7 @@ def open_recorder(
     if live is not None:
         live.epoch_ns = epoch_ns  # the live view on the bag's clock
     if not recording.enabled:
-        yield Recorder(None, recording, live, epoch_ns)
+        yield Recorder(None, recording, live, epoch_ns, scenario)
         return
     bag_format = resolve_format(recording, fmt)
     path = bag_path(Path(folder), bag_format, stem)
@@ -355,7 +404,7 @@ def open_recorder(
     )
     writer.open()
     try:
-        rec = Recorder(writer, recording, live, epoch_ns)
+        rec = Recorder(writer, recording, live, epoch_ns, scenario)
         rec.record_scenario(scenario)
         yield rec
     finally:

@@ -40,6 +40,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal, get_args
 
+try:  # zstd as rosbags reads it: the standard library's from Python 3.14, its backport before
+    from compression import zstd  # type: ignore[import-not-found, unused-ignore]
+except ImportError:
+    from backports import zstd  # type: ignore[no-redef, unused-ignore]
+import apsw
 from rosbags.highlevel import AnyReader, AnyReaderError
 from rosbags.interfaces import Connection, Nodetype
 from rosbags.rosbag1 import ReaderError as Ros1ReaderError
@@ -51,7 +56,7 @@ from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, get_typestore
 from rosbags.typesys.store import Typestore
 
-from mocap.bags.messages import expand_group
+from mocap.bags.messages import ROS1_PRESERIALISED, expand_group
 from mocap.bags.salvage import salvage_counts
 from scenarios import InputError
 
@@ -283,7 +288,10 @@ class BagWriter:
             }
             if missing:
                 store.register(missing)
-            seq_prefix = header_first_only(self.typestore, msgtype)
+            # Scene and /tf bytes come built with ROS 1's definitions (write_raw only).
+            seq_prefix = msgtype not in ROS1_PRESERIALISED and header_first_only(
+                self.typestore, msgtype
+            )
             conn = writer.add_connection(topic, msgtype, typestore=store)
         else:
             seq_prefix = False
@@ -464,6 +472,7 @@ READER_ERRORS: tuple[type[Exception], ...] = (
     Ros2ReaderError,
     SerdeError,
     sqlite3.DatabaseError,
+    apsw.Error,  # rosbags reads sqlite3 bags through apsw
 )
 # What cut or garbled bytes make the decoding code raise (a length field read as a huge
 # count, a chunk that does not decompress, text that is not UTF-8, a header cut short):
@@ -481,9 +490,12 @@ BYTE_ERRORS: tuple[type[Exception], ...] = (
     AssertionError,  # rosbags' ROS 1 reader asserts on the bytes it reads
     zlib.error,
     lzma.LZMAError,
+    zstd.ZstdError,  # a damaged zstd chunk of an MCAP bag
 )
 # The packages outside the standard library that read a bag's bytes on rosbags' behalf.
-READING_PACKAGES = frozenset({"rosbags", "lz4", "zstandard", "ruamel", "yaml"})
+READING_PACKAGES = frozenset(
+    {"rosbags", "lz4", "zstandard", "backports", "compression", "ruamel", "yaml"}
+)
 
 
 def _raised_by_reader(exc: BaseException) -> bool:

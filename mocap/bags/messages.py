@@ -27,14 +27,14 @@ is in the drone's order ``(linear.y, linear.x, linear.z, angular.z)``.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import cache
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from rosbags.typesys import get_types_from_msg
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
 from mocap.bags import rosmsg, wire
@@ -626,3 +626,137 @@ def decision_from_msg(msg: object) -> Decision:
 def string_msg(text: str) -> object:
     """A ``std_msgs/String``."""
     return _String(data=text)
+
+
+# -- the 3-D scene and /tf (RViz's and Foxglove's types) ---------------------------------------
+MARKER_ARRAY = "visualization_msgs/msg/MarkerArray"
+TF_MESSAGE = "tf2_msgs/msg/TFMessage"
+SCENE_TOPIC = "/testbed/scene"
+TF_TOPIC = "/tf"
+# Types whose ROS 1 bytes are built here with ROS 1's own definitions (a Header in every
+# Marker and TransformStamped, with its seq): written pre-serialised, never by ``write``.
+ROS1_PRESERIALISED = frozenset({MARKER_ARRAY, TF_MESSAGE})
+# visualization_msgs/Marker types and actions.
+MARKER_CUBE, MARKER_LINE_STRIP, MARKER_LINE_LIST, MARKER_CUBE_LIST = 1, 4, 5, 6
+MARKER_TEXT, MARKER_TRIANGLE_LIST = 9, 11
+
+
+@dataclass(frozen=True)
+class MarkerSpec:
+    """One ``visualization_msgs/Marker`` as plain data (ADD, lifetime 0: it stays until replaced).
+
+    Attributes:
+        ns, id: the marker's name space and id (one marker per pair in a viewer).
+        type: a Marker type (``MARKER_*``).
+        frame_id: the frame of its coordinates.
+        position_m: (3,) the marker's pose position (orientation identity).
+        scale: (3,) Marker scale (a line's width in x; a cube's or list cube's size).
+        rgba: colour in [0, 1].
+        points: (k, 3) points, metres (lines, cube lists, triangle lists), or empty.
+        text: the text of a TEXT_VIEW_FACING marker.
+    """
+
+    ns: str
+    id: int
+    type: int
+    frame_id: str
+    position_m: tuple[float, float, float]
+    scale: tuple[float, float, float]
+    rgba: tuple[float, float, float, float]
+    points: tuple[tuple[float, float, float], ...] = ()
+    text: str = ""
+
+
+@cache
+def ros1_typestore() -> Typestore:
+    """ROS 1 Noetic's types, with tf2_msgs/TFMessage (of Noetic's TransformStamped) added."""
+    store = get_typestore(Stores.ROS1_NOETIC)
+    if TF_MESSAGE not in store.fielddefs:
+        store.register({TF_MESSAGE: TYPESTORE.fielddefs[TF_MESSAGE]})
+    return store
+
+
+def _store_of(encoding: str) -> Typestore:
+    return ros1_typestore() if encoding == "ros1" else TYPESTORE
+
+
+def _header_of(store: Typestore, encoding: str, stamp_ns: int, frame_id: str) -> Any:
+    t = store.types
+    sec, nsec = divmod(int(stamp_ns), NS_PER_S)
+    if encoding == "ros1":
+        return t["std_msgs/msg/Header"](
+            seq=0, stamp=t["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec), frame_id=frame_id
+        )
+    return t["std_msgs/msg/Header"](
+        stamp=t["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec), frame_id=frame_id
+    )
+
+
+def _serialize(store: Typestore, encoding: str, msg: object, msgtype: str) -> bytes:
+    if encoding == "ros1":
+        return bytes(store.serialize_ros1(msg, msgtype))
+    return bytes(store.serialize_cdr(msg, msgtype))
+
+
+def tf_bytes(
+    encoding: str, stamp_ns: int, parent: str, children: Sequence[str], values: FloatArray
+) -> bytes:
+    """One ``tf2_msgs/TFMessage``: ``parent`` to each child, ``values`` (n, 7) ``x y z qx qy qz qw``."""
+    store = _store_of(encoding)
+    t = store.types
+    rows = np.asarray(values, dtype=np.float64).reshape(-1, 7).tolist()
+    transforms = [
+        t["geometry_msgs/msg/TransformStamped"](
+            header=_header_of(store, encoding, stamp_ns, parent),
+            child_frame_id=child,
+            transform=t["geometry_msgs/msg/Transform"](
+                translation=t["geometry_msgs/msg/Vector3"](x=r[0], y=r[1], z=r[2]),
+                rotation=t["geometry_msgs/msg/Quaternion"](x=r[3], y=r[4], z=r[5], w=r[6]),
+            ),
+        )
+        for child, r in zip(children, rows, strict=True)
+    ]
+    return _serialize(store, encoding, t[TF_MESSAGE](transforms=transforms), TF_MESSAGE)
+
+
+def marker_array_bytes(encoding: str, stamp_ns: int, markers: Sequence[MarkerSpec]) -> bytes:
+    """One ``visualization_msgs/MarkerArray`` of ``markers`` stamped ``stamp_ns``."""
+    store = _store_of(encoding)
+    t = store.types
+    point, colour = t["geometry_msgs/msg/Point"], t["std_msgs/msg/ColorRGBA"]
+    fields = {name for name, _ in store.fielddefs["visualization_msgs/msg/Marker"][1]}
+    out = []
+    for m in markers:
+        kw: dict[str, Any] = {
+            "header": _header_of(store, encoding, stamp_ns, m.frame_id),
+            "ns": m.ns,
+            "id": int(m.id),
+            "type": int(m.type),
+            "action": 0,
+            "pose": t["geometry_msgs/msg/Pose"](
+                position=point(x=m.position_m[0], y=m.position_m[1], z=m.position_m[2]),
+                orientation=t["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
+            ),
+            "scale": t["geometry_msgs/msg/Vector3"](x=m.scale[0], y=m.scale[1], z=m.scale[2]),
+            "color": colour(r=m.rgba[0], g=m.rgba[1], b=m.rgba[2], a=m.rgba[3]),
+            "lifetime": t["builtin_interfaces/msg/Duration"](sec=0, nanosec=0),
+            "frame_locked": m.frame_id != "world",
+            "points": [point(x=p[0], y=p[1], z=p[2]) for p in m.points],
+            "colors": [],
+            "text": m.text,
+            "mesh_resource": "",
+            "mesh_use_embedded_materials": False,
+        }
+        if "texture" in fields:  # ROS 2's Marker (Humble on) has textures and mesh files
+            kw.update(
+                texture_resource="",
+                texture=t["sensor_msgs/msg/CompressedImage"](
+                    header=_header_of(store, encoding, 0, ""), format="", data=np.zeros(0, np.uint8)
+                ),
+                uv_coordinates=[],
+                mesh_file=t["visualization_msgs/msg/MeshFile"](
+                    filename="", data=np.zeros(0, np.uint8)
+                ),
+            )
+        out.append(t["visualization_msgs/msg/Marker"](**kw))
+    return _serialize(store, encoding, t[MARKER_ARRAY](markers=out), MARKER_ARRAY)

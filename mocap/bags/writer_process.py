@@ -314,7 +314,9 @@ class ProcessBagWriter:
             raise RuntimeError(f"bag {self.path} is not open")
         if self.format == "ros1":
             # KeyError for an unknown type, ValueError for a Header ROS 1 cannot take.
-            seq_prefix = header_first_only(self.typestore, msgtype)
+            seq_prefix = msgtype not in msgs.ROS1_PRESERIALISED and header_first_only(
+                self.typestore, msgtype
+            )
         else:
             self.typestore.generate_msgdef(msgtype, ros_version=2)  # TypesysError if unknown
             seq_prefix = False

@@ -6,6 +6,9 @@ policy, seed and episodes, so the same flight):
 - ``rtf_trial_full``: physics 400 Hz, firmware 200 Hz, link, control 50 Hz, mocap 100 Hz, filters,
   learner and the bag (simulated seconds per wall second of the flight, training excluded);
 - ``rtf_trial_no_recording``: the same trial with ``recording.enabled = false``;
+- ``rtf_trial_live``: the full trial with ``--live``'s Foxglove server streaming to a viewer
+  subscribed to every channel (:mod:`testbed.live.probe`, its own process), and
+  ``live_cost_fraction`` = ``1 - rtf_trial_live / rtf_trial_full`` (target: at most 0.10);
 - ``rtf_trial_filterpy_filters``: the full trial with ``filter.backend = "filterpy"``, one
   filterpy ``KalmanFilter`` per body, the reference path of the filters that ``lab_2drone``
   runs compiled (``backend = "compiled"``, equal to filterpy's within 1e-9, ``mocap/filter_kernel.py``);
@@ -31,6 +34,8 @@ import argparse
 import contextlib
 import functools
 import resource
+import subprocess
+import sys
 import tempfile
 import time
 from collections import defaultdict
@@ -44,6 +49,7 @@ from mocap import FilterBank, MocapEmulator
 from scenarios import Scenario, load_scenario, with_overrides
 from testbed.benchmarks.physics import time_bare, time_world
 from testbed.drone import LabWorld
+from testbed.live.server import LiveView, start_live
 from testbed.recorder import Recorder, open_recorder
 from testbed.trial.flight import FlightLoop
 from testbed.trial.run import TrialOptions, TrialResult, prepare_team, run_trial
@@ -111,7 +117,7 @@ def _children_cpu_s() -> float:
 
 
 def fly(
-    s: Scenario, policy: Path, folder: Path, episodes: int
+    s: Scenario, policy: Path, folder: Path, episodes: int, live: LiveView | None = None
 ) -> tuple[float, float, float, float]:
     """One trial flown with ``policy``.
 
@@ -122,11 +128,36 @@ def fly(
     options = TrialOptions(episodes, learn=True, first_episode=int(info["episodes_done"]))
     result = TrialResult()
     child0 = _children_cpu_s()
-    with open_recorder(folder, s) as rec, FlightLoop.create(s, rec) as loop:
+    with open_recorder(folder, s, live=live) as rec, FlightLoop.create(s, rec) as loop:
         cpu0 = time.process_time()
         run_trial(loop, game, team, options, result)
         cpu = time.process_time() - cpu0
     return loop.t_s, result.flight_wall_s, cpu, _children_cpu_s() - child0
+
+
+def fly_live(
+    s: Scenario, policy: Path, folder: Path, episodes: int
+) -> tuple[float, float, float, float]:
+    """:func:`fly` with ``--live``'s server streaming to a viewer subscribed to every channel.
+
+    The viewer is :mod:`testbed.live.probe` in its own process (as Foxglove would be); the
+    flight starts once it has subscribed to the scene.
+    """
+    live = start_live(0)
+    probe = subprocess.Popen(
+        [sys.executable, "-m", "testbed.live.probe", str(live.port), "600"],
+        stdout=subprocess.DEVNULL,
+    )
+    try:
+        view = LiveView(live, s)
+        deadline = time.monotonic() + 30.0
+        while not view.watched() and time.monotonic() < deadline:
+            time.sleep(0.02)
+        return fly(s, policy, folder, episodes, live=view)
+    finally:
+        live.stop()
+        probe.terminate()
+        probe.wait(timeout=30)
 
 
 def run(args: argparse.Namespace) -> dict[str, float]:
@@ -156,10 +187,16 @@ def run(args: argparse.Namespace) -> dict[str, float]:
                 flown = fly(scenario, policy, folder, episodes)
                 if label not in best or flown[1] < best[label][1]:
                     best[label] = flown
+            (root / f"live{rep}").mkdir()
+            flown = fly_live(s, policy, root / f"live{rep}", episodes)
+            if "live" not in best or flown[1] < best["live"][1]:
+                best["live"] = flown
         for label, (sim, wall, cpu, _) in best.items():
             out[f"rtf_trial_{label}"] = sim / wall
             out[f"cpu_rtf_trial_{label}"] = sim / max(cpu, 1e-9)
             out[f"sim_s_trial_{label}"] = sim
+        # --live with a viewer watching costs this fraction of the full trial's speed.
+        out["live_cost_fraction"] = 1.0 - out["rtf_trial_live"] / out["rtf_trial_full"]
         # The bag writer's own CPU, on the other core (start-up and imports included).
         out["writer_cpu_ms_per_sim_s"] = 1e3 * best["full"][3] / best["full"][0]
         bare_s = 2.0 if args.quick else 20.0

@@ -290,6 +290,10 @@ class LiveView:
         self._add_json("/decision", "testbed.Decision", DECISION_FIELDS)
         self._add_json("/tracking_error", "testbed.TrackingError", tuple(names))
 
+    def watched(self) -> bool:
+        """Whether a viewer subscribes to the scene now."""
+        return bool(self._scene.has_sinks())
+
     def _add_json(self, topic: str, name: str, fields: Sequence[str]) -> None:
         schema = {
             "title": name,

@@ -116,3 +116,35 @@ def test_recording_start_time_gives_reproducible_stamps(tmp_path: Path) -> None:
 def test_a_start_time_without_a_zone_is_refused() -> None:
     with pytest.raises(Exception, match="start_time"):
         with_overrides(load_scenario("lab_2drone"), {"recording.start_time": "2026-05-04T10:00:00"})
+
+
+def test_the_scene_and_tf_are_in_the_bag_as_rviz_and_foxglove_read_them(tmp_path: Path) -> None:
+    bag, _ = _record(tmp_path / "scene")
+    channels, _, decoded, _ = _read(bag)
+    assert channels["/testbed/scene"] == "visualization_msgs/msg/MarkerArray"
+    assert channels["/tf"] == "tf2_msgs/msg/TFMessage"
+    scene = [d.decoded_message for d in decoded if d.channel.topic == "/testbed/scene"]
+    spaces = {m.ns for arr in scene for m in arr.markers}
+    assert {"capture_volume", "grid", "levels", "field", "ardrone1/hull", "ardrone2/fov"} <= spaces
+    assert {"ardrone1/footprint", "ardrone2/footprint"} <= spaces
+    hull = next(m for arr in scene for m in arr.markers if m.ns == "ardrone1/hull" and m.type == 1)
+    assert hull.header.frame_id == "ardrone1" and hull.frame_locked
+    tfs = [d.decoded_message for d in decoded if d.channel.topic == "/tf"]
+    children = {t.child_frame_id for msg in tfs for t in msg.transforms}
+    assert {"ardrone1", "ardrone2"} <= children
+    assert all(t.header.frame_id == "world" for msg in tfs for t in msg.transforms)
+
+
+def test_a_ros1_bag_has_the_scene_and_tf_with_ros1_definitions(tmp_path: Path) -> None:
+    from mocap.bags.bagfile import open_bag
+
+    bag, _ = _record(tmp_path / "r1", {"recording.bag_format": "ros1"})
+    with open_bag(bag) as reader:
+        conns = {c.topic: c for c in reader._reader.connections}
+        # md5 sums as ROS 1 (rosbag, RViz) computes them for these types.
+        assert conns["/tf"].digest == "94810edda583a504dfda3829e70d7eec"
+        assert conns["/testbed/scene"].digest == "d155b9ce5188fbaf89745847fd5882d7"
+        tf = next(reader.messages(["/tf"])).message
+        assert tf.transforms[0].header.frame_id == "world"
+        arr = next(reader.messages(["/testbed/scene"])).message
+        assert "capture_volume" in {m.ns for m in arr.markers}

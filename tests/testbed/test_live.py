@@ -185,3 +185,23 @@ def test_the_scene_has_the_lab_and_each_drone() -> None:
     assert ents[f"{names[1]}/path"].lines[0].points.shape == (2, 3)
     # Both footprints overlap: drawn in the overlap colour.
     assert ents[f"{names[0]}/footprint"].triangles[0].colour == sc.OVERLAP_COLOUR
+
+
+def test_the_layout_file_shows_the_scene_and_plots_what_is_published() -> None:
+    layout = json.loads((Path(__file__).parents[2] / "docs" / "foxglove_layout.json").read_text())
+    panels = layout["configById"]
+    three_d = next(v for k, v in panels.items() if k.startswith("3D!"))
+    assert three_d["followTf"] == "world"
+    assert {"/scene", "/testbed/scene", "/tf"} <= set(three_d["topics"])
+    plotted = {
+        p["value"].split(".")[0]
+        for k, v in panels.items()
+        if k.startswith("Plot!")
+        for p in v["paths"]
+    }
+    live_topics = {"/tracking_error", "/decision"}
+    bag_topics = {"/testbed/decision", "/ardrone1/estimate", "/ardrone1/ground_truth"}
+    assert plotted <= live_topics | bag_topics and live_topics <= plotted
+    # The mosaic names only configured panels.
+    names = json.dumps(layout["layout"])
+    assert all(k in names for k in panels)

@@ -13,12 +13,19 @@ def test_bench_trial_quick_writes_the_figures(tmp_path, capsys) -> None:
         main(["bench", "trial", "--quick", "--json", str(out), "--out", str(tmp_path / "r")]) == 0
     )
     f = json.loads(out.read_text())
-    for key in ("rtf_trial_full", "rtf_trial_no_recording", "rtf_trial_filterpy_filters"):
+    for key in (
+        "rtf_trial_full",
+        "rtf_trial_no_recording",
+        "rtf_trial_filterpy_filters",
+        "rtf_trial_live",
+    ):
         assert f[key] > 0
+    assert f["live_cost_fraction"] < 1.0
     # The cases fly the same flight (same policy, seed and episode) whatever they record.
     assert (
         f["sim_s_trial_full"] == f["sim_s_trial_no_recording"] == f["sim_s_trial_filterpy_filters"]
     )
+    assert f["sim_s_trial_live"] == f["sim_s_trial_full"]
     assert 0 < f["ratio_to_bare_physics"] < float("inf")
     assert f["writer_cpu_ms_per_sim_s"] > 0  # the bag was written by its own process
     timed = ("world", "mocap_emulator", "filters", "controller", "recorder", "learner")
