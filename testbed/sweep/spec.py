@@ -60,7 +60,7 @@ RUN_KEYS = ("command", "status", "reason", "started_utc", "argv", "python", "wal
 #: The top-level ``summary.json`` keys each sweepable command writes; a figure is one of
 #: them or a dotted path under one (``acceptance.passed``). Checked before any run starts,
 #: so a misspelt figure is refused rather than giving an empty column. Pinned against a real
-#: learn summary by tests/testbed/test_reliability_sweep.py: a command's new key goes here.
+#: learn and a real trial summary by tests/testbed/test_reliability_sweep.py: a command's new key goes here.
 SUMMARY_KEYS: dict[str, frozenset[str]] = {
     "learn": frozenset(
         (
@@ -70,7 +70,7 @@ SUMMARY_KEYS: dict[str, frozenset[str]] = {
             "theta_bytes_per_agent", "agents_mode", "greedy_success_rate", "greedy_mean_steps",
             "greedy_starts", "greedy_max_steps", "engine", "eval_engine", "episodes_done",
             "fewer_uavs_can_cover", "min_team_size", "solo_cover_cells",
-            "solo_cover_configurations", "agents", "dead_agent",
+            "solo_cover_configurations", "idle_uav_configurations", "agents", "dead_agent",
         )
     ),
     "trial": frozenset(
@@ -82,6 +82,10 @@ SUMMARY_KEYS: dict[str, frozenset[str]] = {
             "policy_after_trial", "real_time_factor", "seed", "sim_time_s", "solo_cover_cells",
             "solo_cover_configurations", "tracking_rmse_m", "train_last50_mean_steps",
             "train_wall_s", "trained_episodes", "disk_full", "agents", "dead_agent",
+            "idle_uav_configurations", "tracking_rmse_flight_m", "tracking_rmse_settled_m",
+            "max_tilt_deg", "max_speed_m_s", "max_climb_m_s", "use_sim_time", "latency_ms_p50",
+            "latency_ms_p99", "latency_periods_p99", "latency_samples", "messages_received",
+            "safety_events",
         )
     ),
     "tune": frozenset(

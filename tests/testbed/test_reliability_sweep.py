@@ -3,6 +3,7 @@ summary of that command has; after the runs, a figure no completed summary holds
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
@@ -64,6 +65,19 @@ def test_summary_keys_cover_a_real_learn_summary(tmp_path: Path) -> None:
     summary = learn_run(s, "fsr", 2, tmp_path / "learn")
     unknown = set(summary) - SUMMARY_KEYS["learn"] - set(RUN_KEYS)
     assert not unknown, f"add {sorted(unknown)} to SUMMARY_KEYS['learn']"
+
+
+def test_summary_keys_cover_a_real_trial_summary(tmp_path: Path) -> None:
+    """Every key a (short, simulated) trial writes is a figure the sweep accepts."""
+    out = tmp_path / "trial"
+    scenario = tmp_path / "short.toml"
+    scenario.write_text(
+        'extends = "lab_2drone"\nname = "short"\n[trial]\ntrain_episodes = 20\nmax_steps = 2\n'
+    )
+    main(["trial", str(scenario), "--episodes", "1", "--quiet", "--out", str(out)])
+    summary = json.loads((out / "summary.json").read_text())
+    unknown = set(summary) - SUMMARY_KEYS["trial"] - set(RUN_KEYS)
+    assert not unknown, f"add {sorted(unknown)} to SUMMARY_KEYS['trial']"
 
 
 def test_figure_no_completed_run_has_is_found() -> None:
