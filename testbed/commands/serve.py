@@ -2,7 +2,7 @@
 
 ``testbed serve SCENARIO [--real-time-factor X] [--topics MAP.toml] [--root-namespace]
 [--duration S] [--start-master] [--sim-time] [--silence-mocap BODY@S] [--battery PERCENT]
-[--seed N] [--bag-format F] [--out DIR] [--quiet]``: the simulated lab on ROS 1.
+[--seed N] [--bag-format F] [--live [PORT]] [--out DIR] [--quiet]``: the simulated lab on ROS 1.
 
 Publishes what a lab's drivers publish (vrpn_client_ros poses and /tf, ardrone_autonomy
 navdata, IMU and odometry) and obeys ``cmd_vel`` and take-off/land/reset
@@ -15,7 +15,8 @@ sim time the factor must be 1.
 Runs until SIGINT/SIGTERM (or ``--duration`` simulated seconds), then lands every drone and
 closes its bag. Writes into DIR: ``summary.json``, ``scenario.toml``, the bag (``trial.mcap``
 or as ``--bag-format``), ``ros_msgs/`` (the ``ardrone_autonomy`` message package for
-``rostopic echo``). Exit 0 after ``--duration``, 130 after a signal, 2 for bad input.
+``rostopic echo``). ``--live [PORT]`` streams the lab to Foxglove (:mod:`testbed.live.server`,
+default port 8765). Exit 0 after ``--duration``, 130 after a signal, 2 for bad input.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ from pathlib import Path
 
 from scenarios import InputError, load_scenario, with_overrides
 from testbed.commands._common import add_out, add_quiet, add_seed
+from testbed.live.server import LiveView, add_live, start_live
 from testbed.recorder import add_bag_format, open_recorder
 from testbed.runs import Interrupted, open_run, to_jsonable
 
@@ -113,6 +115,7 @@ def register(parser: argparse.ArgumentParser) -> None:
     )
     add_seed(parser)
     add_bag_format(parser)
+    add_live(parser)
     add_out(parser)
     add_quiet(parser)
 
@@ -171,6 +174,10 @@ def run(args: argparse.Namespace) -> int:
     import_rospy()  # a missing ROS is a one-line error here, not after the world is built
     out = args.out
     with contextlib.ExitStack() as stack:
+        # --live: the port is taken (or refused in one line, exit 2) before any master or run.
+        live = start_live(args.live) if getattr(args, "live", None) is not None else None
+        if live is not None:
+            stack.callback(live.stop)
         uri = stack.enter_context(_master(args.start_master))
         master = MasterClient(uri)
         if args.sim_time and master.answers():
@@ -213,7 +220,11 @@ def run(args: argparse.Namespace) -> int:
                         print(f"    {line}")
 
             children0 = _children_cpu_s()
-            with open_recorder(run_folder.path, scenario, fmt=args.bag_format) as rec:
+            view = None if live is None else LiveView(live, scenario)
+            if live is not None:
+                s["live"] = live.url
+                print(f"live: {live.url} (Foxglove: Open connection, Foxglove WebSocket)")
+            with open_recorder(run_folder.path, scenario, fmt=args.bag_format, live=view) as rec:
                 s["bag"] = str(rec.path) if rec.path else None
                 try:
                     stats = serve(

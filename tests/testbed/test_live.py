@@ -205,3 +205,39 @@ def test_the_layout_file_shows_the_scene_and_plots_what_is_published() -> None:
     # The mosaic names only configured panels.
     names = json.dumps(layout["layout"])
     assert all(k in names for k in panels)
+
+
+def test_serve_live_streams_the_served_lab(tmp_path: Path) -> None:
+    """``serve --start-master --duration S --live PORT``: a viewer gets the scene and /tf."""
+    from testbed.live.probe import watch
+
+    port = _free_port()
+    out = tmp_path / "serve"
+    argv = [sys.executable, "-m", "testbed", "serve", "lab_2drone", "--start-master",
+            "--duration", "3", "--live", str(port), "--out", str(out), "--quiet"]  # fmt: skip
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        got = asyncio.run(watch(port, 60.0))
+    finally:
+        stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 0, stderr
+    assert f"ws://127.0.0.1:{port}" in stdout
+    assert got["messages"].get("/scene", 0) > 0 and got["messages"].get("/tf", 0) > 0
+    assert got["messages"].get("/mocap/ardrone1", 0) > 0
+    assert json.loads((out / "summary.json").read_text())["live"] == f"ws://127.0.0.1:{port}"
+
+
+def test_serve_refuses_a_busy_live_port_before_any_master(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        out = tmp_path / "serve"
+        code = main(
+            ["serve", "lab_2drone", "--start-master", "--live", str(port), "--out", str(out)]
+        )
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1 and "--live" in err
+    assert not out.exists()
