@@ -1,4 +1,8 @@
-"""``testbed replay BAG [--topics MAP.toml] [--scenario S] [--out DIR]``: replay a recorded bag."""
+"""``testbed replay BAG [--topics MAP.toml] [--scenario S] [--live [PORT]] [--out DIR]``: replay a bag.
+
+``--live [PORT]`` streams the bag to Foxglove at its own pace once it is analysed
+(:mod:`testbed.live.replay`; default port 8765; a busy port: one line, exit 2, before any work).
+"""
 
 from __future__ import annotations
 
@@ -10,6 +14,8 @@ import numpy as np
 from scenarios import to_toml
 from testbed.commands._bag_input import add_bag_input, read_bag
 from testbed.commands._common import add_out, add_quiet
+from testbed.live.replay import stream_recorded
+from testbed.live.server import LiveServer, LiveView, add_live, start_live
 from testbed.replay.pipeline import (
     check_decisions,
     checked_frames,
@@ -32,10 +38,21 @@ def register(parser: argparse.ArgumentParser) -> None:
     add_bag_input(parser)
     add_out(parser)
     add_quiet(parser)
+    add_live(parser)
 
 
 def run(args: argparse.Namespace) -> int:
     """Run the command (see the module doc); the exit status."""
+    live = start_live(args.live) if getattr(args, "live", None) is not None else None
+    try:
+        return _run(args, live)
+    finally:
+        if live is not None:
+            live.stop()
+
+
+def _run(args: argparse.Namespace, live: LiveServer | None) -> int:
+    """The replay, with the live server already listening (or None)."""
     with open_run(args.out, NAME) as run:
         s = run.summary
         rec = read_bag(run, args, listing=True)
@@ -98,5 +115,9 @@ def run(args: argparse.Namespace) -> int:
             )
         if decisions:
             print(f"decisions: {decisions['count']}, mismatches {decisions['mismatches']}")
+        if live is not None:
+            s["live"] = live.url
+            print(f"live: {live.url} (Foxglove: Open connection, Foxglove WebSocket)", flush=True)
+            s["live_steps"] = stream_recorded(LiveView(live, scenario), rec)
         print(f"run folder: {run.path}")
     return 0

@@ -24,9 +24,12 @@ import pytest
 from websockets.asyncio.client import connect
 from websockets.exceptions import ConnectionClosed
 
-from scenarios import load_scenario
+from mocap.frames import Frame, FrameBatch
+from scenarios import load_scenario, with_overrides
 from testbed.cli import main
+from testbed.drone.world import LabWorld
 from testbed.live import scene as sc
+from testbed.recorder import open_recorder
 from testbed.trial.run import prepare_team
 
 # foxglove-sdk's name for the Foxglove WebSocket protocol (the same messages as
@@ -241,3 +244,39 @@ def test_serve_refuses_a_busy_live_port_before_any_master(
     err = capsys.readouterr().err.strip()
     assert code == 2 and len(err.splitlines()) == 1 and "--live" in err
     assert not out.exists()
+
+
+def test_replay_live_streams_a_bag_at_its_pace(tmp_path: Path) -> None:
+    """``replay BAG --live PORT`` on a 1 s bag recorded through the recorder: scene and /tf."""
+    from testbed.live.probe import watch
+
+    s = with_overrides(load_scenario("lab_2drone"), {"recording.writer": "inline"})
+    names = [u.name for u in s.uavs]
+    pads = np.array([[-0.6, 0.0, 0.9], [0.6, 0.0, 0.9]])
+    with (
+        LabWorld.create(s, names, initial_positions=pads, airborne=True) as w,
+        open_recorder(tmp_path, s) as rec,
+    ):
+        while w.t_s < 1.0:
+            st = w.state()
+            t = st.t_s
+            frames = [
+                Frame(n, t, t + 0.01, st.position_m[i], st.quaternion_xyzw[i])
+                for i, n in enumerate(names)
+            ]
+            rec.record_frames(FrameBatch.from_frames(tuple(names), frames))
+            rec.record_ground_truth(t, st)
+            w.step()
+        bag = rec.path
+    port = _free_port()
+    argv = [sys.executable, "-m", "testbed", "replay", str(bag), "--live", str(port),
+            "--out", str(tmp_path / "replay"), "--quiet"]  # fmt: skip
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        got = asyncio.run(watch(port, 60.0))
+    finally:
+        _, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 0, stderr
+    assert got["messages"].get("/scene", 0) > 0 and got["messages"].get("/tf", 0) > 0
+    summary = json.loads((tmp_path / "replay" / "summary.json").read_text())
+    assert summary["live_steps"] >= 30
