@@ -303,8 +303,9 @@ class Recorder:
             [np.asarray(position_m).reshape(-1, 3), np.asarray(q_xyzw).reshape(-1, 4)]
         )
         stamp = self._ns(t_s)
-        data = msgs.tf_bytes(w.encoding, stamp, WORLD_FRAME, list(children), values)
-        w.write_raw(msgs.TF_TOPIC, msgs.TF_MESSAGE, stamp, data)
+        # Serialised by whoever writes the bag (the writer process, by default).
+        payload = (stamp, WORLD_FRAME, tuple(children), values.tobytes())
+        w.write_group("tf", msgs.TF_MESSAGE, (msgs.TF_TOPIC,), (0,), payload)
 
     def _write_scene(self, t_s: float) -> None:
         """The scene's markers on ``/testbed/scene`` when due (testbed.live.markers)."""
@@ -313,12 +314,8 @@ class Recorder:
         if w is None or not markers:
             return
         stamp = self._ns(t_s)
-        w.write_raw(
-            msgs.SCENE_TOPIC,
-            msgs.MARKER_ARRAY,
-            stamp,
-            msgs.marker_array_bytes(w.encoding, stamp, markers),
-        )
+        payload = (stamp, tuple(markers))
+        w.write_group("markers", msgs.MARKER_ARRAY, (msgs.SCENE_TOPIC,), (0,), payload)
 
     def record_decision(
         self,

@@ -760,3 +760,21 @@ def marker_array_bytes(encoding: str, stamp_ns: int, markers: Sequence[MarkerSpe
             )
         out.append(t["visualization_msgs/msg/Marker"](**kw))
     return _serialize(store, encoding, t[MARKER_ARRAY](markers=out), MARKER_ARRAY)
+
+
+def _tf_group(
+    encoding: str, stamp_ns: int, parent: str, children: tuple[str, ...], values: bytes
+) -> GroupMessages:
+    """One TFMessage (topic index 0): ``values`` (n, 7) float64 bytes, one row per child."""
+    rows = np.frombuffer(values, dtype=np.float64).reshape(-1, 7)
+    return [(0, stamp_ns, tf_bytes(encoding, stamp_ns, parent, children, rows))]
+
+
+def _markers_group(encoding: str, stamp_ns: int, markers: tuple[MarkerSpec, ...]) -> GroupMessages:
+    """One MarkerArray (topic index 0) of ``markers``."""
+    return [(0, stamp_ns, marker_array_bytes(encoding, stamp_ns, markers))]
+
+
+# The scene's groups: built in the writer process too, off the recording process's core.
+_GROUPS["tf"] = _tf_group
+_GROUPS["markers"] = _markers_group

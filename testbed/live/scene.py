@@ -47,8 +47,10 @@ VOLUME_COLOUR: Rgba = (0.2, 0.8, 0.2, 1.0)
 # Field markers: 60 % of a cell, 2 mm thick (as the PyBullet scene's).
 MARKER_FRACTION = 0.6
 MARKER_THICKNESS_M = 0.002
-# Points kept per flown path (older ones are dropped: a long trial stays light to draw).
-PATH_POINTS = 2000
+# Points kept per flown path (older ones are dropped: a long trial stays light to draw), and
+# the distance a drone moves before its path gets a new point (hovering adds none).
+PATH_POINTS = 600
+PATH_STEP_M = 0.03
 
 
 @dataclass(frozen=True)
@@ -213,7 +215,7 @@ def overlapping(rects: FloatArray) -> NDArray[np.bool_]:
 
 @dataclass
 class Paths:
-    """The flown paths: per UAV, the positions seen so far (at most :data:`PATH_POINTS`)."""
+    """The flown paths: per UAV, positions :data:`PATH_STEP_M` apart (the last :data:`PATH_POINTS`)."""
 
     points: dict[str, list[tuple[float, float, float]]] = field(default_factory=dict)
 
@@ -221,6 +223,8 @@ class Paths:
         """Append one (n, 3) position per UAV of ``names``."""
         for name, p in zip(names, np.asarray(position_m).reshape(-1, 3).tolist(), strict=True):
             pts = self.points.setdefault(name, [])
+            if pts and math.dist(pts[-1], p) < PATH_STEP_M:
+                continue
             pts.append((p[0], p[1], p[2]))
             if len(pts) > PATH_POINTS:
                 del pts[: len(pts) - PATH_POINTS]

@@ -181,6 +181,7 @@ def test_the_scene_has_the_lab_and_each_drone() -> None:
     pos = np.array([[0.0, 0.0, 1.0], [0.5, 0.0, 1.0]])
     paths.add(names, pos)
     paths.add(names, pos + 0.1)
+    paths.add(names, pos + 0.1001)  # closer than PATH_STEP_M: no new point
     wp = {names[0]: sc.cell_centre_m(s, 0, 0, 0)}
     ents = {e.id: e for e in sc.dynamic_entities(s, names, pos, wp, paths)}
     assert ents[f"{names[0]}/hull"].frame_id == names[0]
