@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from mocap.bags.bagfile import open_bag
-from mocap.bags.messages import DECISION_TOPIC
+from mocap.bags.messages import DECISION_TOPIC, SCENARIO_TOPIC
 from scenarios import load_scenario
 from testbed.trial.run import prepare_team
 
@@ -71,6 +71,9 @@ def test_a_signal_lands_the_drones_and_leaves_a_readable_bag(policy, tmp_path, s
     with open_bag(out / s["bag"]) as reader:
         decisions = list(reader.messages([DECISION_TOPIC]))
         truth = list(reader.messages(["/ardrone2/ground_truth"]))
+        # The resolved scenario is stamped at the run's t = 0 (the bag's epoch clock).
+        (start,) = list(reader.messages([SCENARIO_TOPIC]))
     assert len(decisions) == sum(e["steps"] for e in s["episodes"])
     assert truth[-1].message.pose.pose.position.z < 0.1  # on the floor
-    assert truth[-1].stamp_ns / 1e9 == pytest.approx(s["sim_time_s"], abs=0.1)
+    sim_end_s = (truth[-1].stamp_ns - start.stamp_ns) / 1e9
+    assert sim_end_s == pytest.approx(s["sim_time_s"], abs=0.1)

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from mocap.bags import open_bag, read_recorded
+from mocap.bags.messages import SCENARIO_TOPIC
 from testbed.ros.environment import ros_available
 from testbed.ros.master import master_answers
 
@@ -32,7 +33,10 @@ def test_private_master_duration_and_silenced_mocap(tmp_path):
     assert not master_answers(s["master_uri"])  # stopped with serve
     with open_bag(s["bag"]) as bag:
         rec = read_recorded(bag)
+        # The resolved scenario is stamped at the run's t = 0 (the bag's epoch clock).
+        (start,) = list(bag.messages([SCENARIO_TOPIC]))
+    t0 = start.stamp_ns / 1e9
     frames = {b.body: b.frames for b in rec.bodies}
-    assert frames["ardrone1"].capture_time_s.max() > 1.4
-    assert 0.4 < frames["ardrone2"].capture_time_s.max() < 0.5  # silent from 0.5 s
+    assert frames["ardrone1"].capture_time_s.max() - t0 > 1.4
+    assert 0.4 < frames["ardrone2"].capture_time_s.max() - t0 < 0.5  # silent from 0.5 s
     assert np.all(np.diff(frames["ardrone1"].capture_time_s) > 0)
