@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 SCENARIO ?= lab_2drone
 OUT ?= runs/trial
-# Ray is needed by the sweep tests (issue 8); it comes from the registry like everything else.
+# Ray is needed by the sweep tests; it comes from the registry like everything else.
 EXTRAS ?= test,ray
 
 .PHONY: venv test lint format trial bench clean ros

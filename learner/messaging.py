@@ -2,7 +2,7 @@
 
 Agents learn only from what they receive through a :class:`Transport`. The agent code never
 knows which transport it has: :class:`InProcessHub` delivers in memory (one process, agents
-stepped in phases by a driver), and a ZeroMQ transport (issue 8) implements the same protocol
+stepped in phases by a driver), and a ZeroMQ transport (:mod:`learner.transport_zmq`) implements the same protocol
 with each agent in its own process.
 
 A :class:`Message` is plain data: a ``kind`` (one of :data:`KINDS`), the ``sender`` (the UAV's

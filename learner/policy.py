@@ -1,4 +1,4 @@
-"""The learner as the trial (issue 7) uses it, without physics.
+"""The learner as the trial uses it, without physics.
 
 ::
 

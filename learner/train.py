@@ -92,7 +92,7 @@ def run_episode(
     if runs_whole_episodes(team):
         return team.run_episode(start, epsilon, max_steps)
     state = start
-    # A process team whose agents did not agree falls back: every UAV stays (issue 8).
+    # A process team whose agents did not agree falls back: every UAV stays.
     rules = fallback_rules(game, team)
     for k in range(max_steps):
         actions = team.act(state, epsilon)

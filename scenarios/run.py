@@ -81,7 +81,7 @@ class Faults(Section):
 
 
 class Agents(Section):
-    """Where the learner agents run and how they talk (issue 8).
+    """Where the learner agents run and how they talk.
 
     ``mode`` ``processes`` runs each UAV's agent in its own OS process, talking over ZeroMQ
     (``transport`` tcp on ``host``, or ipc). The driver (the learn or trial loop) binds

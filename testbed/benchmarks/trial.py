@@ -12,7 +12,7 @@ policy, seed and episodes, so the same flight):
 - ``rtf_trial_filterpy_filters``: the full trial with ``filter.backend = "filterpy"``, one
   filterpy ``KalmanFilter`` per body, the reference path of the filters that ``lab_2drone``
   runs compiled (``backend = "compiled"``, equal to filterpy's within 1e-9, ``mocap/filter_kernel.py``);
-- ``rtf_bare_physics``: the AR.Drone issue's bare PyBullet loop (two bodies, same force and
+- ``rtf_bare_physics``: ``testbed bench physics``'s bare PyBullet loop (two bodies, same force and
   state calls; :func:`testbed.benchmarks.physics.time_bare`), and ``ratio_to_bare_physics``
   = ``rtf_trial_full / rtf_bare_physics``; ``rtf_world_only``: the lab world alone (firmware,
   link, safety, a crude P loop; :func:`testbed.benchmarks.physics.time_world`);
@@ -25,7 +25,7 @@ policy, seed and episodes, so the same flight):
 ``cpu_*`` divide by the trial process's CPU time instead of wall time, steadier on a shared
 machine; the bag writer process's CPU (on the other core) is ``writer_cpu_ms_per_sim_s``.
 A warm-up trial runs first; the two cases then take turns, best of two (one with ``--quick``).
-Target (issue 7): ``rtf_trial_full`` >= 40 on 2 cores.
+Target: ``rtf_trial_full`` >= 40 on 2 cores.
 """
 
 from __future__ import annotations

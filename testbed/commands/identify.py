@@ -35,7 +35,7 @@ from testbed.runs import open_run
 NAME = "identify"
 HELP = "fly step commands on each axis of a simulated AR.Drone and fit first-order models"
 
-TOLERANCE = 0.25  # issue 3: each fitted time constant and gain within 25 % of the reference
+TOLERANCE = 0.25  # each fitted time constant and gain within 25 % of the reference
 
 
 def register(parser: argparse.ArgumentParser) -> None:

@@ -38,7 +38,7 @@ from typing import Any
 
 from scenarios import InputError, Scenario, load_scenario, to_toml, with_overrides
 
-#: The commands a sweep may run for each point (issue 8).
+#: The commands a sweep may run for each point.
 SWEEP_COMMANDS = ("learn", "trial", "tune")
 #: Arguments a sweep sets itself and a spec may not give in ``args``.
 RESERVED_ARGS = ("--out", "--seed")

@@ -482,7 +482,7 @@ def fly_plan(
 
 
 def acceptance(design: Design, flown: dict[Axis, FlownStep]) -> dict[str, Any]:
-    """The issue's bounds: overshoot within 5 points of the spec, settling within 25 % of the prediction."""
+    """The acceptance bounds: overshoot within 5 points of the spec, settling within 25 % of the prediction."""
     out: dict[str, Any] = {}
     for axis, fl in flown.items():
         d = design.axes[axis]
