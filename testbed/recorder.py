@@ -52,7 +52,7 @@ from mocap.frames import FrameBatch
 from scenarios import Scenario, to_toml
 from scenarios.run import Recording
 from testbed.drone.state import WorldState
-from testbed.live.markers import BagScene
+from testbed.live.markers import SCENE_PERIOD_S, BagScene
 from testbed.live.scene import WORLD_FRAME, yaw_quaternions
 from testbed.live.server import LiveView
 
@@ -125,6 +125,7 @@ class Recorder:
         self.epoch_ns = int(epoch_ns)
         # The 3-D scene and /tf in the bag (testbed.live.markers), built from what is recorded.
         self._scene = None if writer is None or scenario is None else BagScene(scenario)
+        self._est_tf_next_s = -math.inf
         self._gt_period_ns = msgs.NS_PER_S // recording.ground_truth_hz
         self._gt_next_ns: int | None = None
         # Below this time (seconds) a ground-truth call certainly falls in the period of
@@ -256,8 +257,10 @@ class Recorder:
         if self._scene is not None:
             names = [bodies[i] for i in rows]
             pos = np.asarray(estimate.position_m)[rows]
-            q = yaw_quaternions(np.asarray(estimate.yaw_rad)[rows])
-            self._write_tf(t_s, [f"{n}/estimate" for n in names], pos, q)
+            if t_s >= self._est_tf_next_s:  # the estimated frames at the scene's rate
+                self._est_tf_next_s = t_s + SCENE_PERIOD_S
+                q = yaw_quaternions(np.asarray(estimate.yaw_rad)[rows])
+                self._write_tf(t_s, [f"{n}/estimate" for n in names], pos, q)
             self._scene.estimate(names, pos)
             self._write_scene(t_s)
 

@@ -27,6 +27,7 @@ is in the drone's order ``(linear.y, linear.x, linear.z, angular.z)``.
 from __future__ import annotations
 
 import math
+import struct
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import cache
@@ -762,12 +763,48 @@ def marker_array_bytes(encoding: str, stamp_ns: int, markers: Sequence[MarkerSpe
     return _serialize(store, encoding, t[MARKER_ARRAY](markers=out), MARKER_ARRAY)
 
 
+def _cdr_string(text: str, offset: int) -> bytes:
+    """A CDR string at ``offset`` (from the encapsulation's end): length, bytes, NUL."""
+    raw = text.encode() + b"\0"
+    return struct.pack("<I", len(raw)) + raw
+
+
+def tf_packed(
+    encoding: str, stamp_ns: int, parent: str, children: Sequence[str], values: bytes
+) -> bytes:
+    """The bytes of :func:`tf_bytes`, packed directly (the fast path; pinned by a test).
+
+    ``values``: (n, 7) float64 bytes ``x y z qx qy qz qw``, one row per child.
+    """
+    sec, nsec = divmod(int(stamp_ns), NS_PER_S)
+    rows = [values[56 * i : 56 * i + 56] for i in range(len(children))]
+    if encoding == "ros1":
+        p = parent.encode()
+        head = struct.pack("<III", 0, sec, nsec) + struct.pack("<I", len(p)) + p
+        parts = [struct.pack("<I", len(children))]
+        for child, row in zip(children, rows, strict=True):
+            c = child.encode()
+            parts += [head, struct.pack("<I", len(c)), c, row]
+        return b"".join(parts)
+    out = bytearray(b"\x00\x01\x00\x00")
+    out += struct.pack("<I", len(children))
+    for child, row in zip(children, rows, strict=True):
+        # CDR aligns each field to its size, counted from after the 4-byte encapsulation.
+        out += b"\0" * (-(len(out) - 4) % 4)
+        out += struct.pack("<iI", sec, nsec)
+        out += _cdr_string(parent, len(out) - 4)
+        out += b"\0" * (-(len(out) - 4) % 4)
+        out += _cdr_string(child, len(out) - 4)
+        out += b"\0" * (-(len(out) - 4) % 8)
+        out += row
+    return bytes(out)
+
+
 def _tf_group(
     encoding: str, stamp_ns: int, parent: str, children: tuple[str, ...], values: bytes
 ) -> GroupMessages:
     """One TFMessage (topic index 0): ``values`` (n, 7) float64 bytes, one row per child."""
-    rows = np.frombuffer(values, dtype=np.float64).reshape(-1, 7)
-    return [(0, stamp_ns, tf_bytes(encoding, stamp_ns, parent, children, rows))]
+    return [(0, stamp_ns, tf_packed(encoding, stamp_ns, parent, children, values))]
 
 
 def _markers_group(encoding: str, stamp_ns: int, markers: tuple[MarkerSpec, ...]) -> GroupMessages:

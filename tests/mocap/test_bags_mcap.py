@@ -148,3 +148,16 @@ def test_a_ros1_bag_has_the_scene_and_tf_with_ros1_definitions(tmp_path: Path) -
         assert tf.transforms[0].header.frame_id == "world"
         arr = next(reader.messages(["/testbed/scene"])).message
         assert "capture_volume" in {m.ns for m in arr.markers}
+
+
+@pytest.mark.parametrize("encoding", ["cdr", "ros1"])
+def test_packed_tf_bytes_are_rosbags_bytes(encoding: str) -> None:
+    """The fast TFMessage packer against rosbags' serialiser (names of every alignment)."""
+    from mocap.bags import messages as msgs
+
+    rng = np.random.default_rng(0)
+    for children in (["a"], ["ardrone1", "ardrone2/estimate", "x"], ["ab", "abc", "abcd", "abcde"]):
+        v = rng.normal(size=(len(children), 7))
+        for stamp in (5, START_NS + 123):
+            ref = msgs.tf_bytes(encoding, stamp, "world", children, v)
+            assert msgs.tf_packed(encoding, stamp, "world", children, v.tobytes()) == ref
