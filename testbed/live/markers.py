@@ -23,7 +23,7 @@ from scenarios import Scenario
 from testbed.live import scene as sc
 
 FloatArray = NDArray[np.float64]
-SCENE_PERIOD_S = 0.1
+SCENE_PERIOD_S = 0.2
 STATIC_PERIOD_S = 5.0
 PATH_PERIOD_S = 1.0
 LABEL_HEIGHT_M = 0.12
