@@ -63,10 +63,10 @@ FloatArray = NDArray[np.float64]
 DEFAULT_PORT = 8765
 HOST = "127.0.0.1"
 # Wall-clock rates: the scene is heavy (every primitive), the poses light.
-SCENE_HZ = 15.0
-POSE_HZ = 60.0
+SCENE_HZ = 10.0
+POSE_HZ = 30.0
 # The plottable values, per topic (the decisions are sent every one: a few a second).
-VALUES_HZ = 60.0
+VALUES_HZ = 20.0
 STATIC_EVERY_S = 1.0
 NS_PER_S = 1_000_000_000
 # The plottable JSON channels: topic pattern, schema name, fields (all numbers).
@@ -364,7 +364,8 @@ class LiveView:
         self, t_s: float, names: Sequence[str], pos: FloatArray, q: FloatArray
     ) -> None:
         """The true poses (n, 3) and (n, 4) quaternions (x, y, z, w) of ``names``."""
-        self._truth = (tuple(names), np.asarray(pos, dtype=np.float64), np.asarray(q))
+        # Called every physics tick: kept as given (no copy); used at the publishing rates.
+        self._truth = (tuple(names), pos, q)
         self._tick(t_s)
 
     def commands(self, t_s: float, names: Sequence[str], cmd: FloatArray) -> None:
