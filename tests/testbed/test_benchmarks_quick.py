@@ -192,3 +192,5 @@ def test_bench_tune_quick(tmp_path: Path) -> None:
 def test_bench_serve_quick(tmp_path: Path) -> None:
     f = _figures("serve", tmp_path)
     assert f["serve_sim_s"] == 2.0
+    assert 0 < f["cpu_share_real_time_2_drones"] < 2.0
+    assert f["cpu_share_target"] == 0.25
