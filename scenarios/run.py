@@ -136,6 +136,10 @@ class Agents(Section):
         return dict(e.split("=", 1) for e in self.addresses)
 
 
+# The topic kinds a ``[ros]`` section (and a topic-map file) may name, as the lab's drivers do.
+ROS_TOPIC_KINDS = ("pose", "cmd_vel", "takeoff", "land", "reset", "navdata", "imu", "odometry")
+
+
 class Ros(Section):
     """The lab's ROS graph: topic names, namespaces and body names, as the lab's launch files have them.
 
@@ -161,7 +165,7 @@ class Ros(Section):
 
     @model_validator(mode="after")
     def _patterns(self) -> Ros:
-        for key in ("pose", "cmd_vel", "takeoff", "land", "reset", "navdata", "imu", "odometry"):
+        for key in ROS_TOPIC_KINDS:
             value = getattr(self, key)
             if value is not None and (not value.startswith("/") or "{body}" not in value):
                 raise ValueError(
@@ -172,8 +176,4 @@ class Ros(Section):
 
     def patterns(self) -> dict[str, str]:
         """The topic patterns this section sets (kind -> pattern)."""
-        return {
-            k: v
-            for k in ("pose", "cmd_vel", "takeoff", "land", "reset", "navdata", "imu", "odometry")
-            if (v := getattr(self, k)) is not None
-        }
+        return {k: v for k in ROS_TOPIC_KINDS if (v := getattr(self, k)) is not None}
