@@ -120,9 +120,9 @@ def _latency(master: RosMaster, folder: Path, seconds: float) -> dict[str, Any]:
         code = (
             "import json, sys; from scenarios import load_scenario; "
             "from testbed.ros.plant import measure_latency; "
-            "from testbed.ros.topics import driver_topics, load_ros_topic_map; "
+            "from testbed.ros.topics import driver_topics, resolve_topic_map; "
             f"s = load_scenario({SCENARIO!r}); "
-            "t = driver_topics(load_ros_topic_map(None), [u.name for u in s.uavs]); "
+            "t = driver_topics(resolve_topic_map(s, None), [u.name for u in s.uavs]); "
             f"print(json.dumps(measure_latency(s, t, {seconds!r})))"
         )
         done = subprocess.run(
