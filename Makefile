@@ -4,7 +4,9 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 SCENARIO ?= lab_2drone
-OUT ?= runs/trial
+# Each `make trial` gets its own run folder (a finished run's folder is never overwritten);
+# runs/trials/latest points at the newest.
+OUT ?= runs/trials/$(shell date -u +%Y%m%d-%H%M%S)
 # Ray is needed by the sweep tests; it comes from the registry like everything else.
 EXTRAS ?= test,ray
 
@@ -58,7 +60,8 @@ ros:
 	fi
 
 trial: venv
-	$(BIN)/testbed trial $(SCENARIO) --out $(OUT)
+	$(BIN)/testbed trial $(SCENARIO) --out $(OUT); rc=$$?; \
+		ln -sfn $(abspath $(OUT)) runs/trials/latest 2>/dev/null || true; exit $$rc
 
 bench: venv
 	$(BIN)/testbed bench all --out runs/bench
