@@ -14,6 +14,12 @@ stays (:attr:`ProcessTeam.fell_back`: :func:`learner.train.run_episode` applies 
 :func:`fallback_rules` gives the trial its move rules), so two UAVs are never sent into one cell (the joint action itself already respects the game's rule).
 Without faults every round agrees and the results equal the in-process team's for the same
 seed. A dead agent (no heartbeat for ``dead_after_s``) raises :class:`AgentDead`.
+
+Nothing learned is lost with a dead agent: at the end of every ``snapshot_every``-th learning
+episode the driver asks every agent for its theta and collects the replies along with the
+next round's (no extra wait), so it always holds each agent's theta as of its last report
+(:attr:`ProcessTeam.snapshots`). After a death, :meth:`ProcessTeam.salvage` gives the
+survivors' current theta and the dead agent's last snapshot, each with the episode it is from.
 """
 
 from __future__ import annotations
@@ -26,7 +32,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
@@ -57,6 +63,13 @@ class AgentDead(MessageError):  # noqa: N818 (a state of an agent, named as such
     """An agent process stopped: no heartbeat for ``dead_after_s`` (the reason says which)."""
 
 
+class _Died(Exception):  # noqa: N818 (internal: which agent, and the reason)
+    def __init__(self, agent: str, reason: str) -> None:
+        super().__init__(reason)
+        self.agent = agent
+        self.reason = reason
+
+
 class AgentStartError(MessageError):
     """An agent process did not start or did not say hello in time."""
 
@@ -71,6 +84,53 @@ class RoundStats:
     reasons: dict[str, int] = field(default_factory=dict)
     #: Bootstrap rounds (``finish``) in which an agent missed a message and dropped its update.
     bootstrap_failures: int = 0
+
+
+@dataclass(frozen=True)
+class ThetaSnapshot:
+    """One agent's parameters as the driver last received them.
+
+    Attributes:
+        theta: the agent's theta (its shape is the approximation's, e.g. (features, joint
+            actions) for FSR).
+        episodes: learning episodes this team had ended when the agent reported it (0: as the
+            team started); the theta holds every update of those episodes.
+        current: True when fetched after the episodes ended: it then also holds the updates
+            of the episode in progress (a survivor's theta after a death).
+    """
+
+    theta: np.ndarray
+    episodes: int
+    current: bool = False
+
+
+@dataclass(frozen=True)
+class Salvage:
+    """What a team with a dead agent kept: one theta per agent, in team order.
+
+    Attributes:
+        dead: the reason the team died (names the agent and, if known, its exit signal).
+        agents: each agent's view (name, theta), what a checkpoint saves.
+        sources: per agent, the snapshot its theta is (see :class:`ThetaSnapshot`).
+    """
+
+    dead: str
+    agents: list[AgentView]
+    sources: dict[str, ThetaSnapshot]
+
+    def describe(self, first_episode: int = 0) -> dict[str, dict[str, Any]]:
+        """Per agent: ``episodes_done`` (counted from ``first_episode``) and ``theta`` source.
+
+        ``theta`` is ``current`` (fetched after the death: the episodes done plus the updates
+        of the episode in progress) or ``last report`` (its snapshot at that episode's end).
+        """
+        return {
+            name: {
+                "episodes_done": first_episode + src.episodes,
+                "theta": "current" if src.current else "last report",
+            }
+            for name, src in self.sources.items()
+        }
 
 
 @dataclass(frozen=True)
@@ -91,6 +151,24 @@ class AgentView:
         """Forget the agent's pending update (every agent's: one command for the team)."""
         if self.team is not None:
             self.team.drop_pending()
+
+
+#: The signals that stop a run (KeyboardInterrupt, :class:`testbed.runs.Interrupted`).
+STOP_SIGNALS = frozenset({signal.SIGINT, signal.SIGTERM})
+
+
+@contextlib.contextmanager
+def signals_deferred() -> Iterator[None]:
+    """SIGINT and SIGTERM that arrive in the block take effect when it ends.
+
+    Blocks them for the calling thread (two system calls, microseconds); a signal sent
+    meanwhile stays pending and its handler runs right after the block.
+    """
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
 class StayOnFallback:
@@ -122,6 +200,8 @@ class ProcessTeam:
         game: the coverage game (its scenario's ``[agents]`` section says where and how).
         approx, seed, objective, solver, backup, thetas: as for :class:`learner.agents.Team`.
         log_dir: where each agent's stderr goes (``agent_<name>.log``); default a temp dir.
+        snapshot_every: ask every agent for its theta at the end of every this many learning
+            episodes (0: never; the snapshot at the start is always taken).
     """
 
     def __init__(
@@ -136,6 +216,7 @@ class ProcessTeam:
         thetas: list[np.ndarray] | None = None,
         log_dir: Path | str | None = None,
         draws_done: int = 0,
+        snapshot_every: int = 1,
     ) -> None:
         s = game.scenario
         self.game = game
@@ -155,6 +236,17 @@ class ProcessTeam:
         self._pending = False
         self._killed: str | None = None
         self.dead: str | None = None  # the reason, once an agent was found dead
+        self.dead_agent: str | None = None  # which agent, once found dead
+        if snapshot_every < 0:
+            raise InputError(f"snapshot_every: expected 0 or more episodes, got {snapshot_every}")
+        self.snapshot_every = int(snapshot_every)
+        #: Learning episodes ended so far (an ``observe`` with ``done``, or a ``finish``).
+        self.episodes_ended = 0
+        #: Each agent's theta as of its last report (see the module doc).
+        self.snapshots: dict[str, ThetaSnapshot] = {}
+        # Snapshot commands sent, not yet answered by all: command -> (episodes, waited for).
+        self._snapshot_cmds: dict[int, tuple[int, set[str]]] = {}
+        self._salvage: Salvage | None = None
         self._final: list[AgentView] | None = None  # what a closed team remembers
         self._closed = False
         self._started = False
@@ -182,6 +274,7 @@ class ProcessTeam:
         try:
             self._start(fixed, objective, solver, backup, thetas)
             self._started = True
+            self._request_snapshot()  # the theta each agent starts from
         except BaseException:
             self.close()
             raise
@@ -262,8 +355,14 @@ class ProcessTeam:
                 cmd.append("-vv")
             elif log.isEnabledFor(logging.INFO):
                 cmd.append("-v")
+            # A session of its own: Ctrl-C at a terminal interrupts the driver only, which then
+            # still collects every agent's theta for the policy and says bye.
             self._procs[name] = subprocess.Popen(
-                cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=err
+                cmd,
+                stdin=subprocess.DEVNULL,
+                stdout=subprocess.DEVNULL,
+                stderr=err,
+                start_new_session=True,
             )
         addresses = self._hellos()
         self.t.connect(addresses)
@@ -318,41 +417,49 @@ class ProcessTeam:
     def _command_each(self, op: str, per_agent: list[dict[str, Any]]) -> int:
         c = self._cmd
         self._cmd += 1
-        for name, extra in zip(self.names, per_agent, strict=True):
-            self.t.send(name, Message("hello", DRIVER, c, {"op": op, **extra}))
+        # Every agent gets the command or none does: an agent serves commands in order, so
+        # one that missed command c (Ctrl-C between two sends) would never answer c + 1.
+        with signals_deferred():
+            for name, extra in zip(self.names, per_agent, strict=True):
+                self.t.send(name, Message("hello", DRIVER, c, {"op": op, **extra}))
         return c
 
     def _replies(self, c: int, timeout_s: float) -> dict[str, Message]:
-        try:
-            return self._collect(c, timeout_s)
-        except AgentDead as exc:
-            self.dead = str(exc)
-            raise
-
-    def _collect(self, c: int, timeout_s: float) -> dict[str, Message]:
         if self.dead is not None:
             raise AgentDead(self.dead)
+        try:
+            out = self._collect(c, self.names, timeout_s)
+        except _Died as exc:
+            self.dead, self.dead_agent = exc.reason, exc.agent
+            raise AgentDead(exc.reason) from None
+        if self._snapshot_cmds:
+            self._harvest_snapshots()
+        return out
+
+    def _collect(self, c: int, names: Sequence[str], timeout_s: float) -> dict[str, Message]:
+        """The replies of ``names`` to command ``c``; :class:`_Died` names one that is dead."""
         out: dict[str, Message] = {}
         deadline = time.monotonic() + timeout_s
-        for name in self.names:
+        for name in names:
             while name not in out:
                 try:
                     out[name] = self.t.receive("hello", name, c, timeout=0.05)
                 except MessageTimeout:
-                    self._check_alive()
+                    self._check_alive(names)
                     if time.monotonic() > deadline:
-                        raise AgentDead(
-                            f"agent {name!r} did not answer command {c} within {timeout_s:.3g} s"
+                        raise _Died(
+                            name,
+                            f"agent {name!r} did not answer command {c} within {timeout_s:.3g} s",
                         ) from None
                 except PeerDead as exc:
-                    raise AgentDead(self._dead_reason(exc.peer, exc.silent_s)) from None
+                    raise _Died(exc.peer, self._dead_reason(exc.peer, exc.silent_s)) from None
         return out
 
-    def _check_alive(self) -> None:
-        dead = self.t.dead_peers()
+    def _check_alive(self, names: Sequence[str]) -> None:
+        dead = {n: s for n, s in self.t.dead_peers().items() if n in names}
         if dead:
             name, silent = next(iter(dead.items()))
-            raise AgentDead(self._dead_reason(name, silent))
+            raise _Died(name, self._dead_reason(name, silent))
 
     def _dead_reason(self, name: str, silent_s: float) -> str:
         proc = self._procs.get(name)
@@ -440,10 +547,13 @@ class ProcessTeam:
         )
         self._pending = self.learning and not done and not self.fell_back
         self.step += 1
+        if done:
+            self._episode_ended()
 
     def finish(self, state: np.ndarray) -> None:
         """An episode cut at the step limit: the last update bootstraps from ``state``."""
         if not self._pending:
+            self._episode_ended()
             return
         k = self.step
         c = self._command_each(
@@ -459,6 +569,7 @@ class ProcessTeam:
             log.info("bootstrap %d lost its update: %s", k, next(e for e in errors if e))
         self._pending = False
         self.step += 1
+        self._episode_ended()
 
     def set_learning(self, on: bool) -> None:
         """Learning on or off (off: greedy evaluation, nothing updated)."""
@@ -472,9 +583,11 @@ class ProcessTeam:
 
     @property
     def thetas(self) -> list[np.ndarray]:
-        """Each agent's parameters, in team order."""
+        """Each agent's parameters, in team order (after a death: :meth:`salvage`'s)."""
         if self._closed:
             return [a.theta for a in self._closed_agents()]
+        if self.dead is not None:
+            return [a.theta for a in self.salvage().agents]
         c = self._command("theta")
         replies = self._replies(c, self._reply_timeout())
         return [np.array(replies[n].payload["theta"]) for n in self.names]
@@ -486,9 +599,11 @@ class ProcessTeam:
 
     @property
     def agents(self) -> list[AgentView]:
-        """One entry per UAV, in team order."""
+        """One entry per UAV, in team order (after a death: :meth:`salvage`'s)."""
         if self._closed:
             return self._closed_agents()
+        if self.dead is not None:
+            return self.salvage().agents
         thetas = self.thetas
         c = self._command("counts")
         replies = self._replies(c, self._reply_timeout())
@@ -501,19 +616,94 @@ class ProcessTeam:
             out.append(AgentView(name, theta, solver, self))
         return out
 
+    # -- snapshots ----------------------------------------------------------------------
+    def _episode_ended(self) -> None:
+        if not self.learning:
+            return
+        self.episodes_ended += 1
+        if self.snapshot_every and self.episodes_ended % self.snapshot_every == 0:
+            self._request_snapshot()
+
+    def _request_snapshot(self) -> None:
+        """Ask every agent for its theta; the replies are collected with later replies.
+
+        The agents serve commands in order, so each reply holds every update up to here.
+        """
+        if self.dead is not None:
+            return
+        c = self._command("theta")
+        self._snapshot_cmds[c] = (self.episodes_ended, set(self.names))
+
+    def _harvest_snapshots(self) -> None:
+        """Take the snapshot replies that have arrived (no waiting)."""
+        for c in sorted(self._snapshot_cmds):
+            episodes, waiting = self._snapshot_cmds[c]
+            for name in sorted(waiting):
+                try:
+                    msg = self.t.receive("hello", name, c, timeout=0.0)
+                except (MessageTimeout, PeerDead):
+                    continue
+                waiting.discard(name)
+                # Replies come in command order: a later one never precedes an earlier one.
+                self.snapshots[name] = ThetaSnapshot(np.array(msg.payload["theta"]), episodes)
+            if not waiting:
+                del self._snapshot_cmds[c]
+
+    def salvage(self) -> Salvage:
+        """After a death: every agent's theta, the survivors' current one if they answer.
+
+        The dead agent's theta is its last snapshot (see the module doc); a survivor's is
+        fetched now (its snapshot if it does not answer either). Taken once, then kept.
+
+        Raises:
+            MessageError: the team is not dead (use :attr:`thetas`).
+        """
+        if self._salvage is not None:
+            return self._salvage
+        if self.dead is None:
+            raise MessageError("salvage: no agent is dead; expected a team with a dead agent")
+        self._harvest_snapshots()
+        sources = dict(self.snapshots)
+        survivors = [n for n in self.names if n != self.dead_agent and n in self.t.peers]
+        if survivors and not self._closed:
+            c = self._cmd
+            self._cmd += 1
+            with signals_deferred():
+                for name in survivors:
+                    self.t.send(name, Message("hello", DRIVER, c, {"op": "theta"}))
+            for name in survivors:
+                try:
+                    msg = self._collect(c, [name], self._reply_timeout())[name]
+                except _Died as exc:
+                    log.warning("salvage: %s; keeping its last snapshot", exc.reason)
+                    continue
+                theta = np.array(msg.payload["theta"])
+                sources[name] = ThetaSnapshot(theta, self.episodes_ended, current=True)
+        missing = [n for n in self.names if n not in sources]
+        if missing:
+            raise AgentDead(f"{self.dead}; no theta of {missing} was ever received")
+        views = [AgentView(n, sources[n].theta, None, None) for n in self.names]
+        self._salvage = Salvage(self.dead, views, {n: sources[n] for n in self.names})
+        self._final = views
+        return self._salvage
+
     # -- shutdown -----------------------------------------------------------------------
     def close(self) -> None:
         """Keep the final parameters, say bye, wait for the agents, release all.
 
-        Keep the final parameters (``thetas`` and ``agents`` still answer), say bye, wait
-        for the agents to exit (terminate them if they do not), release all.
+        Keep the final parameters (``thetas`` and ``agents`` still answer; after a death,
+        :meth:`salvage`'s), say bye, wait for the agents to exit (terminate them if they do
+        not), release all.
         """
         if self._closed:
             return
         alive = getattr(self, "t", None) is not None and bool(self.t.peers)
-        if alive and self._started and self.dead is None:
+        if alive and self._started:
             with contextlib.suppress(MessageError):
-                self._final = [AgentView(a.name, a.theta, a.solver, None) for a in self.agents]
+                if self.dead is None:
+                    self._final = [AgentView(a.name, a.theta, a.solver, None) for a in self.agents]
+                else:
+                    self.salvage()  # the survivors' theta too, before they say bye
         self._closed = True
         with contextlib.suppress(MessageError, InputError):
             if alive:
@@ -615,7 +805,9 @@ __all__ = [
     "AgentView",
     "ProcessTeam",
     "RoundStats",
+    "Salvage",
     "StayOnFallback",
+    "ThetaSnapshot",
     "closing_team",
     "fallback_rules",
     "in_agents_mode",

@@ -22,12 +22,12 @@ from learner.agents import Team
 from learner.compiled import CompiledTeam, compiled_team
 from learner.coverability import cover_check, log_cover
 from learner.game import CoverageGame
-from learner.process_team import ProcessTeam, team_for, team_summary
+from learner.process_team import AgentDead, ProcessTeam, team_for, team_summary
 from learner.train import evaluate_greedy, load_policy, save_policy, train
 from scenarios import InputError, Scenario
 from testbed.learning.plots import plot_steps
 from testbed.progress import bar
-from testbed.runs import open_run
+from testbed.runs import RunFolder, open_run
 
 CHECKPOINT_EVERY = 50
 log = logging.getLogger(__name__)
@@ -94,6 +94,55 @@ def evaluate_run(
     return {**ev, "eval_engine": engine_name(evaluator)}
 
 
+def episodes_done(team: object, first: int, reported: int) -> int:
+    """Episodes finished: a process team counts them itself, the others as reported.
+
+    ``reported``: episodes the training loop reported (``on_episode``); a process team's
+    own count also has the episodes of a batch that ended early (a dead agent, an interrupt).
+    """
+    if isinstance(team, ProcessTeam):
+        return first + team.episodes_ended
+    return first + reported
+
+
+def save_final_policy(
+    run: RunFolder,
+    policy: Path,
+    scenario: Scenario,
+    team: Team | ProcessTeam | CompiledTeam,
+    first: int,
+    reported: int,
+) -> None:
+    """Write ``policy.npz`` and the summary's ``episodes_done`` at the end of training.
+
+    A process team whose agent died (or stopped answering while the run was interrupted)
+    saves :meth:`ProcessTeam.salvage`'s thetas: the survivors' current ones and the dead
+    agent's last snapshot; which episode each is from goes into the summary and the policy's
+    metadata as ``agent_thetas``.
+    """
+    done = episodes_done(team, first, reported)
+    run.summary["episodes_done"] = done
+    if not isinstance(team, ProcessTeam):
+        save_policy(policy, scenario, team, episodes_done=done)
+        return
+    if team.dead is None:
+        try:
+            save_policy(policy, scenario, team, episodes_done=done)
+            return
+        except AgentDead:
+            pass  # the team now knows which agent is dead: save what it kept
+    kept = team.salvage()
+    where = kept.describe(first)
+    run.summary["agent_thetas"] = where
+    save_policy(policy, scenario, team, episodes_done=done, extra={"agent_thetas": where})
+    log.warning(
+        "%s; policy.npz keeps %s",
+        kept.dead,
+        ", ".join(f"{n}'s theta after {w['episodes_done']} episodes ({w['theta']})"
+                  for n, w in where.items()),
+    )  # fmt: skip
+
+
 def learn_run(
     scenario: Scenario,
     approx: str,
@@ -149,8 +198,8 @@ def learn_run(
             )  # fmt: skip
         finally:
             progress.close()
-            run.summary["episodes_done"] = first + len(recent)  # also when interrupted
-            save_policy(policy, scenario, team, episodes_done=first + len(recent))
+            # Also when interrupted or an agent died: what it learned, and how far it got.
+            save_final_policy(run, policy, scenario, team, first, len(recent))
         lr = scenario.learner
         ev = evaluate_run(game, team, quiet=quiet)
         write_steps_csv(run.file("steps_per_episode.csv"), res.steps_per_episode, first)
