@@ -21,10 +21,31 @@ from learner.process_team import AGENT_MODES, AgentDead
 from scenarios import InputError, load_scenario, with_overrides
 from testbed.commands._common import add_agents, add_out, add_quiet, add_seed
 from testbed.learning.run import learn_run
+from testbed.summary_keys import SummaryKeys
 
 NAME = "learn"
 HELP = "train the CE-Q agents (FSR, RBF) or the baseline on the discrete coverage game"
 log = logging.getLogger(__name__)
+
+#: The keys of the summary this command writes (:func:`testbed.learning.run.learn_run`), read
+#: by ``testbed sweep``; a new key goes here (tests/testbed/test_reliability_sweep.py checks).
+SUMMARY_KEYS = SummaryKeys.of(
+    always=(
+        "approx", "episodes", "seed", "first_episode", "resumed_from", "engine",
+        "episodes_done", "steps_per_episode", "episodes_reaching_goal", "last50_mean_steps",
+        "total_steps", "train_wall_s", "steps_per_s", "ce_paths", "theta_bytes_per_agent",
+        "agents_mode", "greedy_success_rate", "greedy_mean_steps", "greedy_starts",
+        "greedy_max_steps", "eval_engine", "cover_searched",
+    ),
+    sometimes=(
+        # The field check's figures when it searched (learner.coverability.cover_check).
+        "cover_configurations", "fewer_uavs_can_cover", "min_team_size", "solo_cover_cells",
+        "solo_cover_configurations", "idle_uav_configurations",
+        # --agents processes (learner.process_team.team_summary); a dead agent's salvage.
+        "agent_rounds", "agent_fallbacks", "agent_fallback_reasons", "agent_bootstrap_failures",
+        "agent_thetas",
+    ),
+)  # fmt: skip
 
 
 def register(parser: argparse.ArgumentParser) -> None:

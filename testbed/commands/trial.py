@@ -6,7 +6,7 @@ hardware-in-the-loop trial.
 
 Two (or more) emulated AR.Drones take off from their pads, fly each episode from random
 cells, and cover the field as the CE-Q team decides, through the PD controllers, the mocap
-emulator and the Kalman filters (:mod:`testbed.trial.run`). Without ``--policy`` the team is
+emulator and the Kalman filters (:mod:`testbed.trial.session`, :mod:`testbed.trial.run`). Without ``--policy`` the team is
 first trained on the discrete game (``trial.train_episodes``) and saved as ``policy.npz``.
 The field check (:func:`learner.coverability.cover_check`) runs first: a field no
 configuration covers is refused, one that fewer UAVs than the team cover is warned about in
@@ -39,56 +39,30 @@ sending anything, prints one line per check and exits (2 when one fails).
 from __future__ import annotations
 
 import argparse
-import logging
 import sys
-import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from learner.coverability import cover_check, log_cover
 from learner.game import CoverageGame
-from learner.process_team import (
-    AGENT_MODES,
-    AgentDead,
-    closing_team,
-    fallback_rules,
-    in_agents_mode,
-    team_summary,
-)
-from learner.train import save_policy
-from mocap.bags import DiskFullError
+from learner.process_team import AGENT_MODES
 from scenarios import InputError, Scenario, load_scenario, with_overrides
 from testbed.commands._common import add_agents, add_out, add_quiet, add_seed
-from testbed.live.server import LiveServer, LiveView, add_live, start_live
-from testbed.progress import bar
-from testbed.recorder import add_bag_format, open_recorder
-from testbed.runs import DISK_FULL, Interrupted, RunFolder, open_run
-from testbed.trial.flight import DroneCrashError, FlightLoop
-from testbed.trial.paths import NoSafePathError
-from testbed.trial.plant import Plant, PlantLostError, SafetyStopError
-from testbed.trial.plots import plot_all
-from testbed.trial.run import (
-    EpisodeRecord,
-    StepRecord,
-    TrialOptions,
-    TrialResult,
-    check_flyable,
-    land_safely,
-    prepare_team,
-    run_trial,
-    trial_figures,
-)
+from testbed.live.server import LiveServer, add_live, start_live
+from testbed.recorder import add_bag_format
+from testbed.runs import RunFolder, open_run
+from testbed.trial.plant import Plant
+from testbed.trial.run import check_flyable
+from testbed.trial.session import SUMMARY_KEYS as SESSION_KEYS
+from testbed.trial.session import SessionSetup, run_session
 
 NAME = "trial"
 HELP = (
     "hardware-in-the-loop trial: the CE-Q team flies emulated AR.Drones with mocap and PD control"
 )
 EXIT_CRASH = 1
-# Simulated seconds of landing after an interruption ("keep simulating for a moment"; drones
-# over each other first fly back over their pads).
-INTERRUPT_LANDING_S = 6.0
-log = logging.getLogger(__name__)
+#: The keys of the summary this command writes (its session's), read by ``testbed sweep``.
+SUMMARY_KEYS = SESSION_KEYS
 
 
 def _positive(text: str) -> int:
@@ -215,23 +189,6 @@ def resolve(args: argparse.Namespace) -> Scenario:
     return s
 
 
-def _progress(
-    quiet: bool, episodes: int
-) -> tuple[Any, Callable[[EpisodeRecord, StepRecord], None]]:
-    """A bar over episodes showing episode, step, coverage and overlap."""
-    pbar = bar(episodes, desc="trial", quiet=quiet)
-    done = [0]
-
-    def on_step(ep: EpisodeRecord, st: StepRecord) -> None:
-        pbar.set_postfix(episode=ep.episode, step=st.k, coverage=st.coverage, overlap=st.overlap)
-        finished = ep.episode + (1 if ep.goal_reached else 0)
-        if finished > done[0]:
-            pbar.update(finished - done[0])
-            done[0] = finished
-
-    return pbar, on_step
-
-
 def run(args: argparse.Namespace) -> int:
     """Run the command (see the module doc); the exit status."""
     scenario = resolve(args)
@@ -264,154 +221,25 @@ def _run(
     cover: dict[str, Any],
     live: LiveServer | None,
 ) -> int:
-    """The trial itself, once every input is checked (see the module doc)."""
-    learn = scenario.trial.learn_online if args.learn is None else bool(args.learn)
-    greedy = bool(getattr(args, "greedy", False))
-    t_start = time.perf_counter()
-    status = 0
+    """The trial itself, once every input is checked (:func:`testbed.trial.session.run_session`)."""
+    setup = SessionSetup(
+        scenario,
+        args.policy,
+        learn=scenario.trial.learn_online if args.learn is None else bool(args.learn),
+        greedy=bool(getattr(args, "greedy", False)),
+        cover=cover,
+        gui=args.gui,
+        bag_format=args.bag_format,
+        quiet=args.quiet,
+    )
     with open_run(args.out, NAME, scenario) as run_folder:
-        summary = run_folder.summary
-        summary.update(seed=scenario.seed, learn=learn, greedy=greedy, goal_reached=False)
-        summary.update(episodes=[], **cover)
-        trained, game, info = prepare_team(scenario, args.policy, run_folder.path)
-        # Trained (or loaded) in-process; flown by agent processes with --agents processes.
-        team = in_agents_mode(trained, run_folder.path)
-        summary.update(info)
-        result = TrialResult()
-        pbar, on_step = _progress(args.quiet, scenario.trial.episodes)
-        options = TrialOptions(
-            scenario.trial.episodes,
-            learn,
-            first_episode=int(info.get("episodes_done", 0)),
-            greedy=greedy,
-        )
-        view = None
-        if live is not None:
-            view = LiveView(live, scenario)
-            summary["live"] = live.url
-            print(f"live: {live.url} (Foxglove: Open connection, Foxglove WebSocket)", flush=True)
-        with (
-            open_recorder(run_folder.path, scenario, fmt=args.bag_format, live=view) as rec,
-            (
-                FlightLoop.create(scenario, rec, gui=args.gui)
-                if plant is None
-                else FlightLoop.around(scenario, plant, rec)
-            ) as loop,
-            closing_team(team),
-        ):
-            summary["bag"] = rec.path.name if rec.path is not None else None
-
-            def checkpoint(ep: EpisodeRecord, st: StepRecord) -> None:
-                on_step(ep, st)
-                summary.update(trial_figures(loop, result))
-                run_folder.save_summary()
-
-            try:
-                rules = fallback_rules(game, team)
-                run_trial(loop, game, team, options, result, rules=rules, on_step=checkpoint)
-            except DroneCrashError as crash:
-                run_folder.fail(f"crash: {crash}")
-                result.landed = loop.land(ignore_crashes=True)
-                status = EXIT_CRASH
-            except AgentDead as dead:
-                run_folder.fail(f"agent: {dead}")
-                result.landed = loop.land(ignore_crashes=True)
-                status = EXIT_CRASH
-            except NoSafePathError as blocked:
-                run_folder.fail(f"no safe path: {blocked}")
-                result.landed = loop.land(ignore_crashes=True)
-                status = EXIT_CRASH
-            except SafetyStopError as stop:
-                run_folder.fail(f"safety: {stop}")
-                result.landed = _land_after_stop(loop)
-                status = EXIT_CRASH
-            except PlantLostError as lost:
-                run_folder.fail(f"plant lost: {lost}")
-                loop.plant.land()  # whoever still listens lands; nobody answers to wait for
-                status = EXIT_CRASH
-            except DiskFullError as full:
-                # As rosbag record --min-space: the bag stopped with room left to close it.
-                run_folder.fail(DISK_FULL)
-                summary["disk_full"] = full.strerror
-                result.landed = loop.land(ignore_crashes=True)
-                status = EXIT_CRASH
-            except (KeyboardInterrupt, Interrupted):
-                try:
-                    result.landed = land_safely(loop, game, INTERRUPT_LANDING_S)
-                except (DroneCrashError, NoSafePathError, SafetyStopError) as exc:
-                    log.warning("landing after the interruption: %s", exc)
-                    result.landed = _land_after_stop(loop, INTERRUPT_LANDING_S)
-                except PlantLostError as exc:
-                    log.warning("landing after the interruption: %s", exc)
-                    loop.plant.land()
-                raise
-            finally:
-                pbar.close()
-                _finish(run_folder, loop, result, t_start, options.episodes)
-                # Whatever ended the trial (an interruption too), what it learned is kept.
-                if learn and getattr(team, "dead", None) is None:  # a dead agent's is gone
-                    _save_learned(run_folder, scenario, team, options, result)
-        summary.update(team_summary(team))
+        end = run_session(run_folder, setup, plant, live, announce=_announce)
         _report(run_folder, args.quiet)
-    return status
+    return 0 if end.stop is None else EXIT_CRASH
 
 
-def _land_after_stop(loop: FlightLoop, max_s: float | None = None) -> bool:
-    """Land every drone where it is after a stop; a plant lost meanwhile is logged (False)."""
-    try:
-        return loop.land(max_s, ignore_crashes=True)
-    except (PlantLostError, SafetyStopError) as exc:
-        log.warning("landing: %s", exc)
-        loop.plant.land()
-        return False
-
-
-def _save_learned(
-    run_folder: RunFolder,
-    scenario: Scenario,
-    team: Any,
-    options: TrialOptions,
-    result: TrialResult,
-) -> None:
-    """``policy_after_trial.npz``.
-
-    The team's theta after the episodes flown (also those of an interrupted or failed trial); a
-    failure to save is logged, never hides the ending.
-    """
-    try:
-        save_policy(
-            run_folder.path / "policy_after_trial.npz",
-            scenario,
-            team,
-            episodes_done=options.first_episode + len(result.episodes),
-        )
-    except Exception:
-        log.exception("policy_after_trial.npz not saved")
-        return
-    run_folder.summary["policy_after_trial"] = "policy_after_trial.npz"
-
-
-def _finish(
-    run_folder: RunFolder, loop: FlightLoop, result: TrialResult, t_start: float, planned: int
-) -> None:
-    """The summary's figures and the plots, whatever ended the trial.
-
-    The summary's figures and the plots, whatever ended the trial (no plots on a full
-    disk: the room left is the summary's). The goal is reached only when all ``planned``
-    episodes were flown and each reached it.
-    """
-    summary = run_folder.summary
-    summary.update(trial_figures(loop, result))
-    summary["goal_reached"] = bool(summary["goal_reached"]) and len(result.episodes) == planned
-    summary["episodes_flown"] = len(result.episodes)
-    summary["wall_s"] = time.perf_counter() - t_start
-    run_folder.save_summary()
-    if run_folder.failure == DISK_FULL:
-        return
-    try:
-        plot_all(run_folder.path, loop, result)
-    except Exception:  # a plot must never hide how the trial ended
-        log.exception("plots failed")
+def _announce(line: str) -> None:
+    print(line, flush=True)
 
 
 def _report(run_folder: RunFolder, quiet: bool) -> None:

@@ -16,6 +16,7 @@ from scenarios import InputError, load_scenario, to_toml, with_overrides
 from testbed.commands._common import add_out, add_quiet, parse_kv
 from testbed.progress import bar
 from testbed.runs import check_output_file, open_run, write_text_atomic
+from testbed.summary_keys import SummaryKeys
 from testbed.tuning.flights import (
     FLOWN_AXES,
     MAX_PER_WORLD,
@@ -33,6 +34,12 @@ NAME = "tune"
 HELP = "design PD gains from specs, fly step responses in the simulator, sweep gains around them"
 
 log = logging.getLogger(__name__)
+
+#: The keys of the summary this command writes (read by ``testbed sweep``).
+SUMMARY_KEYS = SummaryKeys.of(
+    always=("design", "predicted", "simulated", "acceptance", "sweep", "sweep_factors"),
+    sometimes=("applied",),  # --apply
+)
 
 
 def register(parser: argparse.ArgumentParser) -> None:

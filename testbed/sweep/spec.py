@@ -28,6 +28,7 @@ finds, and skips, the runs already completed.
 from __future__ import annotations
 
 import hashlib
+import importlib
 import itertools
 import json
 import tomllib
@@ -37,6 +38,7 @@ from pathlib import Path
 from typing import Any
 
 from scenarios import InputError, Scenario, load_scenario, to_toml, with_overrides
+from testbed.summary_keys import SummaryKeys
 
 #: The commands a sweep may run for each point.
 SWEEP_COMMANDS = ("learn", "trial", "tune")
@@ -55,46 +57,6 @@ SPEC_KEYS = (
     "points",
 )
 INPUT_FILE = "sweep_input.toml"
-#: Keys every run folder's summary has (testbed.runs.open_run).
-RUN_KEYS = ("command", "status", "reason", "started_utc", "argv", "python", "wall_s", "scenario")
-#: The top-level ``summary.json`` keys each sweepable command writes; a figure is one of
-#: them or a dotted path under one (``acceptance.passed``). Checked before any run starts,
-#: so a misspelt figure is refused rather than giving an empty column. Pinned against a real
-#: learn and a real trial summary by tests/testbed/test_reliability_sweep.py: a command's new key goes here.
-SUMMARY_KEYS: dict[str, frozenset[str]] = {
-    "learn": frozenset(
-        (
-            "approx", "episodes", "cover_searched", "cover_configurations", "seed",
-            "first_episode", "resumed_from", "steps_per_episode", "episodes_reaching_goal",
-            "last50_mean_steps", "total_steps", "train_wall_s", "steps_per_s", "ce_paths",
-            "theta_bytes_per_agent", "agents_mode", "greedy_success_rate", "greedy_mean_steps",
-            "greedy_starts", "greedy_max_steps", "engine", "eval_engine", "episodes_done",
-            "fewer_uavs_can_cover", "min_team_size", "solo_cover_cells",
-            "solo_cover_configurations", "idle_uav_configurations", "agents", "dead_agent",
-        )
-    ),
-    "trial": frozenset(
-        (
-            "agents_mode", "bag", "cover_configurations", "cover_searched", "episodes",
-            "episodes_done", "episodes_flown", "estimate_rmse_m", "explored_decisions",
-            "fewer_uavs_can_cover", "flight_wall_s", "goal_reached", "greedy", "landed",
-            "learn", "link", "min_separation_m", "min_team_size", "mocap", "plant", "policy",
-            "policy_after_trial", "real_time_factor", "seed", "sim_time_s", "solo_cover_cells",
-            "solo_cover_configurations", "tracking_rmse_m", "train_last50_mean_steps",
-            "train_wall_s", "trained_episodes", "disk_full", "agents", "dead_agent",
-            "idle_uav_configurations", "tracking_rmse_flight_m", "tracking_rmse_settled_m",
-            "max_tilt_deg", "max_speed_m_s", "max_climb_m_s", "use_sim_time", "latency_ms_p50",
-            "latency_ms_p99", "latency_periods_p99", "latency_samples", "messages_received",
-            "safety_events",
-        )
-    ),
-    "tune": frozenset(
-        (
-            "design", "predicted", "simulated", "acceptance", "sweep", "sweep_factors",
-            "applied",
-        )
-    ),
-}  # fmt: skip
 
 
 class SweepSpecError(InputError):
@@ -332,23 +294,36 @@ def load_spec(path: str | Path, available_commands: tuple[str, ...] = SWEEP_COMM
     return spec
 
 
+def declared_keys(command: str) -> SummaryKeys:
+    """The summary keys ``testbed COMMAND`` declares: its module's ``SUMMARY_KEYS``.
+
+    Each sweepable command declares them once, next to the code that writes its summary
+    (:mod:`testbed.summary_keys`). The command's module is imported here, not at the top, so
+    that a spec loads only the command it names (the sweep imports it for its parser anyway).
+    """
+    module = importlib.import_module(f"testbed.commands.{command}")
+    keys = getattr(module, "SUMMARY_KEYS", None)
+    if not isinstance(keys, SummaryKeys):
+        raise TypeError(f"testbed.commands.{command}: expected SUMMARY_KEYS, a SummaryKeys")
+    return keys
+
+
 def _check_figure_names(figures: list[str], command: str, source: str) -> None:
     """Refuse a figure whose top-level key no summary of ``command`` has.
 
-    Refuse a figure whose top-level key no summary of ``command`` has (unknown commands
-    are not checked).
+    A figure is a declared key (:func:`declared_keys`) or a dotted path under one
+    (``acceptance.passed``): checked before any run starts, so a misspelt figure is refused
+    rather than giving an empty column.
     """
-    known = SUMMARY_KEYS.get(command)
-    if known is None:
-        return
+    known = declared_keys(command).known
     for fig in figures:
         top = fig.split(".", 1)[0]
-        if top not in known and top not in RUN_KEYS:
+        if top not in known:
             raise SweepSpecError(
                 source,
                 "figures",
                 f"{fig!r}: no {command} summary has {top!r}; expected one of "
-                f"{', '.join(sorted({*known, *RUN_KEYS}))} (or a dotted key under one)",
+                f"{', '.join(sorted(known))} (or a dotted key under one)",
             )
 
 

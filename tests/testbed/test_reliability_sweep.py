@@ -8,11 +8,10 @@ from pathlib import Path
 
 import pytest
 
-from scenarios import load_scenario, with_overrides
 from testbed.cli import main
 from testbed.commands.sweep import _figures_nobody_has
-from testbed.learning.run import learn_run
-from testbed.sweep.spec import RUN_KEYS, SUMMARY_KEYS
+from testbed.summary_keys import RUN_KEYS, SummaryKeys
+from testbed.sweep.spec import SWEEP_COMMANDS, declared_keys
 
 SPEC = 'command = "{command}"\nscenario = "lab_2drone"\nargs = {args}\nfigures = {figures}\n'
 
@@ -58,26 +57,47 @@ def test_unknown_figure_refused_before_any_run(
     assert "'acceptanse.x'" in capsys.readouterr().err
 
 
-def test_summary_keys_cover_a_real_learn_summary(tmp_path: Path) -> None:
-    """Every key a learn run writes is a figure the sweep accepts (a new key goes into
-    testbed.sweep.spec.SUMMARY_KEYS)."""
-    s = with_overrides(load_scenario("lab_2drone"), {"learner.eval_starts": 5})
-    summary = learn_run(s, "fsr", 2, tmp_path / "learn")
-    unknown = set(summary) - SUMMARY_KEYS["learn"] - set(RUN_KEYS)
-    assert not unknown, f"add {sorted(unknown)} to SUMMARY_KEYS['learn']"
+def test_a_real_learn_summary_has_the_declared_keys(tmp_path: Path) -> None:
+    """A learn run writes every key its command declares always, and none undeclared (a new
+    key goes into testbed.commands.learn.SUMMARY_KEYS)."""
+    out = tmp_path / "learn"
+    assert main(["learn", "lab_2drone", "--episodes", "2", "--quiet", "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert declared_keys("learn").check(summary) == []
 
 
-def test_summary_keys_cover_a_real_trial_summary(tmp_path: Path) -> None:
-    """Every key a (short, simulated) trial writes is a figure the sweep accepts."""
+def test_a_real_trial_summary_has_the_declared_keys(tmp_path: Path) -> None:
+    """Every key a (short, simulated, learning) trial writes is declared, and every key
+    declared always is there (testbed.trial.session.SUMMARY_KEYS)."""
     out = tmp_path / "trial"
     scenario = tmp_path / "short.toml"
     scenario.write_text(
         'extends = "lab_2drone"\nname = "short"\n[trial]\ntrain_episodes = 20\nmax_steps = 2\n'
     )
-    main(["trial", str(scenario), "--episodes", "1", "--quiet", "--out", str(out)])
+    main(["trial", str(scenario), "--episodes", "1", "--learn", "--quiet", "--out", str(out)])
     summary = json.loads((out / "summary.json").read_text())
-    unknown = set(summary) - SUMMARY_KEYS["trial"] - set(RUN_KEYS)
-    assert not unknown, f"add {sorted(unknown)} to SUMMARY_KEYS['trial']"
+    assert declared_keys("trial").check(summary) == []
+    # Trained here and learning online: those conditional keys are there too.
+    assert {"train_wall_s", "train_last50_mean_steps", "policy_after_trial"} <= set(summary)
+
+
+def test_every_sweepable_command_declares_its_keys_once() -> None:
+    for command in SWEEP_COMMANDS:
+        keys = declared_keys(command)
+        assert keys.always and not keys.always & keys.sometimes, command
+        assert not (keys.always | keys.sometimes) & set(RUN_KEYS), command
+
+
+def test_the_check_names_missing_and_undeclared_keys() -> None:
+    keys = SummaryKeys.of(always=("a", "b"), sometimes=("c",))
+    run = dict.fromkeys(RUN_KEYS)
+    assert keys.check({**run, "a": 1, "b": 2, "c": 3}) == []
+    assert keys.check({**run, "a": 1}) == ["missing declared keys: b"]
+    assert keys.check({**run, "a": 1, "b": 2, "d": 4}) == [
+        "undeclared keys (declare them in SUMMARY_KEYS): d"
+    ]
+    with pytest.raises(ValueError, match="both always and sometimes"):
+        SummaryKeys.of(always=("a",), sometimes=("a",))
 
 
 def test_figure_no_completed_run_has_is_found() -> None:

@@ -7,7 +7,6 @@ the trial as failed, the same seed gives the same summary, bad flags are refused
 
 from __future__ import annotations
 
-import json
 import tomllib
 from pathlib import Path
 
@@ -25,28 +24,6 @@ from testbed.trial.run import check_flyable, prepare_team
 HULL_M = 0.515
 # Keys that hold wall-clock times (or the argv with its --out): the rest must repeat exactly.
 WALL_KEYS = {"started_utc", "wall_s", "flight_wall_s", "real_time_factor", "train_wall_s", "argv"}
-
-
-@pytest.fixture(scope="module")
-def policy(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A CE-Q policy trained on lab_2drone's discrete game (no physics, a few seconds)."""
-    out = tmp_path_factory.mktemp("policy")
-    prepare_team(load_scenario("lab_2drone"), None, out)
-    return out / "policy.npz"
-
-
-def _trial(out: Path, *args: str) -> tuple[int, dict]:
-    code = main(["trial", *args, "--out", str(out), "--quiet"])
-    return code, json.loads((out / "summary.json").read_text())
-
-
-@pytest.fixture(scope="module")
-def lab_run(policy: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, int, dict]:
-    out = tmp_path_factory.mktemp("lab") / "run"
-    code, summary = _trial(
-        out, "lab_2drone", "--policy", str(policy), "--episodes", "1", "--seed", "0"
-    )
-    return out, code, summary
 
 
 def _decisions(bag: Path) -> list:
@@ -92,9 +69,11 @@ def test_a_two_drone_trial_with_a_pretrained_policy_reaches_the_goal(lab_run) ->
     np.testing.assert_array_equal(decisions[-1].next_state, ep["final_cells"])
 
 
-def test_the_same_scenario_and_seed_give_the_same_summary(lab_run, policy, tmp_path) -> None:
+def test_the_same_scenario_and_seed_give_the_same_summary(
+    lab_run, policy, tmp_path, run_trial
+) -> None:
     _, _, first = lab_run
-    code, again = _trial(
+    code, again = run_trial(
         tmp_path / "again", "lab_2drone", "--policy", str(policy), "--episodes", "1", "--seed", "0"
     )
     assert code == 0
@@ -103,12 +82,12 @@ def test_the_same_scenario_and_seed_give_the_same_summary(lab_run, policy, tmp_p
 
 
 def test_with_frame_loss_latency_link_faults_and_a_gust_the_goal_is_still_reached(
-    policy, tmp_path
+    policy, tmp_path, run_trial
 ) -> None:
     s = load_scenario("lab_2drone_faults")
     assert s.mocap.loss_rate >= 0.2 and s.mocap.latency_s >= 0.03
     assert s.link.loss_prob > 0 and s.faults.gust_duration_s > 0
-    code, summary = _trial(
+    code, summary = run_trial(
         tmp_path / "faults", "lab_2drone_faults", "--policy", str(policy), "--episodes", "1",
         "--seed", "0",
     )  # fmt: skip
@@ -120,7 +99,9 @@ def test_with_frame_loss_latency_link_faults_and_a_gust_the_goal_is_still_reache
     assert summary["min_separation_m"] > HULL_M
 
 
-def test_a_crash_ends_the_trial_as_failed_with_everything_recorded(policy, tmp_path) -> None:
+def test_a_crash_ends_the_trial_as_failed_with_everything_recorded(
+    policy, tmp_path, run_trial
+) -> None:
     # A strong gust from the west blows the drones out of the capture volume (the geofence).
     s = with_overrides(
         load_scenario("lab_2drone"),
@@ -129,7 +110,7 @@ def test_a_crash_ends_the_trial_as_failed_with_everything_recorded(policy, tmp_p
     )  # fmt: skip
     path = tmp_path / "windy.toml"
     path.write_text(to_toml(s))
-    code, summary = _trial(
+    code, summary = run_trial(
         tmp_path / "crash", str(path), "--policy", str(policy), "--episodes", "1",
         "--bag-format", "ros1",
     )  # fmt: skip

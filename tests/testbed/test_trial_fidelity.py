@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import logging
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -24,26 +23,8 @@ from testbed.trial.run import dwell, prepare_team
 ONE_DRONE_FIELD = [".......", ".###...", ".###...", "..#.##.", "...###.", "....#..", "......."]
 
 
-@pytest.fixture(scope="module")
-def policy(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    out = tmp_path_factory.mktemp("policy")
-    prepare_team(load_scenario("lab_2drone"), None, out)
-    return out / "policy.npz"
-
-
-def _trial(out: Path, *args: str) -> tuple[int, dict]:
-    code = main(["trial", *args, "--out", str(out), "--quiet"])
-    return code, json.loads((out / "summary.json").read_text())
-
-
-@pytest.fixture(scope="module")
-def lab_run(policy: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[int, dict]:
-    out = tmp_path_factory.mktemp("fidelity") / "run"
-    return _trial(out, "lab_2drone", "--policy", str(policy), "--episodes", "1", "--seed", "1")
-
-
 def test_summary_has_the_field_check_coverage_by_uav_and_flight_figures(lab_run) -> None:
-    code, s = lab_run
+    _, code, s = lab_run
     assert code == 0 and s["status"] == "completed" and s["goal_reached"] is True
     # The field check ran (as for learn) and the lab field needs both drones.
     assert s["cover_searched"] is True and s["cover_configurations"] > 0
@@ -73,21 +54,21 @@ def test_summary_has_the_field_check_coverage_by_uav_and_flight_figures(lab_run)
     assert ep["dwell_incomplete"] == 0 and s["greedy"] is False
 
 
-def test_explored_decisions_are_reported_and_greedy_flies_none(policy, tmp_path) -> None:
+def test_explored_decisions_are_reported_and_greedy_flies_none(policy, tmp_path, run_trial) -> None:
     s = with_overrides(
         load_scenario("lab_2drone"),
         {"trial.explore_epsilon": 1.0, "trial.max_steps": 2, "trial.dwell_s": 0.2},
     )
     path = tmp_path / "explore.toml"
     path.write_text(to_toml(s))
-    code, explore = _trial(tmp_path / "explore", str(path), "--policy", str(policy),
-                           "--episodes", "1")  # fmt: skip
+    code, explore = run_trial(tmp_path / "explore", str(path), "--policy", str(policy),
+                              "--episodes", "1")  # fmt: skip
     assert code == 0
     (ep,) = explore["episodes"]
     assert ep["epsilon"] == 1.0
     assert ep["explored_steps"] == list(range(1, ep["steps"] + 1))
-    code, greedy = _trial(tmp_path / "greedy", str(path), "--policy", str(policy),
-                          "--episodes", "1", "--greedy")  # fmt: skip
+    code, greedy = run_trial(tmp_path / "greedy", str(path), "--policy", str(policy),
+                             "--episodes", "1", "--greedy")  # fmt: skip
     assert code == 0 and greedy["greedy"] is True and greedy["learn"] is True
     (ep,) = greedy["episodes"]
     assert ep["epsilon"] == 0.0 and ep["explored_steps"] == []
@@ -130,7 +111,7 @@ def test_trial_warns_in_one_line_when_one_uav_covers_the_field(tmp_path, caplog)
 
 def test_tracking_plot_leaves_out_take_off_and_landing(lab_run) -> None:
     # The figures say "mission only": the landing's floor reference is not in the flight RMS.
-    _, s = lab_run
+    _, _, s = lab_run
     assert (
         s["tracking_rmse_flight_m"] < 0.5 * load_scenario("lab_2drone").firmware.takeoff_altitude_m
     )

@@ -10,6 +10,7 @@ import pytest
 
 from scenarios import load_scenario
 from testbed.cli import main
+from testbed.sweep.spec import declared_keys
 
 
 @pytest.fixture(scope="module")
@@ -32,6 +33,13 @@ def test_quiet_still_prints_the_gains_and_the_run_folder(tuned):
         d = s["design"][axis]
         assert f"kp {d['kp']:.4g} kd {d['kd']:.4g}" in line
     assert lines[-1].endswith(f"run folder {run}")
+
+
+def test_the_summary_has_the_declared_keys(tuned):
+    # testbed.commands.tune.SUMMARY_KEYS, as the sweep reads them; --apply adds "applied".
+    _, run, _, _ = tuned
+    s = json.loads((run / "summary.json").read_text())
+    assert declared_keys("tune").check(s) == [] and "applied" in s
 
 
 def test_the_simulated_loop_meets_the_acceptance_bounds(tuned):
