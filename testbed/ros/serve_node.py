@@ -53,6 +53,7 @@ from scenarios.streams import Stream
 from testbed.drone import LabWorld, Mode
 from testbed.recorder import Recorder
 from testbed.ros import navdata as nav
+from testbed.ros import wire
 from testbed.ros.environment import import_ros_module, import_rospy
 from testbed.ros.graph import MasterClient
 from testbed.ros.telemetry import DRIVER_G, Telemetry, TelemetryModel
@@ -272,6 +273,23 @@ class DriverBridge:
             "ardrone_base_link" if root_namespace else f"{t.body}/ardrone_base_link" for t in topics
         ]
         self.odom_frame = ["odom" if root_namespace else f"{t.body}/odom" for t in topics]
+        # Messages go out as wire bytes (testbed.ros.wire): one struct pack each.
+        self._seqs: dict[tuple[str, int], int] = {}
+        self._pose_packer = wire.PosePacker(WORLD_FRAME)
+        self._tf_packer = wire.TfPacker(WORLD_FRAME, [t.body for t in topics])
+        self._nav_packer = [wire.NavdataPacker(f) for f in self.base_frame]
+        self._imu_packer = [wire.ImuPacker(f) for f in self.base_frame]
+        self._odom_packer = [
+            wire.OdometryPacker(o, b) for o, b in zip(self.odom_frame, self.base_frame, strict=True)
+        ]
+
+        def raw(cls: Any, n: int) -> list[wire.RawMessage]:
+            return [wire.RawMessage(cls._md5sum) for _ in range(n)]
+
+        n = len(self.topics)
+        self._raw_pose, self._raw_nav = raw(self.m_pose, n), raw(self.navdata_cls, n)
+        self._raw_imu, self._raw_odom = raw(self.m_imu, n), raw(self.m_odom, n)
+        self._raw_tf, self._raw_clock = raw(self.m_tf, 1)[0], raw(self.m_clock, 1)[0]
 
     def _on(self, key: tuple[str, int]) -> Callable[[Any], None]:
         kind, index = key
@@ -282,80 +300,79 @@ class DriverBridge:
 
         return callback
 
-    def stamp(self, t_s: float) -> Any:
-        """``t_s`` (clamped at 0) as a rospy time."""
-        return self.rospy.Time.from_sec(max(t_s, 0.0))
-
     def publish_clock(self, t_s: float) -> None:
         """Publish ``/clock`` at ``t_s`` (with ``/use_sim_time`` only)."""
         if self.clock is not None:
-            self.clock.publish(self.m_clock(clock=self.stamp(t_s)))
+            self._publish(self.clock, self._raw_clock, wire.pack_clock(wire.stamp_of(t_s)))
+
+    def _publish(self, pub: Any, raw: wire.RawMessage, data: bytes) -> None:
+        raw.data = data
+        pub.publish(raw)
+
+    def _seq(self, key: tuple[str, int]) -> int:
+        # rospy numbers a published header's seq per publisher from 1; so do the packers.
+        n = self._seqs.get(key, 0) + 1
+        self._seqs[key] = n
+        return n
 
     def publish_frames(self, frames: FrameBatch, t0_s: float) -> int:
-        """Each frame as a PoseStamped (capture-time stamp) and a /tf world -> body."""
+        """Each frame as a PoseStamped (capture-time stamp); one /tf world -> body of them all.
+
+        The frames that arrive in one tick go out as one ``TFMessage`` (as a tf broadcaster
+        sends a list of transforms), each with its own stamp.
+        """
         idx = frames.body_index.tolist()
         cap = frames.capture_time_s.tolist()
         pos = frames.position_m.tolist()
         quat = frames.quaternion_xyzw.tolist()
+        transforms = []
         for k, i in enumerate(idx):
-            stamp = self.stamp(t0_s + cap[k])
-            msg = self.m_pose()
-            msg.header.stamp = stamp
-            msg.header.frame_id = WORLD_FRAME
-            p, q = pos[k], quat[k]
-            msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = p
-            o = msg.pose.orientation
-            o.x, o.y, o.z, o.w = q
-            self.pose[i].publish(msg)
-            tfs = self.m_tfs()
-            tfs.header.stamp = stamp
-            tfs.header.frame_id = WORLD_FRAME
-            tfs.child_frame_id = self.topics[i].body
-            tr = tfs.transform
-            tr.translation.x, tr.translation.y, tr.translation.z = p
-            tr.rotation = o
-            # vrpn_client_ros sends each body's transform as it comes: one TFMessage each.
-            self.tf.publish(self.m_tf(transforms=[tfs]))
+            stamp = wire.stamp_of(t0_s + cap[k])
+            data = self._pose_packer.pack(self._seq(("pose", i)), stamp, pos[k], quat[k])
+            self._publish(self.pose[i], self._raw_pose[i], data)
+            transforms.append((i, stamp, pos[k], quat[k]))
+        if transforms:
+            self._publish(self.tf, self._raw_tf, self._tf_packer.pack(transforms))
         return len(idx)
 
     def publish_telemetry(self, tel: Telemetry, t0_s: float) -> None:
         """Navdata, Imu and Odometry of every drone, as ardrone_autonomy fills them."""
-        stamp = self.stamp(t0_s + tel.t_s)
+        stamp = wire.stamp_of(t0_s + tel.t_s)
+        battery = tel.battery_percent.tolist()
+        state = tel.state.tolist()
+        rot = tel.rot_deg.tolist()
+        altd = tel.altd_mm.tolist()
+        vel = tel.velocity_mm_s.tolist()
+        acc = tel.acceleration_g.tolist()
+        acc_m_s2 = (tel.acceleration_g * DRIVER_G).tolist()
+        motors = tel.motors.tolist()
+        quat = tel.quaternion_xyzw.tolist()
+        rates = tel.body_rates_rad_s.tolist()
+        odom = tel.odom_position_m.tolist()
+        v_body = tel.velocity_body_m_s.tolist()
+        tm_us = float(tel.t_s * 1e6)  # the driver's tm is microseconds since boot
         for i in range(len(self.topics)):
-            nd = self.navdata_cls()
-            nd.header.stamp = stamp
-            nd.header.frame_id = self.base_frame[i]
-            nd.batteryPercent = float(tel.battery_percent[i])
-            nd.state = int(tel.state[i])
-            nd.rotX, nd.rotY, nd.rotZ = (float(v) for v in tel.rot_deg[i])
-            nd.altd = int(tel.altd_mm[i])
-            nd.vx, nd.vy, nd.vz = (float(v) for v in tel.velocity_mm_s[i])
-            nd.ax, nd.ay, nd.az = (float(v) for v in tel.acceleration_g[i])
-            nd.motor1, nd.motor2, nd.motor3, nd.motor4 = (int(v) for v in tel.motors[i])
-            nd.tm = float(tel.t_s * 1e6)  # the driver's tm is microseconds since boot
-            self.navdata[i].publish(nd)
-            q = tel.quaternion_xyzw[i].tolist()
-            imu = self.m_imu()
-            imu.header.stamp = stamp
-            imu.header.frame_id = self.base_frame[i]
-            o = imu.orientation
-            o.x, o.y, o.z, o.w = q
-            w = imu.angular_velocity
-            w.x, w.y, w.z = tel.body_rates_rad_s[i].tolist()
-            a = imu.linear_acceleration
-            a.x, a.y, a.z = (tel.acceleration_g[i] * DRIVER_G).tolist()
-            self.imu[i].publish(imu)
-            od = self.m_odom()
-            od.header.stamp = stamp
-            od.header.frame_id = self.odom_frame[i]
-            od.child_frame_id = self.base_frame[i]
-            pp = od.pose.pose
-            pp.position.x, pp.position.y, pp.position.z = tel.odom_position_m[i].tolist()
-            pp.orientation = o
-            v = od.twist.twist.linear
-            v.x, v.y, v.z = tel.velocity_body_m_s[i].tolist()
-            od.twist.twist.angular = w
-            self.odom[i].publish(od)
+            nd = self._nav_packer[i].pack(
+                self._seq(("navdata", i)),
+                stamp,
+                battery[i],
+                state[i],
+                rot[i],
+                altd[i],
+                vel[i],
+                acc[i],
+                motors[i],
+                tm_us,
+            )
+            self._publish(self.navdata[i], self._raw_nav[i], nd)
+            imu = self._imu_packer[i].pack(
+                self._seq(("imu", i)), stamp, quat[i], rates[i], acc_m_s2[i]
+            )
+            self._publish(self.imu[i], self._raw_imu[i], imu)
+            od = self._odom_packer[i].pack(
+                self._seq(("odometry", i)), stamp, odom[i], quat[i], v_body[i], rates[i]
+            )
+            self._publish(self.odom[i], self._raw_odom[i], od)
 
     def set_ready(self, ready: bool) -> None:
         """Set (or delete) the ready parameter."""

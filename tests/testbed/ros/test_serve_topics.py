@@ -112,8 +112,9 @@ def test_rostopic_sees_every_topic_with_the_drivers_type_and_rate(served, ros_en
     rates = _hz(env, ["/vrpn_client_node/ardrone1/pose", "/ardrone2/ardrone/navdata", "/tf"])
     mocap_hz = scenario.mocap.rate_hz
     assert abs(rates["/vrpn_client_node/ardrone1/pose"] - mocap_hz) < 0.1 * mocap_hz
-    # One TFMessage per body and frame, as vrpn_client_ros sends them.
-    assert abs(rates["/tf"] - 2 * mocap_hz) < 0.2 * mocap_hz
+    # One TFMessage per tick with frames: the frames of both bodies, or of one when their
+    # latencies put them on different ticks.
+    assert 0.9 * mocap_hz < rates["/tf"] < 1.1 * 2 * mocap_hz, rates
     assert abs(rates["/ardrone2/ardrone/navdata"] - NAVDATA_HZ) < 0.1 * NAVDATA_HZ
     # rostopic echo decodes Navdata with the same package.
     echo = _rostopic(env, "echo", "-n", "1", "/ardrone1/ardrone/navdata")
