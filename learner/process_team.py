@@ -64,6 +64,8 @@ class AgentDead(MessageError):  # noqa: N818 (a state of an agent, named as such
 
 
 class _Died(Exception):  # noqa: N818 (internal: which agent, and the reason)
+    """Internal: ``agent`` stopped answering (``reason``); the team turns it into AgentDead."""
+
     def __init__(self, agent: str, reason: str) -> None:
         super().__init__(reason)
         self.agent = agent
@@ -355,14 +357,16 @@ class ProcessTeam:
                 cmd.append("-vv")
             elif log.isEnabledFor(logging.INFO):
                 cmd.append("-v")
-            # A session of its own: Ctrl-C at a terminal interrupts the driver only, which then
-            # still collects every agent's theta for the policy and says bye.
+            # A process group of its own: Ctrl-C at a terminal interrupts the driver only,
+            # which then still collects every agent's theta for the policy and says bye.
+            # (Not a session of its own: the scheduler groups tasks by session, and one per
+            # agent made a busy machine's rounds a third slower.)
             self._procs[name] = subprocess.Popen(
                 cmd,
                 stdin=subprocess.DEVNULL,
                 stdout=subprocess.DEVNULL,
                 stderr=err,
-                start_new_session=True,
+                process_group=0,
             )
         addresses = self._hellos()
         self.t.connect(addresses)

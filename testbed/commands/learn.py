@@ -7,6 +7,11 @@ baseline) on the discrete game, no physics.
 Writes into DIR: ``summary.json``, ``steps_per_episode.csv``, ``steps_per_episode.png``,
 ``policy.npz`` (theta per agent and the resolved scenario; also saved every 50 episodes) and
 ``scenario.toml``.
+
+With ``--agents processes`` a dead agent process ends the run failed (exit 1, the reason
+names the agent and its exit signal), and ``policy.npz`` still holds every agent's theta:
+the survivors' current one, the dead agent's as of its last report (the end of its last
+episode); the summary's ``agent_thetas`` says which episode each is from.
 """
 
 from __future__ import annotations
