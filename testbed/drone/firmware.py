@@ -40,7 +40,18 @@ from numpy.typing import NDArray
 
 from scenarios.vehicle import Drone, Firmware
 from testbed.drone.airframe import Airframe
-from testbed.drone.kernels import FIRMWARE_GAINS, firmware_inner_loops
+from testbed.drone.kernels import (
+    FIRMWARE_GAINS,
+    M_ACTIVE,
+    M_FLYING,
+    M_HOVERING,
+    M_MANEUVER,
+    M_TAKING_OFF,
+    M_VZ_CONST,
+    MODE_COLUMNS,
+    accept_commands,
+    firmware_step,
+)
 from testbed.drone.link import (
     REQUEST_EMERGENCY,
     REQUEST_LAND,
@@ -68,6 +79,7 @@ HOVER_ALTITUDE_K_PER_S = 0.5  # through the vz reference (1.25 s): damping about
 # the firmware's own manoeuvre, so its vertical speed bypasses the command's reference model.
 TAKEOFF_SPEED_M_S = 0.6
 TAKEOFF_K_PER_S = 1.5
+TAKEOFF_MIN_SPEED_M_S = 0.1
 TAKEOFF_ALTITUDE_TOL_M = 0.03
 LANDED_TOL_M = 0.02
 
@@ -88,11 +100,8 @@ def _interp_linear(x: float, xs: tuple[float, ...], ys: tuple[float, ...]) -> fl
 
 # Mode codes as plain ints for the hot path (IntEnum attribute access is slow).
 LANDED, TAKING_OFF, HOVERING, FLYING, LANDING, EMERGENCY = (int(m) for m in Mode)
-# Extremes of a few numbers: builtin max/min over .tolist() cost a fraction of a numpy
-# reduction on arrays this small (measured 0.2-0.5 us against 1-1.4 us).
 # Reference-model channels, in the command's column order.
 ROLL, PITCH, VZ, YAW_RATE = 0, 1, 2, 3
-_or_reduce = np.logical_or.reduce
 
 
 @dataclass(frozen=True)
@@ -194,7 +203,6 @@ class FirmwareEmulator:
         self._lead = decay / (1.0 - decay)
         self._alloc_lead = self._alloc * (1.0 + self._lead)
         self._ff_slope = self._ff * self._slope
-        self._gains = self.kernel_gains()
         self._scale = self.ref_model.scale
         self._hover_n = airframe.hover_thrust_n(gravity_m_s2)
         brake = HOVER_BRAKE_PER_S / gravity_m_s2
@@ -206,6 +214,9 @@ class FirmwareEmulator:
         self._hover_limit = np.array(
             [tilt_max, tilt_max, max(self.ref_model.scale[VZ], firmware.landing_speed_m_s), 0.0]
         )
+        self._target = np.zeros((n, 4))  # the kernel's scratch: this tick's targets
+        # The kernels read the gains record as flat floats (testbed.drone.kernels).
+        self._gains = self.kernel_gains().view(np.float64)
         self._refresh_masks()
 
     def _refresh_masks(self) -> None:
@@ -229,6 +240,14 @@ class FirmwareEmulator:
         self._taking_off = mode == TAKING_OFF
         self._maneuver = self._taking_off | (mode == LANDING)
         self._vz_const = np.where(mode == LANDING, -s.landing_speed_m_s, 0.0)
+        modes = np.zeros((self.n, MODE_COLUMNS))
+        modes[:, M_FLYING] = self._flying
+        modes[:, M_HOVERING] = self._hovering_f
+        modes[:, M_VZ_CONST] = self._vz_const
+        modes[:, M_TAKING_OFF] = self._taking_off
+        modes[:, M_MANEUVER] = self._maneuver
+        modes[:, M_ACTIVE] = self._active_1d
+        self._modes = modes
         self._dirty = False
 
     def _update_deadline(self) -> None:
@@ -253,12 +272,12 @@ class FirmwareEmulator:
         """Apply what the link delivered: AT*REF requests first, then fresh commands."""
         if self._dirty:
             self._refresh_masks()
+        if self._all_airborne and delivery.all_fresh and not delivery.any_request:
+            self._receive_all_airborne(delivery.command, t_s)
+            return
         req = delivery.request
         mode = self.mode
         fresh = delivery.fresh
-        if self._all_airborne and fresh.all() and not req.any():
-            self._receive_all_airborne(delivery.command, t_s)
-            return
         before = mode.copy()
         if req.any():
             airborne = (mode == TAKING_OFF) | (mode == HOVERING) | (mode == FLYING)
@@ -283,13 +302,11 @@ class FirmwareEmulator:
 
     def _receive_all_airborne(self, command: FloatArray, t_s: float) -> None:
         """Fast path of :meth:`receive`: every drone airborne, every one got a command."""
-        self.command = np.minimum(np.maximum(command, -1.0), 1.0)
         self.last_rx_s[:] = t_s
         self._watchdog_at = t_s + self.section.watchdog_s
-        self._cmd_target = self.command * self._scale
-        flying = _or_reduce(self.command != 0.0, axis=1)
-        # Lists: comparing a few booleans costs a fraction of np.array_equal's checks.
-        if flying.tolist() != self._flying.tolist():
+        # Every drone airborne: its motors run, so the target is the command times the scale.
+        flying = self._flying
+        if accept_commands(command, self._scale, self.command, self._cmd_target, flying):
             self.mode[:] = np.where(flying, FLYING, HOVERING)
             self._dirty = True
 
@@ -318,6 +335,14 @@ class FirmwareEmulator:
         k["max_thrust_n"] = self.airframe.max_thrust_n
         k["yaw_torque_max_n_m"] = self._yaw_max
         k["izz_kg_m2"] = self._izz
+        k["hover_map"] = self._hover_map
+        k["hover_limit"] = self._hover_limit
+        k["takeoff_altitude_m"] = self.section.takeoff_altitude_m
+        k["takeoff_k_per_s"] = TAKEOFF_K_PER_S
+        k["takeoff_min_speed_m_s"] = TAKEOFF_MIN_SPEED_M_S
+        k["takeoff_max_speed_m_s"] = TAKEOFF_SPEED_M_S
+        k["altitude_max_m"] = self.section.altitude_max_m
+        k["altitude_min_m"] = self.section.altitude_min_m
         return gains
 
     def update(
@@ -334,73 +359,34 @@ class FirmwareEmulator:
             t_s: simulation time, seconds.
             rows: (n, 13) true state rows ``[position, quaternion xyzw, velocity, angular
                 velocity]`` (world frame), as :class:`testbed.drone.world.LabWorld` reads them.
-            rot: (n, 3, 3) body-to-world rotations of those rows.
-            derived: (n, 6) ZYX Euler angles and body rates (rad, rad/s).
+            rot: (n, 3, 3) out: the body-to-world rotations of those rows.
+            derived: (n, 6) out: their ZYX Euler angles and body rates (rad, rad/s).
             motor_thrust_n: (n, 4) current rotor thrusts, N.
         """
-        z = rows[:, 2]
         if t_s > self._watchdog_at or self._any_takeoff or self._any_landing:
-            self._transitions(t_s, z)
+            self._transitions(t_s, rows[:, 2])
         if self._dirty:
             self._refresh_masks()
-        if self._all_flying:
-            target = self._cmd_target
-        else:
-            target = self._hover_targets(rows[:, 7:10], rot, z)
-            np.copyto(target, self._cmd_target, where=self._flying[:, None])
-        if self._any_flying:
-            sec = self.section
-            zs = z.tolist()
-            if max(zs) >= sec.altitude_max_m or min(zs) <= sec.altitude_min_m:
-                target = target.copy()
-                vz = target[:, VZ]
-                np.minimum(vz, np.where(z >= sec.altitude_max_m, 0.0, np.inf), out=vz)
-                np.maximum(vz, np.where(z <= sec.altitude_min_m, 0.0, -np.inf), out=vz)
-            # Altitude held in hover is where the last flying command left the drone.
-            np.copyto(self.hold_z, z, where=self._flying)
-        # Reference models (exact first-order step; its mean slope over the tick is the inner
-        # loops' feed-forward), inner loops, motor-lag inversion, thrust limits: compiled.
-        firmware_inner_loops(
-            target,
-            self.ref,
+        # Rotations, Euler angles and body rates; the targets (commands, hover, take-off,
+        # landing, altitude limits); the reference models (exact first-order step; its mean
+        # slope over the tick is the inner loops' feed-forward), inner loops, motor-lag
+        # inversion, thrust limits: one compiled call (testbed.drone.kernels.firmware_step).
+        firmware_step(
             rows,
             rot,
             derived,
             motor_thrust_n,
-            self._active_1d,
+            self.hold_z,
+            self._cmd_target,
+            self._modes,
+            self.ref,
             self._gains,
             self._alloc_lead,
+            self._target,
             self.motor_command,
             self.yaw_torque_n_m,
         )
         return self.motor_command
-
-    def _hover_targets(
-        self, velocity_m_s: FloatArray, rot: FloatArray, z: FloatArray
-    ) -> FloatArray:
-        """Targets of the drones not flying a command.
-
-        Hover brake (tilt against the body-frame horizontal velocity), altitude hold, take-off
-        climb, landing descent.
-
-        One matrix product maps (v_body_x, v_body_y, altitude error) to the four channels.
-        """
-        x = (velocity_m_s[:, None, :] @ rot)[:, 0, :]
-        x[:, 2] = self.hold_z - z
-        out = x @ self._hover_map
-        out[:, VZ] *= self._hovering_f
-        out[:, VZ] += self._vz_const
-        np.minimum(out, self._hover_limit, out=out)
-        np.maximum(out, -self._hover_limit, out=out)
-        if self._any_takeoff or self._any_landing:
-            climb = np.minimum(
-                np.maximum(TAKEOFF_K_PER_S * (self.section.takeoff_altitude_m - z), 0.1),
-                TAKEOFF_SPEED_M_S,
-            )
-            np.copyto(out[:, VZ], climb, where=self._taking_off)
-            # Take-off and landing speeds are the firmware's own, not the command's response.
-            np.copyto(self.ref[:, VZ], out[:, VZ], where=self._maneuver)
-        return out
 
     def _transitions(self, t_s: float, z: FloatArray) -> None:
         mode = self.mode

@@ -64,9 +64,22 @@ from testbed.drone.airframe import Airframe
 from testbed.drone.clock import MultiRateClock
 from testbed.drone.firmware import FirmwareEmulator
 from testbed.drone.kernels import (
-    euler_and_body_rates,
+    A_DECAY,
+    A_LINEAR_DRAG,
+    A_MIX,
+    A_QUADRATIC_DRAG,
+    A_SHARE,
+    AIRFRAME_CONSTANTS,
+    L_GEOFENCE,
+    L_MIN_COS_TILT,
+    L_MIN_SEPARATION,
+    L_TOUCH_DISTANCE,
+    L_VOLUME_MAX,
+    L_VOLUME_MIN,
+    SAFETY_CONSTANTS,
+    derive_state,
     geometry_screen,
-    motor_forces,
+    motor_step,
     rotations_from_rows,
 )
 from testbed.drone.link import (
@@ -212,10 +225,28 @@ class LabWorld:
         self._contact_possible = True
         self._everyone = np.ones(self.n, dtype=bool)
         self._everyone.setflags(write=False)
-        self._drive = np.zeros((self.n, 4))  # (1 - decay) * motor command, per firmware tick
-        self._force = np.zeros((self.n, 3))  # world-frame loads of the tick (kernel outputs)
-        self._torque = np.zeros((self.n, 3))
-        self._rot = np.empty((self.n, 3, 3))  # body-to-world rotations of the last state read
+        self._wrench = np.zeros((self.n, 6))  # world-frame force, torque of the tick (kernel)
+        # Body-to-world rotations of the last state read, written by the kernels that use
+        # them (firmware, motors, state()), not by the read itself.
+        self._rot = np.empty((self.n, 3, 3))
+        self._derived = np.empty((self.n, 6))  # Euler angles, body rates (when fresh)
+        consts = np.zeros(AIRFRAME_CONSTANTS)
+        consts[A_DECAY] = self._decay
+        consts[A_SHARE] = 1.0 - self._decay
+        consts[A_MIX : A_MIX + 16] = airframe.mix.reshape(16)
+        consts[A_LINEAR_DRAG : A_LINEAR_DRAG + 3] = airframe.linear_drag_vector
+        consts[A_QUADRATIC_DRAG] = airframe.quadratic_drag_kg_m
+        self._airframe_consts = consts
+        lim = np.zeros(SAFETY_CONSTANTS)
+        lim[L_VOLUME_MIN : L_VOLUME_MIN + 3] = limits.volume_min_m
+        lim[L_VOLUME_MAX : L_VOLUME_MAX + 3] = limits.volume_max_m
+        lim[L_MIN_COS_TILT] = limits.min_cos_tilt
+        lim[L_MIN_SEPARATION] = limits.min_separation_m
+        lim[L_TOUCH_DISTANCE] = self._touch_dist_m
+        lim[L_GEOFENCE] = 1.0 if limits.geofence else 0.0
+        self._limits_flat = lim
+        self._flat: list[float] = []  # the last state read as PyBullet's floats, 13 a drone
+        self._rows: FloatArray = np.zeros((self.n, 13))  # the same, (n, 13)
         self._read_state()
 
     # -- construction ----------------------------------------------------------------------
@@ -407,72 +438,73 @@ class LabWorld:
         """Advance ``ticks`` physics ticks; returns the drones newly marked crashed."""
         events: list[CrashEvent] = []
         client = self.client_id
+        # Bound once: attribute look-ups cost as much as the arithmetic at this rate.
         apply_force = pb.applyExternalForce
         apply_torque = pb.applyExternalTorque
+        step_simulation = pb.stepSimulation
+        get_pose = pb.getBasePositionAndOrientation
+        get_vel = pb.getBaseVelocity
         world_frame = pb.WORLD_FRAME
-        a = self._decay
-        af = self.airframe
         fw = self.firmware
-        force, torque = self._force, self._torque
-        lim = self.limits
+        link = self.link
+        bodies = tuple(enumerate(self.body_ids))
+        rot, wrench = self._rot, self._wrench
+        motor, ext, consts = self.motor_thrust_n, self.external_force_n, self._airframe_consts
+        lim = self._limits_flat
+        fw_div, cmd_div, dt, n = self._fw_div, self._cmd_div, self._dt, self.n
+        floor_clear = self._floor_clear_m
+        tick = self.tick
         for _ in range(ticks):
-            tick = self.tick
-            t = tick * self._dt
-            self.link.transmit(tick, tick % self._cmd_div == 0)
-            delivery = self.link.receive(tick)
-            if delivery is not None:
-                fw.receive(delivery, t)
-            if tick % self._fw_div == 0:
-                if not self._derived_fresh:
-                    self._derive()
-                fw.update(t, self._rows, self._rot, self._derived, self.motor_thrust_n)
-                # The motor commands hold until the next firmware tick: so does their share
-                # of the motor lag's step.
-                np.multiply(fw.motor_command, 1.0 - a, out=self._drive)
-            motor_forces(
-                self.motor_thrust_n,
-                self._drive,
-                a,
-                af.mix,
-                fw.yaw_torque_n_m,
-                self._rot,
-                self._rows,
-                af.linear_drag_vector,
-                af.quadratic_drag_kg_m,
-                self.external_force_n,
-                force,
-                torque,
+            # The link only on ticks with something to send or to deliver.
+            if link.has_request or (link.has_command and tick % cmd_div == 0):
+                link.transmit(tick, tick % cmd_div == 0)
+            if link.next_due <= tick:
+                delivery = link.receive(tick)
+                if delivery is not None:
+                    fw.receive(delivery, tick * dt)
+            if tick % fw_div == 0:
+                # Rotations, Euler angles and body rates of the rows: written by the firmware.
+                fw.update(tick * dt, self._rows, rot, self._derived, motor)
+                self._derived_fresh = True
+            # Rotations (again on a firmware tick: cheaper than a second call), motor lag and
+            # the loads (the motor commands hold until the next firmware tick).
+            motor_step(
+                self._rows, rot, motor, fw.motor_command, fw.yaw_torque_n_m, ext, consts, wrench
             )
-            forces, torques, flat = force.tolist(), torque.tolist(), self._flat
-            for i, body in enumerate(self.body_ids):
+            loads, flat = wrench.tolist(), self._flat
+            for i, body in bodies:
                 # Positional client ids: PyBullet's keyword parsing costs ~0.7 us a call.
                 # The position is the state read's own floats (row i starts at 13 i).
                 k = 13 * i
-                apply_force(body, -1, forces[i], flat[k : k + 3], world_frame, client)
-                apply_torque(body, -1, torques[i], world_frame, client)
-            pb.stepSimulation(client)
-            self.tick = tick + 1
-            impact = self._vel
-            self._read_state()
+                w = loads[i]
+                apply_force(body, -1, w[:3], flat[k : k + 3], world_frame, client)
+                apply_torque(body, -1, w[3:], world_frame, client)
+            step_simulation(client)
+            tick += 1
+            self.tick = tick
+            before = self._rows
+            # The state read (as _read_state, inlined: it is a quarter of the tick's Python).
+            flat = []
+            for _, body in bodies:
+                (p, q) = get_pose(body, client)
+                (v, w_) = get_vel(body, client)
+                flat += p
+                flat += q
+                flat += v
+                flat += w_
+            self._flat = flat
+            self._rows = np.array(flat).reshape(n, 13)
+            self._derived_fresh = False
             clear = True
-            if self.tick % SAFETY_GEOMETRY_TICKS == 0:
-                clear, self._contact_possible = geometry_screen(
-                    self._rows,
-                    self._rot,
-                    lim.volume_min_m,
-                    lim.volume_max_m,
-                    lim.geofence,
-                    lim.min_cos_tilt,
-                    lim.min_separation_m,
-                    self._touch_dist_m,
-                )
+            if tick % SAFETY_GEOMETRY_TICKS == 0:
+                clear, self._contact_possible = geometry_screen(self._rows, lim)
             contacts = (
                 pb.getContactPoints(physicsClientId=client)
-                if self._contact_possible or min(self._flat[2::13]) < self._floor_clear_m
+                if self._contact_possible or min(flat[2::13]) < floor_clear
                 else ()
             )
             if contacts or not clear:  # the reasons, worded, only when something is up
-                events.extend(self._check_safety(impact, contacts))
+                events.extend(self._check_safety(before[:, 7:10], contacts))
         if self._overlay is not None:
             self._gui_frame()
         return tuple(events)
@@ -503,23 +535,20 @@ class LabWorld:
             flat += q
             flat += v
             flat += w
-        rows = np.array(flat).reshape(self.n, 13)
         self._flat = flat
-        self._rows = rows
-        self._pos = rows[:, 0:3]
-        self._quat = rows[:, 3:7]
-        self._vel = rows[:, 7:10]
-        self._omega = rows[:, 10:13]
-        rotations_from_rows(rows, self._rot)  # in place: nothing keeps the previous tick's
-        # Euler angles and body rates only on the ticks that read them (firmware ticks,
-        # state()): the forces and the safety checks need only the rotation matrices.
+        self._rows = np.array(flat).reshape(self.n, 13)
+        # Rotations, Euler angles and body rates only on the ticks that use them (firmware
+        # ticks, forces, state()), computed there from the rows.
         self._derived_fresh = False
 
+    @property
+    def _pos(self) -> FloatArray:
+        """(n, 3) positions of the last state read (a view of its rows)."""
+        return self._rows[:, 0:3]
+
     def _derive(self) -> None:
-        """Euler angles and body rates of the current tick, into one (n, 6) array."""
-        derived = np.empty((self.n, 6))
-        euler_and_body_rates(self._rows, self._rot, derived)
-        self._derived = derived
+        """Rotations, Euler angles and body rates of the current tick (``_rot``, ``_derived``)."""
+        derive_state(self._rows, self._rot, self._derived)
         self._derived_fresh = True
 
     def _contacts(self, contacts: tuple[Any, ...]) -> tuple[BoolArray, BoolArray]:
@@ -541,6 +570,7 @@ class LabWorld:
         self, impact_velocity: FloatArray, contacts: tuple[Any, ...]
     ) -> list[CrashEvent]:
         floor, pair = self._contacts(contacts)
+        rotations_from_rows(self._rows, self._rot)  # the read does not compute them
         reasons = check(
             self.limits,
             self.names,
