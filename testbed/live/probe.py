@@ -20,6 +20,12 @@ from websockets.exceptions import ConnectionClosed
 # foxglove-sdk's name for the Foxglove WebSocket protocol, and the older servers' name.
 SUBPROTOCOLS = ("foxglove.sdk.v1", "foxglove.websocket.v1")
 OP_MESSAGE_DATA = 0x01
+# Channels are subscribed once no advertisement came for this long: a subscription sent the
+# instant a channel is advertised can reach foxglove-sdk's server before it knows the channel.
+# The server then answers with a status "Unknown channel ID: <id>", and the channel is
+# subscribed again after the same wait.
+SETTLE_S = 0.05
+UNKNOWN_CHANNEL = "Unknown channel ID: "
 
 
 async def watch(port: int, seconds: float) -> dict[str, dict[str, int]]:
@@ -39,22 +45,36 @@ async def watch(port: int, seconds: float) -> dict[str, dict[str, int]]:
                 raise
             await asyncio.sleep(0.05)
     topics: dict[int, str] = {}
+    pending: list[int] = []
+    settled_at = 0.0  # when the pending channels are subscribed (monotonic seconds)
     n: Counter[str] = Counter()
     size: Counter[str] = Counter()
     async with ws:
         while time.monotonic() < end:
+            now = time.monotonic()
+            if pending and now >= settled_at:
+                subs = [{"id": i, "channelId": i} for i in pending]
+                await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+                pending = []
+            wait = settled_at - now if pending else end - now
             try:
-                raw = await asyncio.wait_for(ws.recv(), timeout=max(0.05, end - time.monotonic()))
-            except (TimeoutError, ConnectionClosed):
+                raw = await asyncio.wait_for(ws.recv(), timeout=max(0.01, wait))
+            except TimeoutError:
+                if pending:
+                    continue
+                break
+            except ConnectionClosed:
                 break
             if isinstance(raw, str):
                 msg = json.loads(raw)
                 if msg.get("op") == "advertise":
-                    subs = []
                     for ch in msg["channels"]:
                         topics[int(ch["id"])] = ch["topic"]
-                        subs.append({"id": int(ch["id"]), "channelId": int(ch["id"])})
-                    await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+                        pending.append(int(ch["id"]))
+                    settled_at = time.monotonic() + SETTLE_S
+                elif msg.get("op") == "status" and UNKNOWN_CHANNEL in msg.get("message", ""):
+                    pending.append(int(msg["message"].split(UNKNOWN_CHANNEL)[1]))
+                    settled_at = time.monotonic() + SETTLE_S
             elif raw and raw[0] == OP_MESSAGE_DATA:
                 topic = topics.get(struct.unpack_from("<I", raw, 1)[0], "?")
                 n[topic] += 1

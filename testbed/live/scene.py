@@ -237,12 +237,34 @@ def _quad(rect: Sequence[float], z: float) -> FloatArray:
     return np.array([c[0], c[1], c[2], c[0], c[2], c[3]], dtype=np.float64)
 
 
+def hull_entity(name: str, colour: Rgba, size_m: float, height_m: float) -> Entity:
+    """``<name>/hull``: a box ``size_m`` square, ``height_m`` high, in the drone's frame ``name``."""
+    return Entity(
+        f"{name}/hull",
+        frame_id=name,
+        boxes=(Box((0.0, 0.0, 0.0), (size_m, size_m, height_m), colour),),
+        label=name,
+        label_at=(0.0, 0.0, height_m),
+    )
+
+
+def hull_entities(s: Scenario, names: Sequence[str]) -> tuple[Entity, ...]:
+    """The hulls of the UAVs ``names`` (coloured by their order in the scenario)."""
+    order = {u.name: i for i, u in enumerate(s.uavs)}
+    hull, height = s.drone.hull_size_m, s.drone.hull_height_m
+    return tuple(
+        hull_entity(n, uav_colour(order.get(n, k)), hull, height) for k, n in enumerate(names)
+    )
+
+
 def dynamic_entities(
     s: Scenario,
     names: Sequence[str],
     position_m: FloatArray,
     waypoints_m: dict[str, tuple[float, float, float]] | None = None,
     paths: Paths | None = None,
+    *,
+    hulls: bool = True,
 ) -> tuple[Entity, ...]:
     """The moving parts for the UAVs ``names`` at ``position_m`` (n, 3).
 
@@ -252,6 +274,7 @@ def dynamic_entities(
         position_m: (n, 3) their positions (true, or estimated when no truth is known).
         waypoints_m: the current waypoint of each UAV (absent: none drawn).
         paths: the flown paths (None: none drawn).
+        hulls: whether the hulls are included (a viewer that follows ``/tf`` needs them once).
 
     Returns:
         Per UAV: ``<name>/hull`` (in frame ``<name>``), ``<name>/fov``, ``<name>/footprint``,
@@ -265,15 +288,8 @@ def dynamic_entities(
     out: list[Entity] = []
     for k, name in enumerate(names):
         colour = uav_colour(order.get(name, k))
-        out.append(
-            Entity(
-                f"{name}/hull",
-                frame_id=name,
-                boxes=(Box((0.0, 0.0, 0.0), (hull, hull, height), colour),),
-                label=name,
-                label_at=(0.0, 0.0, height),
-            )
-        )
+        if hulls:
+            out.append(hull_entity(name, colour, hull, height))
         rect = rects[k].tolist()
         corners = _rectangle(rect[0], rect[1], rect[2], rect[3], 0.005)
         apex = p[k]

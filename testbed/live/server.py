@@ -5,19 +5,22 @@ port 8765) before the run: open Foxglove, *Open connection*, ``ws://127.0.0.1:PO
 server is foxglove-sdk's (the Foxglove WebSocket protocol, subprotocol ``foxglove.sdk.v1``). Channels:
 
 - ``/scene`` (``foxglove.SceneUpdate``): the scene of :mod:`testbed.live.scene`, at most
-  :data:`SCENE_HZ` a wall-clock second (the static part re-sent every second, so a viewer
-  that connects late sees it);
+  :data:`SCENE_HZ` a wall-clock second, and only what changed: the FOV pyramids, footprints,
+  waypoints and the open chunk of each flown path. The static part, the hulls (frame-locked:
+  they follow ``/tf``) and every path chunk go out when a viewer subscribes to ``/scene`` and
+  every :data:`FULL_SCENE_EVERY_S`;
 - ``/tf`` (``foxglove.FrameTransforms``): ``world`` to each body (``<name>``, the true pose
   when the run knows it, else the estimate) and to ``<name>/estimate``, at most
-  :data:`POSE_HZ` a second (the values below at most :data:`VALUES_HZ` per topic);
+  :data:`PUBLISH_HZ` a second;
 - JSON channels, plottable: ``/mocap/<name>`` (x, y, z, capture time), ``/estimate/<name>``
-  (x, y, z, yaw, velocity), ``/cmd/<name>`` (the four command axes), ``/decision`` (episode,
-  step, reward, coverage, overlap) and ``/tracking_error`` (per drone, metres from its
-  current waypoint).
+  (x, y, z, yaw, velocity), ``/cmd/<name>`` (the four command axes) and ``/tracking_error``
+  (per drone, metres from its current waypoint), each topic's latest value at most
+  :data:`PUBLISH_HZ` a second; ``/decision`` (episode, step, reward, coverage, overlap):
+  every decision.
 
 Messages are logged at the run's epoch clock (:attr:`LiveView.epoch_ns` plus the run's time).
-Nothing is built while no client subscribes to a channel (``has_sinks``), so an unwatched
-live run costs next to nothing.
+Nothing is built or encoded for a channel no client subscribes to (``has_sinks``), so an
+unwatched live run costs next to nothing.
 """
 
 from __future__ import annotations
@@ -25,7 +28,9 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import time
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -44,6 +49,8 @@ from foxglove.messages import (
     Pose,
     Quaternion,
     SceneEntity,
+    SceneEntityDeletion,
+    SceneEntityDeletionType,
     SceneUpdate,
     TextPrimitive,
     Timestamp,
@@ -62,12 +69,14 @@ log = logging.getLogger(__name__)
 FloatArray = NDArray[np.float64]
 DEFAULT_PORT = 8765
 HOST = "127.0.0.1"
-# Wall-clock rates: the scene is heavy (every primitive), the poses light.
+# Wall-clock rates: one burst of everything due (poses, each topic's latest value) at most
+# PUBLISH_HZ a second, the scene's changes with every third burst at most.
+PUBLISH_HZ = 30.0
 SCENE_HZ = 10.0
-POSE_HZ = 30.0
-# The plottable values, per topic (the decisions are sent every one: a few a second).
-VALUES_HZ = 20.0
-STATIC_EVERY_S = 1.0
+# The whole scene again (static part, hulls, every path chunk), besides on each subscription.
+FULL_SCENE_EVERY_S = 5.0
+# Points per path chunk: the open chunk is re-sent while it grows (small), full ones never.
+PATH_CHUNK_POINTS = 50
 NS_PER_S = 1_000_000_000
 # The plottable JSON channels: topic pattern, schema name, fields (all numbers).
 JSON_FIELDS: dict[str, tuple[str, tuple[str, ...]]] = {
@@ -97,6 +106,21 @@ def check_port(port: int) -> None:
         raise InputError(f"--live: port {port}; expected a TCP port in 0..65535")
 
 
+class SceneWatchers(foxglove.ServerListener):
+    """Counts the subscriptions to ``/scene`` (each one gets the whole scene at the next burst).
+
+    Called on the server's thread; a counter, read by the publishing thread.
+    """
+
+    def __init__(self) -> None:
+        self.scene_subscriptions = 0
+
+    def on_subscribe(self, client: Any, channel: Any) -> None:
+        """A client subscribed to ``channel``: counted when it is ``/scene``."""
+        if channel.topic == "/scene":
+            self.scene_subscriptions += 1
+
+
 @dataclass(frozen=True)
 class LiveServer:
     """A running Foxglove WebSocket server and the context its channels log into.
@@ -105,11 +129,13 @@ class LiveServer:
         server: foxglove-sdk's server (``stop()`` ends it).
         context: the private logging context (channels of another server never mix in).
         port: the port it listens on (the one asked, or the one chosen for port 0).
+        watchers: the subscriptions to ``/scene`` so far.
     """
 
     server: Any
     context: Any
     port: int
+    watchers: SceneWatchers
 
     @property
     def url(self) -> str:
@@ -130,15 +156,18 @@ def start_live(port: int, name: str = "testbed") -> LiveServer:
     """
     check_port(port)
     context = foxglove.Context()
+    watchers = SceneWatchers()
     try:
-        server = foxglove.start_server(name=name, host=HOST, port=int(port), context=context)
+        server = foxglove.start_server(
+            name=name, host=HOST, port=int(port), context=context, server_listener=watchers
+        )
     except RuntimeError as exc:
         reason = str(exc).removeprefix("FoxgloveError: ")
         raise InputError(
             f"--live: cannot listen on {HOST}:{port} ({reason}); expected a free port "
             "this user may open (e.g. --live 8766)"
         ) from None
-    return LiveServer(server, context, int(server.port))
+    return LiveServer(server, context, int(server.port), watchers)
 
 
 # -- scene to Foxglove -------------------------------------------------------------------------
@@ -157,8 +186,12 @@ def _pose_at(x: float, y: float, z: float) -> Pose:
     return Pose(position=Vector3(x=x, y=y, z=z), orientation=Quaternion(w=1.0))
 
 
-def to_scene_entity(e: sc.Entity, stamp: Timestamp) -> SceneEntity:
-    """One :class:`testbed.live.scene.Entity` as a ``foxglove.SceneEntity``."""
+def to_scene_entity(e: sc.Entity, stamp: Timestamp, frame_locked: bool = False) -> SceneEntity:
+    """One :class:`testbed.live.scene.Entity` as a ``foxglove.SceneEntity``.
+
+    ``frame_locked``: the entity follows its frame as ``/tf`` moves it (a hull sent once),
+    instead of staying where its frame was at ``stamp``.
+    """
     lines = [
         LinePrimitive(
             type=LinePrimitiveLineType.LineLoop if ln.closed else LinePrimitiveLineType.LineStrip,
@@ -212,6 +245,7 @@ def to_scene_entity(e: sc.Entity, stamp: Timestamp) -> SceneEntity:
         cubes=cubes,
         triangles=triangles,
         texts=texts,
+        frame_locked=frame_locked,
     )
 
 
@@ -244,9 +278,13 @@ def _stamp(ns: int) -> Timestamp:
 class LiveView:
     """What the recorder sees, streamed to a :class:`LiveServer` (see the module doc).
 
-    The recorder (:class:`testbed.recorder.Recorder`) hands every call on to it; it keeps
-    the latest true and estimated poses, the waypoints (from the decisions) and the flown
-    paths, and publishes at the wall-clock rates :data:`SCENE_HZ` and :data:`POSE_HZ`.
+    The recorder (:class:`testbed.recorder.Recorder`) hands every call on to it. A call only
+    keeps what it was given (no copy: the callers' arrays are fresh each tick); at most
+    :data:`PUBLISH_HZ` times a wall-clock second, everything due goes out in one burst: the
+    latest value of each plottable topic, every decision since the last burst, ``/tf``, and
+    the scene when due. One burst, not a message per call: each hand-off that wakes the
+    server's sending thread costs the caller far more than the message (on a busy machine, a
+    scheduler switch), so the hand-offs are made few and back to back.
 
     Args:
         live: the running server.
@@ -270,16 +308,25 @@ class LiveView:
         self._scene = SceneUpdateChannel("/scene", context=ctx)
         self._tf = FrameTransformsChannel("/tf", context=ctx)
         self._json: dict[str, foxglove.Channel] = {}
-        self._next_value: dict[str, float] = {}
-        self._static = sc.static_entities(scenario)
+        self._static_entities = sc.static_entities(scenario)
+        self._static: list[SceneEntity] | None = None  # as messages, built once
+        self._hulls: dict[str, SceneEntity] = {}
+        self._next_burst = 0.0
         self._next_scene = 0.0
-        self._next_static = 0.0
-        self._next_pose = 0.0
+        self._next_full = 0.0
+        self._subscriptions_seen = -1
         self._t_s = 0.0
+        # Kept as given since the last burst (the latest wins; every decision is sent).
+        self._frames: list[FrameBatch] = []
+        self._commands: list[tuple[float, Sequence[str], FloatArray]] = []
+        self._decisions: list[
+            tuple[float, dict[str, int | float], NDArray[np.int64], tuple[str, ...]]
+        ] = []
+        self._latest_estimate: tuple[float, Estimate] | None = None
         self._truth: tuple[tuple[str, ...], FloatArray, FloatArray] | None = None
         self._estimate: tuple[tuple[str, ...], FloatArray, FloatArray] | None = None
         self._waypoints: dict[str, tuple[float, float, float]] = {}
-        self._paths = sc.Paths()
+        self._paths = PathChunks()
         self.scenes_sent = 0
         self.transforms_sent = 0
         # Every channel advertised from the start (a viewer lays out its plots at once).
@@ -317,67 +364,31 @@ class LiveView:
             )
         return ch
 
-    def _due(self, topic: str) -> bool:
-        """Whether ``topic``'s next value is to be sent (at most :data:`VALUES_HZ` a second)."""
-        now = self._clock()
-        if now < self._next_value.get(topic, 0.0):
-            return False
-        self._next_value[topic] = now + 1.0 / VALUES_HZ
-        return True
-
     def _log_json(self, topic: str, t_s: float, msg: dict[str, Any]) -> None:
         ch = self._channel(topic)
-        if ch.has_sinks():
-            ch.log(msg, log_time=self.epoch_ns + round(t_s * NS_PER_S))
+        if ch.has_sinks():  # nothing encoded for a topic nobody plots
+            ch.log(json.dumps(msg).encode(), log_time=self.epoch_ns + round(t_s * NS_PER_S))
 
-    # -- the recorder's calls ---------------------------------------------------------------
+    # -- the recorder's calls: kept, published by the next burst ------------------------------
     def frames(self, frames: FrameBatch) -> None:
-        """Mocap frames: one ``/mocap/<name>`` message each."""
-        for k, i in enumerate(frames.body_index.tolist()):
-            topic = f"/mocap/{frames.bodies[i]}"
-            if self._due(topic):
-                t = float(frames.capture_time_s[k])
-                p = np.asarray(frames.position_m[k]).tolist()
-                self._log_json(topic, t, {"x": p[0], "y": p[1], "z": p[2], "t_s": t})
+        """Mocap frames: each body's latest on ``/mocap/<name>``."""
+        self._frames.append(frames)
 
     def estimates(self, t_s: float, est: Estimate) -> None:
         """Filter estimates: ``/estimate/<name>`` and the estimated frames on ``/tf``."""
-        valid = np.asarray(est.valid, dtype=bool)
-        if not valid.any():
-            return
-        names = tuple(b for b, ok in zip(est.bodies, valid.tolist(), strict=True) if ok)
-        pos = np.asarray(est.position_m)[valid]
-        yaw = np.asarray(est.yaw_rad)[valid]
-        self._estimate = (names, pos, sc.yaw_quaternions(yaw))
-        vel = np.asarray(est.velocity_m_s)[valid]
-        for n, p, y, v in zip(names, pos.tolist(), yaw.tolist(), vel.tolist(), strict=True):
-            if not self._due(f"/estimate/{n}"):
-                continue
-            self._log_json(
-                f"/estimate/{n}",
-                t_s,
-                {"x": p[0], "y": p[1], "z": p[2], "yaw": y, "vx": v[0], "vy": v[1], "vz": v[2]},
-            )
+        self._latest_estimate = (t_s, est)
         self._tick(t_s)
 
     def ground_truth(
         self, t_s: float, names: Sequence[str], pos: FloatArray, q: FloatArray
     ) -> None:
         """The true poses (n, 3) and (n, 4) quaternions (x, y, z, w) of ``names``."""
-        # Called every physics tick: kept as given (no copy); used at the publishing rates.
         self._truth = (tuple(names), pos, q)
         self._tick(t_s)
 
     def commands(self, t_s: float, names: Sequence[str], cmd: FloatArray) -> None:
-        """Commands (n, 4) in ardrone_autonomy's order: ``/cmd/<name>``."""
-        for n, c in zip(names, np.asarray(cmd).reshape(-1, 4).tolist(), strict=True):
-            if not self._due(f"/cmd/{n}"):
-                continue
-            self._log_json(
-                f"/cmd/{n}",
-                t_s,
-                {"linear_y": c[0], "linear_x": c[1], "linear_z": c[2], "yaw": c[3]},
-            )
+        """Commands (n, 4) in ardrone_autonomy's order: each drone's latest on ``/cmd/<name>``."""
+        self._commands.append((t_s, names, cmd))
 
     def decision(
         self,
@@ -390,36 +401,103 @@ class LiveView:
         overlap: int,
         uavs: Sequence[str],
     ) -> None:
-        """A learner step: ``/decision``; its cells become the waypoints drawn."""
-        cells = np.asarray(next_state, dtype=np.int64).reshape(-1, 3).tolist()
-        names = list(uavs) or [u.name for u in self.scenario.uavs][: len(cells)]
-        for n, (x, y, lv) in zip(names, cells, strict=False):
-            self._waypoints[n] = sc.cell_centre_m(self.scenario, x, y, lv)
-        self._log_json(
-            "/decision",
-            t_s,
-            {
-                "episode": int(episode),
-                "step": int(step),
-                "reward": float(reward),
-                "coverage": int(coverage),
-                "overlap": int(overlap),
-            },
-        )
+        """A learner step: ``/decision`` (every one); its cells become the waypoints drawn."""
+        values = {
+            "episode": int(episode),
+            "step": int(step),
+            "reward": float(reward),
+            "coverage": int(coverage),
+            "overlap": int(overlap),
+        }
+        self._decisions.append((float(t_s), values, next_state, tuple(uavs)))
 
     # -- publishing ---------------------------------------------------------------------------
-    def _bodies(self) -> tuple[tuple[str, ...], FloatArray, FloatArray] | None:
-        return self._truth if self._truth is not None else self._estimate
-
     def _tick(self, t_s: float) -> None:
-        self._t_s = max(self._t_s, float(t_s))
+        if t_s > self._t_s:
+            self._t_s = t_s
         now = self._clock()
-        if now >= self._next_pose:
-            self._next_pose = now + 1.0 / POSE_HZ
-            self._publish_poses()
+        if now >= self._next_burst:
+            self._next_burst = now + 1.0 / PUBLISH_HZ
+            self._burst(now)
+
+    def _burst(self, now: float) -> None:
+        """Everything due, back to back (see the class doc)."""
+        self._publish_decisions()
+        self._publish_frames()
+        self._publish_commands()
+        self._publish_estimates()
+        self._publish_poses()
         if now >= self._next_scene:
             self._next_scene = now + 1.0 / SCENE_HZ
             self._publish_scene(now)
+
+    def _publish_decisions(self) -> None:
+        pending, self._decisions = self._decisions, []
+        for t_s, values, next_state, uavs in pending:
+            cells = np.asarray(next_state, dtype=np.int64).reshape(-1, 3).tolist()
+            names = list(uavs) or [u.name for u in self.scenario.uavs][: len(cells)]
+            for n, (x, y, lv) in zip(names, cells, strict=False):
+                self._waypoints[n] = sc.cell_centre_m(self.scenario, x, y, lv)
+            self._log_json("/decision", t_s, values)
+
+    def _publish_frames(self) -> None:
+        """Each body's latest frame since the last burst on ``/mocap/<name>``."""
+        pending, self._frames = self._frames, []
+        done: set[int] = set()
+        for frames in reversed(pending):
+            rows = frames.body_index.tolist()
+            for k in range(len(rows) - 1, -1, -1):
+                i = rows[k]
+                if i in done:
+                    continue
+                done.add(i)
+                t = float(frames.capture_time_s[k])
+                p = frames.position_m[k].tolist()
+                self._log_json(
+                    f"/mocap/{frames.bodies[i]}", t, {"x": p[0], "y": p[1], "z": p[2], "t_s": t}
+                )
+            if len(done) == len(frames.bodies):
+                break
+
+    def _publish_commands(self) -> None:
+        """Each drone's latest command since the last burst on ``/cmd/<name>``."""
+        pending, self._commands = self._commands, []
+        done: set[str] = set()
+        for t_s, names, cmd in reversed(pending):
+            rows = np.asarray(cmd).reshape(-1, 4).tolist()
+            for n, c in zip(names, rows, strict=True):
+                if n in done:
+                    continue
+                done.add(n)
+                self._log_json(
+                    f"/cmd/{n}",
+                    t_s,
+                    {"linear_y": c[0], "linear_x": c[1], "linear_z": c[2], "yaw": c[3]},
+                )
+
+    def _publish_estimates(self) -> None:
+        """The latest estimates on ``/estimate/<name>``; they place ``<name>/estimate``."""
+        latest, self._latest_estimate = self._latest_estimate, None
+        if latest is None:
+            return
+        t_s, est = latest
+        valid = np.asarray(est.valid, dtype=bool)
+        if not valid.any():
+            return
+        names = tuple(b for b, ok in zip(est.bodies, valid.tolist(), strict=True) if ok)
+        pos = np.asarray(est.position_m)[valid]
+        yaw = np.asarray(est.yaw_rad)[valid]
+        self._estimate = (names, pos, sc.yaw_quaternions(yaw))
+        vel = np.asarray(est.velocity_m_s)[valid]
+        for n, p, y, v in zip(names, pos.tolist(), yaw.tolist(), vel.tolist(), strict=True):
+            self._log_json(
+                f"/estimate/{n}",
+                t_s,
+                {"x": p[0], "y": p[1], "z": p[2], "yaw": y, "vx": v[0], "vy": v[1], "vz": v[2]},
+            )
+
+    def _bodies(self) -> tuple[tuple[str, ...], FloatArray, FloatArray] | None:
+        return self._truth if self._truth is not None else self._estimate
 
     def _log_ns(self) -> int:
         return self.epoch_ns + round(self._t_s * NS_PER_S)
@@ -447,27 +525,128 @@ class LiveView:
         self.transforms_sent += 1
 
     def _publish_scene(self, now: float) -> None:
+        """The scene's changes (all of it after a subscription and every FULL_SCENE_EVERY_S)."""
         if not self._scene.has_sinks():
             return
-        bodies = self._bodies()
-        entities = (
-            ()
-            if bodies is None
-            else sc.dynamic_entities(
-                self.scenario, bodies[0], bodies[1], self._waypoints, self._paths
-            )
-        )
-        if now >= self._next_static:
-            self._next_static = now + STATIC_EVERY_S
-            entities = self._static + entities
         ns = self._log_ns()
         stamp = _stamp(ns)
-        update = SceneUpdate(entities=[to_scene_entity(e, stamp) for e in entities])
-        self._scene.log(update, log_time=ns)
+        subscriptions = self.live.watchers.scene_subscriptions
+        full = now >= self._next_full or subscriptions != self._subscriptions_seen
+        if full:
+            self._next_full = now + FULL_SCENE_EVERY_S
+            self._subscriptions_seen = subscriptions
+        entities: list[SceneEntity] = []
+        if full:
+            if self._static is None:
+                self._static = [to_scene_entity(e, stamp) for e in self._static_entities]
+            entities += self._static
+        bodies = self._bodies()
+        if bodies is not None:
+            names, pos = bodies[0], bodies[1]
+            moving = sc.dynamic_entities(self.scenario, names, pos, self._waypoints, hulls=False)
+            entities += [to_scene_entity(e, stamp) for e in moving]
+            if full or any(n not in self._hulls for n in names):
+                entities += self._hull_messages(names, full)
+        colours = self._colours()
+        chunks = self._paths.all_chunks() if full else self._paths.changed_chunks()
+        entities += [
+            to_scene_entity(sc.Entity(cid, lines=(sc.Line(pts, colours(n), 0.01),)), stamp)
+            for n, cid, pts in chunks
+        ]
+        deletions = [
+            SceneEntityDeletion(timestamp=stamp, type=SceneEntityDeletionType.MatchingId, id=cid)
+            for cid in self._paths.dropped()
+        ]
+        if not entities and not deletions:
+            return
+        self._scene.log(SceneUpdate(deletions=deletions, entities=entities), log_time=ns)
         self.scenes_sent += 1
+
+    def _hull_messages(self, names: Sequence[str], full: bool) -> list[SceneEntity]:
+        """The hulls (frame-locked, built once): all of ``names`` when ``full``, else new ones."""
+        new = [n for n in names if n not in self._hulls]
+        for e in sc.hull_entities(self.scenario, new):
+            self._hulls[e.frame_id] = to_scene_entity(e, _stamp(self._log_ns()), frame_locked=True)
+        return [self._hulls[n] for n in (names if full else new)]
+
+    def _colours(self) -> Any:
+        order = {u.name: i for i, u in enumerate(self.scenario.uavs)}
+        return lambda n: sc.uav_colour(order.get(n, len(order)))
 
     def flush(self) -> None:
         """Publish the latest state now, whatever the rates (at the end of a run)."""
-        self._next_static = 0.0
-        self._publish_poses()
-        self._publish_scene(self._clock())
+        self._next_full = 0.0
+        now = self._clock()
+        self._next_scene = now
+        self._next_burst = now + 1.0 / PUBLISH_HZ
+        self._burst(now)
+
+
+class PathChunks:
+    """The flown paths as chunks of at most :data:`PATH_CHUNK_POINTS` points, one entity each.
+
+    Per UAV, a position joins its path once :data:`testbed.live.scene.PATH_STEP_M` from the
+    last; the open chunk is re-sent while it grows, a full one once more and never again (its
+    entity stays in the viewer), and the oldest chunks are dropped beyond
+    :data:`testbed.live.scene.PATH_POINTS` points (their entities deleted). Entity ids
+    ``<name>/path/<k>``; each chunk starts where the last one ended.
+    """
+
+    def __init__(self) -> None:
+        self._open: dict[str, list[tuple[float, float, float]]] = {}
+        self._index: dict[str, int] = {}
+        self._closed: dict[str, deque[tuple[str, FloatArray]]] = {}
+        self._unsent: list[tuple[str, str, FloatArray]] = []  # closed since the last call
+        self._changed: set[str] = set()
+        self._dropped: list[str] = []
+
+    def add(self, names: Sequence[str], position_m: FloatArray) -> None:
+        """Append one (n, 3) position per UAV of ``names`` (metres, ``world``)."""
+        for name, p in zip(names, np.asarray(position_m).reshape(-1, 3).tolist(), strict=True):
+            pts = self._open.setdefault(name, [])
+            if pts and math.dist(pts[-1], p) < sc.PATH_STEP_M:
+                continue
+            pts.append((p[0], p[1], p[2]))
+            self._changed.add(name)
+            if len(pts) >= PATH_CHUNK_POINTS:
+                self._close(name)
+
+    def _close(self, name: str) -> None:
+        pts = self._open[name]
+        k = self._index.get(name, 0)
+        chunk = (f"{name}/path/{k}", np.array(pts, dtype=np.float64))
+        closed = self._closed.setdefault(name, deque())
+        closed.append(chunk)
+        self._unsent.append((name, *chunk))
+        self._index[name] = k + 1
+        self._open[name] = [pts[-1]]
+        while len(closed) * PATH_CHUNK_POINTS > sc.PATH_POINTS:
+            cid = closed.popleft()[0]
+            self._dropped.append(cid)
+            self._unsent = [c for c in self._unsent if c[1] != cid]
+
+    def _open_chunk(self, name: str) -> tuple[str, str, FloatArray] | None:
+        pts = self._open.get(name, [])
+        if len(pts) < 2:
+            return None
+        return name, f"{name}/path/{self._index.get(name, 0)}", np.array(pts, dtype=np.float64)
+
+    def changed_chunks(self) -> list[tuple[str, str, FloatArray]]:
+        """(name, entity id, (k, 3) points) of the chunks changed since the last call."""
+        out, self._unsent = self._unsent, []
+        out += [c for n in sorted(self._changed) if (c := self._open_chunk(n)) is not None]
+        self._changed.clear()
+        return out
+
+    def all_chunks(self) -> list[tuple[str, str, FloatArray]]:
+        """Every chunk kept (for a viewer that just subscribed)."""
+        out = [(n, cid, pts) for n, chunks in self._closed.items() for cid, pts in chunks]
+        out += [c for n in self._open if (c := self._open_chunk(n)) is not None]
+        self._unsent = []
+        self._changed.clear()
+        return out
+
+    def dropped(self) -> list[str]:
+        """The ids of the chunks dropped since the last call (to delete in the viewer)."""
+        out, self._dropped = self._dropped, []
+        return out

@@ -16,7 +16,9 @@ import socket
 import struct
 import subprocess
 import sys
+import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -29,6 +31,8 @@ from scenarios import load_scenario, with_overrides
 from testbed.cli import main
 from testbed.drone.world import LabWorld
 from testbed.live import scene as sc
+from testbed.live.probe import SETTLE_S, UNKNOWN_CHANNEL
+from testbed.live.server import PATH_CHUNK_POINTS, LiveView, PathChunks, start_live
 from testbed.recorder import open_recorder
 from testbed.trial.run import prepare_team
 
@@ -44,8 +48,14 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
-async def _watch(port: int, deadline_s: float) -> dict[str, list[bytes]]:
-    """Connect (retrying until the server is up), subscribe to /scene and /tf, collect."""
+async def _watch(
+    port: int, deadline_s: float, enough: Callable[[dict[str, list[bytes]]], bool] | None = None
+) -> dict[str, list[bytes]]:
+    """Connect (retrying until the server is up), subscribe to /scene and /tf, collect.
+
+    Until ``enough(got)`` (default :func:`_seen_all`), the deadline, or the server's end.
+    """
+    enough = enough or _seen_all
     end = time.monotonic() + deadline_s
     while True:
         try:
@@ -58,28 +68,47 @@ async def _watch(port: int, deadline_s: float) -> dict[str, list[bytes]]:
     got: dict[str, list[bytes]] = {"/scene": [], "/tf": []}
     channels: dict[str, dict] = {}
     subs: dict[int, str] = {}
+    pending: list[dict] = []
+    settled_at = 0.0
     info: dict = {}
     async with ws:
         assert ws.subprotocol in SUBPROTOCOLS
-        while time.monotonic() < end and not _seen_all(got):
+        while time.monotonic() < end and not enough(got):
+            now = time.monotonic()
+            # Subscribed once the advertisements settle, as the probe does (SETTLE_S).
+            if pending and now >= settled_at:
+                await ws.send(json.dumps({"op": "subscribe", "subscriptions": pending}))
+                pending = []
+            wait = settled_at - now if pending else end - now
             try:
-                raw = await asyncio.wait_for(ws.recv(), timeout=max(0.1, end - time.monotonic()))
-            except (TimeoutError, ConnectionClosed):
+                raw = await asyncio.wait_for(ws.recv(), timeout=max(0.01, wait))
+            except TimeoutError:
+                if pending:
+                    continue
+                break
+            except ConnectionClosed:
                 break  # the trial ended (its server stops with it)
             if isinstance(raw, str):
                 msg = json.loads(raw)
                 if msg["op"] == "serverInfo":
                     info = msg
                 elif msg["op"] == "advertise":
-                    new = []
                     for ch in msg["channels"]:
                         channels[ch["topic"]] = ch
                         if ch["topic"] in got:
                             sub_id = len(subs) + 1
                             subs[sub_id] = ch["topic"]
-                            new.append({"id": sub_id, "channelId": ch["id"]})
-                    if new:
-                        await ws.send(json.dumps({"op": "subscribe", "subscriptions": new}))
+                            pending.append({"id": sub_id, "channelId": ch["id"]})
+                    settled_at = time.monotonic() + SETTLE_S
+                elif msg["op"] == "status" and UNKNOWN_CHANNEL in msg["message"]:
+                    # Subscribed before the server knew the channel: again (as the probe does).
+                    cid = int(msg["message"].split(UNKNOWN_CHANNEL)[1])
+                    pending += [
+                        {"id": i, "channelId": cid}
+                        for i, t in subs.items()
+                        if channels[t]["id"] == cid
+                    ]
+                    settled_at = time.monotonic() + SETTLE_S
             elif raw[0] == OP_MESSAGE_DATA:
                 sub_id, _log_time = struct.unpack_from("<IQ", raw, 1)
                 got[subs[sub_id]].append(bytes(raw[13:]))
@@ -281,3 +310,67 @@ def test_replay_live_streams_a_bag_at_its_pace(tmp_path: Path) -> None:
     assert got["messages"].get("/scene", 0) > 0 and got["messages"].get("/tf", 0) > 0
     summary = json.loads((tmp_path / "replay" / "summary.json").read_text())
     assert summary["live_steps"] >= 30
+
+
+def test_paths_go_out_in_chunks_each_sent_until_full_the_oldest_dropped() -> None:
+    chunks = PathChunks()
+    step = 2 * sc.PATH_STEP_M
+    n_points = sc.PATH_POINTS + 3 * PATH_CHUNK_POINTS
+    sent: dict[str, np.ndarray] = {}
+    for k in range(n_points):
+        chunks.add(["a"], np.array([[k * step, 0.0, 1.0]]))
+        chunks.add(["a"], np.array([[k * step + 1e-3, 0.0, 1.0]]))  # closer than a step: kept out
+        if k % 7 == 0:
+            sent.update({cid: pts for _, cid, pts in chunks.changed_chunks()})
+    sent.update({cid: pts for _, cid, pts in chunks.changed_chunks()})
+    assert chunks.changed_chunks() == []  # nothing new: nothing re-sent
+    # Every point went out once in some chunk, in order; each chunk starts where the last ended.
+    order = sorted(sent, key=lambda c: int(c.rsplit("/", 1)[1]))
+    xs = np.concatenate([sent[c][:, 0] if i == 0 else sent[c][1:, 0] for i, c in enumerate(order)])
+    np.testing.assert_allclose(xs, np.arange(n_points) * step)
+    assert all(len(p) <= PATH_CHUNK_POINTS for p in sent.values())
+    # The oldest chunks are dropped beyond PATH_POINTS; a new viewer gets the rest.
+    dropped = chunks.dropped()
+    assert dropped[0] == "a/path/0" and chunks.dropped() == []
+    kept = chunks.all_chunks()
+    assert {cid for _, cid, _ in kept}.isdisjoint(dropped)
+    assert (
+        sc.PATH_POINTS - PATH_CHUNK_POINTS
+        <= sum(len(p) for _, _, p in kept)
+        <= sc.PATH_POINTS + PATH_CHUNK_POINTS
+    )
+
+
+def test_a_new_viewer_gets_the_whole_scene_then_only_what_moves() -> None:
+    """A real server and client: the first scene has the static part and the hulls, later
+    ones the moving parts only."""
+    s = load_scenario("lab_2drone")
+    live = start_live(0)
+    names = [u.name for u in s.uavs]
+    got: dict[str, list[bytes]] = {}
+    client = threading.Thread(
+        target=lambda: got.update(
+            asyncio.run(_watch(live.port, 30.0, lambda g: len(g["/scene"]) >= 4))
+        )
+    )
+    try:
+        client.start()
+        view = LiveView(live, s)
+        deadline = time.monotonic() + 30.0
+        t = 0.0
+        while client.is_alive() and time.monotonic() < deadline:
+            pos = np.array([[0.3 * t, 0.0, 1.0], [0.5, 0.3 * t, 1.2]])
+            view.ground_truth(t, names, pos, np.tile([0.0, 0.0, 0.0, 1.0], (2, 1)))
+            t += 0.01
+            time.sleep(0.002)
+        client.join(timeout=30.0)
+    finally:
+        live.stop()
+    scenes = got["/scene"]
+    assert len(scenes) >= 4 and got["/tf"]
+    first, later = scenes[0], scenes[1:3]
+    for entity in (b"capture_volume", b"field", b"ardrone1/hull", b"ardrone2/fov"):
+        assert entity in first
+    for update in later:
+        assert b"capture_volume" not in update and b"/hull" not in update
+        assert b"ardrone1/footprint" in update and b"ardrone2/path/0" in update
