@@ -2,6 +2,7 @@
 
 ``testbed serve SCENARIO [--real-time-factor X] [--topics MAP.toml] [--root-namespace]
 [--duration S] [--start-master] [--sim-time] [--silence-mocap BODY@S] [--battery PERCENT]
+[--ignore-takeoff BODY]
 [--seed N] [--bag-format F] [--live [PORT]] [--out DIR] [--quiet]``: the simulated lab on ROS 1.
 
 Publishes what a lab's drivers publish (vrpn_client_ros poses and /tf, ardrone_autonomy
@@ -113,6 +114,13 @@ def register(parser: argparse.ArgumentParser) -> None:
         metavar="PERCENT",
         help="every drone's battery charge at start (default 100)",
     )
+    parser.add_argument(
+        "--ignore-takeoff",
+        action="append",
+        default=[],
+        metavar="BODY",
+        help="rehearsal fault: BODY's drone ignores take-off requests (repeatable)",
+    )
     add_seed(parser)
     add_bag_format(parser)
     add_live(parser)
@@ -156,6 +164,7 @@ def run(args: argparse.Namespace) -> int:
         ServeOptions,
         check_graph,
         export_lines,
+        parse_body,
         parse_silence,
         serve,
     )
@@ -170,7 +179,9 @@ def run(args: argparse.Namespace) -> int:
     uavs = [u.name for u in scenario.uavs]
     root_namespace = bool(args.root_namespace or scenario.ros.root_namespace)
     topics = driver_topics(tmap, uavs, root_namespace=root_namespace)
-    silence = tuple(parse_silence(s, [t.body for t in topics]) for s in args.silence_mocap)
+    bodies = [t.body for t in topics]
+    silence = tuple(parse_silence(s, bodies) for s in args.silence_mocap)
+    deaf = tuple(parse_body(b, bodies, "--ignore-takeoff") for b in args.ignore_takeoff)
     import_rospy()  # a missing ROS is a one-line error here, not after the world is built
     out = args.out
     with contextlib.ExitStack() as stack:
@@ -189,6 +200,7 @@ def run(args: argparse.Namespace) -> int:
             duration_s=args.duration,
             silence=silence,
             battery_percent=args.battery,
+            ignore_takeoff=deaf,
         )
         check_graph(master, topics, options)
         if not sim_time and args.real_time_factor != 1.0:

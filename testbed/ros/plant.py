@@ -33,7 +33,7 @@ import logging
 import math
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -65,6 +65,12 @@ CONNECT_S = 5.0
 NAVDATA_LOST_S = 1.0
 # /clock standing still for this long (wall s) on sim time: the simulated lab is gone.
 CLOCK_LOST_S = 2.0
+# A control tick runs when the frames it needs have arrived: within this fraction of a period
+# of its due time (a tick with no frame in that window runs at the window's end).
+TICK_WINDOW = 0.25
+# How far each tick's arrival moves the next due time toward it (0: a fixed grid, 1: each
+# tick one period after the last): enough to lock onto the frames, smooth against jitter.
+PHASE_GAIN = 0.5
 # --dry-run listens this long (plant s) to measure each topic's rate.
 DRY_RUN_S = 3.0
 # ardrone_autonomy's navdata (and imu, odometry) rate: its node's ``looprate``, 50 Hz.
@@ -203,22 +209,29 @@ class _Clock:
             time.sleep(0.01)
         self.t0 = self.raw()
 
-    def wait_until(self, t_s: float) -> None:
-        """Return once ROS time reaches ``t_s`` (plant seconds).
+    def wait_until(self, t_s: float, ready: Callable[[float], bool] | None = None) -> float:
+        """Return once ROS time reaches ``t_s`` (plant seconds), or as soon as ``ready(now)``.
+
+        ``ready`` is called with the lock of :attr:`cond` held; whoever makes it true must
+        ``notify_all`` that condition (the mocap callback does), so no wake-up is missed.
+
+        Returns:
+            the plant time it returned at.
 
         Raises:
             PlantLostError: on sim time, /clock stood still for :data:`CLOCK_LOST_S` (wall).
         """
-        if not self.sim_time:
-            ahead = t_s - self.now()
-            if ahead > 0:
-                time.sleep(ahead)
-            return
         last, since = self.now(), time.monotonic()
         while True:
-            now = self.now()
-            if now >= t_s:
-                return
+            with self._cond:
+                now = self.now()
+                if now >= t_s or (ready is not None and ready(now)):
+                    return now
+                if not self.sim_time:
+                    # Wall clock: sleep until the deadline unless a frame wakes us first.
+                    self._cond.wait(t_s - now)
+                    continue
+                self._cond.wait(0.05)  # /clock notifies this condition at every tick
             if now != last:
                 last, since = now, time.monotonic()
             elif time.monotonic() - since > CLOCK_LOST_S:
@@ -226,8 +239,11 @@ class _Clock:
                     f"{CLOCK_TOPIC}: stood still for {CLOCK_LOST_S} s at t = {now:.2f} s; "
                     "the simulated lab (testbed serve) stopped"
                 )
-            with self._cond:
-                self._cond.wait(0.05)
+
+    @property
+    def cond(self) -> Any:
+        """The condition :meth:`wait_until` waits on (rospy's clock condition)."""
+        return self._cond
 
 
 # -- the plant ------------------------------------------------------------------------------
@@ -370,10 +386,29 @@ class RosPlant:
         return self._t  # every event is a control tick
 
     def advance(self) -> None:
-        """Run the plant to its next event."""
-        self._next = max(self._next + self.period_s, self._t)
-        self.clock.wait_until(self._next)
-        self._t = self.clock.now()
+        """Run the plant to its next event: the next control tick.
+
+        The tick is due one period after the last one's due time; it runs as soon as a
+        fresh mocap frame of every drone still heard has arrived within
+        :data:`TICK_WINDOW` periods of that time (at once, not at the next poll), else at the
+        window's end. The due times follow the frames' phase (:data:`PHASE_GAIN`), so a
+        control tick settles on the arrival of every other frame at 100 Hz mocap, while
+        the ticks keep the controller's rate on average.
+        """
+        due = max(self._next + self.period_s, self._t)
+        window = TICK_WINDOW * self.period_s
+        opens = due - window
+        last = self.mail.last_pose_s
+
+        def frames_in(now: float) -> bool:
+            if now < opens:
+                return False
+            fresh = last >= opens
+            expected = last >= due - 2.0 * self.period_s
+            return bool(fresh.any() and (fresh | ~expected).all())
+
+        self._t = self.clock.wait_until(due + window, frames_in)
+        self._next = due + PHASE_GAIN * min(max(self._t - due, -window), window)
         self._event += 1
         self._check_alive()
         self._apply_safety()
@@ -579,6 +614,8 @@ def _subscribe(
                 mail.last_pose_s[i] = now
                 mail.position_m[i] = (p.x, p.y, p.z)
             mail.counts["pose"] += 1
+            with clock.cond:  # a control tick may be waiting for this frame
+                clock.cond.notify_all()
 
         def on_navdata(msg: Any, i: int = i) -> None:
             now = clock.now()

@@ -103,6 +103,8 @@ class ServeOptions:
         duration_s: stop (landing first) after this much simulated time; None = until a signal.
         silence: ``(body, from_s)`` pairs: the body's mocap is silent from that simulated time.
         battery_percent: every drone's charge at start.
+        ignore_takeoff: bodies whose firmware ignores take-off requests (a rehearsal fault:
+            a drone that does not answer, as one with a bad link or a low battery).
         seed: the world's and the mocap's seed (None: the scenario's).
     """
 
@@ -111,6 +113,7 @@ class ServeOptions:
     duration_s: float | None = None
     silence: tuple[tuple[str, float], ...] = ()
     battery_percent: float = 100.0
+    ignore_takeoff: tuple[str, ...] = ()
     seed: int | None = None
 
 
@@ -127,6 +130,7 @@ class ServeStats:
         published: messages published per topic.
         received: messages received per topic.
         crashes: one line per crash.
+        ignored_takeoffs: take-off requests ignored per body (``ignore_takeoff``).
         ended_by: ``duration``, ``SIGINT`` or ``SIGTERM``.
         landed: every drone landed (or in emergency) at the end.
         cpu_s: this process's CPU seconds (user + system) while serving.
@@ -142,6 +146,7 @@ class ServeStats:
     published: dict[str, int] = field(default_factory=lambda: collections.defaultdict(int))
     received: dict[str, int] = field(default_factory=lambda: collections.defaultdict(int))
     crashes: list[str] = field(default_factory=list)
+    ignored_takeoffs: dict[str, int] = field(default_factory=dict)
     ended_by: str = ""
     landed: bool = False
     cpu_s: float = 0.0
@@ -165,6 +170,7 @@ class ServeStats:
             "published": dict(sorted(self.published.items())),
             "received": dict(sorted(self.received.items())),
             "crashes": list(self.crashes),
+            "ignored_takeoffs": dict(sorted(self.ignored_takeoffs.items())),
             "ended_by": self.ended_by,
             "landed_at_end": self.landed,
         }
@@ -411,6 +417,7 @@ class _Served:
         self.names = world.names
         self.silenced = np.zeros(world.n, dtype=bool)
         bodies = [t.body for t in bridge.topics]
+        self.deaf = np.array([b in options.ignore_takeoff for b in bodies], dtype=bool)
         self.silence_plan = sorted(
             ((t, bodies.index(b)) for b, t in options.silence), key=lambda p: p[0]
         )
@@ -463,6 +470,10 @@ class _Served:
                 cmd[i] = row
                 w.send_command(cmd, self._mask(i))
                 self.rec.record_commands(t, name, cmd[i : i + 1])
+            elif kind == "takeoff" and self.deaf[i]:
+                body = self.bridge.topics[i].body
+                self.stats.ignored_takeoffs[body] = self.stats.ignored_takeoffs.get(body, 0) + 1
+                log.warning("t=%.2f s: %s ignores take-off (--ignore-takeoff)", t, body)
             elif kind == "takeoff":
                 w.takeoff(self._mask(i))
                 self.rec.record_request(t, name, "takeoff")
@@ -712,6 +723,13 @@ def parse_silence(text: str, bodies: Sequence[str]) -> tuple[str, float]:
             f"{', '.join(bodies)} and SECONDS >= 0"
         )
     return body, t
+
+
+def parse_body(text: str, bodies: Sequence[str], option: str) -> str:
+    """A body name given to ``option`` (e.g. ``--ignore-takeoff``); a one-line InputError."""
+    if text not in bodies:
+        raise InputError(f"{option}: {text!r}; expected a body, one of {', '.join(bodies)}")
+    return text
 
 
 def export_lines(msgs_dir: Path, master_uri: str) -> list[str]:

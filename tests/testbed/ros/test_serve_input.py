@@ -56,3 +56,10 @@ def test_bad_topic_map_and_namespace_are_refused(tmp_path, capsys, ros_env):
     _one_line_error(
         capsys, ["serve", "lab_2drone", "--silence-mocap", "nobody@1"], "--silence-mocap"
     )
+    _one_line_error(
+        capsys,
+        ["serve", "lab_2drone", "--ignore-takeoff", "ardrone3"],
+        "--ignore-takeoff",
+        "'ardrone3'",
+        "ardrone1, ardrone2",
+    )
