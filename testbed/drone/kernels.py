@@ -447,6 +447,21 @@ def accept_commands(
 
 
 @njit(cache=True)
+def clip_unit(values: FloatArray, out: FloatArray) -> bool:  # pragma: no cover - compiled
+    """``out`` = ``values`` clipped to [-1, 1] (same shape, 2-D); False if any is NaN or inf.
+
+    On False ``out`` is partly written and not to be used.
+    """
+    for i in range(values.shape[0]):
+        for j in range(values.shape[1]):
+            v = values[i, j]
+            if not math.isfinite(v):
+                return False
+            out[i, j] = min(max(v, -1.0), 1.0)
+    return True
+
+
+@njit(cache=True)
 def geometry_screen(
     rows: FloatArray, limits: FloatArray
 ) -> tuple[bool, bool]:  # pragma: no cover - compiled

@@ -74,9 +74,12 @@ class CommandLink:
         self.sent = 0
         self.lost = 0
 
-    def offer_command(self, command: FloatArray, mask: BoolArray) -> None:
-        """Queue (n, 4) commands for the drones in ``mask``; sent at the next command tick."""
-        if mask.all():
+    def offer_command(self, command: FloatArray, mask: BoolArray | None = None) -> None:
+        """Queue (n, 4) commands for the drones in ``mask`` (None: all); sent at the next command tick.
+
+        The commands are copied: the caller may reuse its array.
+        """
+        if mask is None or mask.all():
             self._pending_cmd[:] = command
             self._pending_fresh[:] = True
         else:

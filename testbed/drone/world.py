@@ -77,6 +77,7 @@ from testbed.drone.kernels import (
     L_VOLUME_MAX,
     L_VOLUME_MIN,
     SAFETY_CONSTANTS,
+    clip_unit,
     derive_state,
     geometry_screen,
     motor_step,
@@ -225,6 +226,7 @@ class LabWorld:
         self._contact_possible = True
         self._everyone = np.ones(self.n, dtype=bool)
         self._everyone.setflags(write=False)
+        self._clipped = np.zeros((self.n, 4))  # send_command's clipped commands
         self._wrench = np.zeros((self.n, 6))  # world-frame force, torque of the tick (kernel)
         # Body-to-world rotations of the last state read, written by the kernels that use
         # them (firmware, motors, state()), not by the read itself.
@@ -375,9 +377,10 @@ class LabWorld:
         cmd = np.asarray(command, dtype=float)
         if cmd.shape != (self.n, 4):
             raise ValueError(f"command: shape {cmd.shape}; expected ({self.n}, 4)")
-        if not np.isfinite(cmd).all():
+        # Checked and clipped in one compiled call into a buffer the link copies from.
+        if not clip_unit(cmd, self._clipped):
             raise ValueError("command: expected finite numbers, got NaN or inf")
-        self.link.offer_command(np.minimum(np.maximum(cmd, -1.0), 1.0), self._mask(mask))
+        self.link.offer_command(self._clipped, None if mask is None else self._mask(mask))
 
     def takeoff(self, mask: ArrayLike | None = None) -> None:
         """ardrone_autonomy ``takeoff``: landed drones climb to ``firmware.takeoff_altitude_m``."""

@@ -28,6 +28,7 @@ from scenarios import Scenario
 from testbed.drone import LabWorld, Mode
 from testbed.recorder import Recorder
 from testbed.trial.figures import MissionSpan, flight_figures, tilt_deg
+from testbed.trial.kernels import all_settled
 from testbed.trial.plant import STREAM_TRIAL_MOCAP, DroneCrashError, Plant, SimPlant
 from testbed.trial.reference import Feedforward, LegReference, Limits
 
@@ -127,6 +128,7 @@ def _warm_up(scenario: Scenario, names: tuple[str, ...]) -> None:
     est = bank.estimate(0.01)
     ctl = PositionController.from_scenario(scenario, n)
     ctl.command(0.01, est.position_m, est.velocity_m_s, est.yaw_rad, est.yaw_rate_rad_s, pos)
+    all_settled(est.position_m, pos, est.velocity_m_s, est.valid, 0.1, 0.1)
 
 
 class FlightLoop:
@@ -301,13 +303,17 @@ class FlightLoop:
     def settled(self) -> bool:
         """Every drone's estimate within the ``[trial]`` tolerances of its waypoint, at rest."""
         est = self.estimate
-        if not est.valid.all():
-            return False
-        err = est.position_m - self.waypoints
-        v = est.velocity_m_s
+        # One compiled call (testbed.trial.kernels): the numpy form, two einsums and
+        # reductions, cost several times the arithmetic at every control tick.
         return bool(
-            (np.einsum("ij,ij->i", err, err) <= self._tol_p**2).all()
-            and (np.einsum("ij,ij->i", v, v) <= self._tol_v**2).all()
+            all_settled(
+                est.position_m,
+                self.waypoints,
+                est.velocity_m_s,
+                est.valid,
+                self._tol_p,
+                self._tol_v,
+            )
         )
 
     def fly(

@@ -395,3 +395,16 @@ def test_derive_state_is_rotations_then_euler(rows: np.ndarray) -> None:
     kernels.euler_and_body_rates(rows, _rot(rows), want)
     np.testing.assert_array_equal(rot, _rot(rows))
     np.testing.assert_array_equal(derived, want)
+
+
+def test_clip_unit_clips_and_refuses_non_finite() -> None:
+    rng = np.random.default_rng(6)
+    v = rng.uniform(-3.0, 3.0, size=(3, 4))
+    out = np.full((3, 4), np.nan)
+    assert kernels.clip_unit(v, out)
+    np.testing.assert_array_equal(out, np.minimum(np.maximum(v, -1.0), 1.0))
+    assert (np.abs(v) > 1.0).any() and (np.abs(v) < 1.0).any()
+    for bad in (np.nan, np.inf, -np.inf):
+        w = v.copy()
+        w[2, 3] = bad
+        assert not kernels.clip_unit(w, out)
