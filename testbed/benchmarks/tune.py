@@ -18,6 +18,9 @@ Two ways a candidate (kp, kd) is evaluated:
 * predicted: the batched numpy evaluation (step metrics and phase margins of the sampled,
   delayed loop) of a grid of candidates, ``numpy_candidates_per_s``, against one
   python-control ``step_info`` per candidate (``step_info_candidates_per_s``).
+
+``--quick`` (the test suite's smoke run) flies 2 candidates once per set-up (the grid's
+diagonal), in the 2-worker pool whose spawn it timed, and a smaller predicted grid.
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from concurrent.futures import ProcessPoolExecutor
 
 import control
 import numpy as np
@@ -47,12 +51,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _time_flights(
-    scenario: Scenario, flights: list[Flight], workers: int, per_world: int
+    scenario: Scenario,
+    flights: list[Flight],
+    workers: int,
+    per_world: int,
+    pool: ProcessPoolExecutor | None = None,
 ) -> tuple[float, float]:
-    """(wall seconds, CPU seconds summed over the flights) of flying ``flights``."""
+    """(wall seconds, CPU seconds summed over the flights) of flying ``flights``.
+
+    ``pool``: an already started pool of ``workers`` to fly in (else one is started, before
+    the clock runs, and shut down after).
+    """
     if workers == 1:
         t0 = time.perf_counter()
         flown = fly_many(scenario, flights, 1, per_world=per_world)
+        return time.perf_counter() - t0, sum(f.cpu_s for f in flown)
+    if pool is not None:
+        t0 = time.perf_counter()
+        flown = fly_many(scenario, flights, workers, pool=pool, per_world=per_world)
         return time.perf_counter() - t0, sum(f.cpu_s for f in flown)
     with make_pool(workers) as pool:
         t0 = time.perf_counter()
@@ -77,13 +93,19 @@ def _tune_command(scenario: str, quick: bool) -> tuple[float, float]:
     return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
 
 
-def _design_and_pools(scenario: Scenario) -> dict[str, float]:
+def _design_and_pools(
+    scenario: Scenario, keep_spawned: bool = False
+) -> tuple[dict[str, float], ProcessPoolExecutor | None]:
     """The tune command's start in this process: pools spawned and forked, the pool design.
 
     Call it before this process flies (a forked pool must not inherit a PyBullet client).
+    ``keep_spawned``: return the spawned 2-worker pool still running (the quick run flies in
+    it instead of starting another); the fork comes first then, since forking beside a live
+    pool's threads is unsafe. Returns the figures and that pool (else None).
     """
     out: dict[str, float] = {}
-    for method in ("spawn", "fork"):
+    kept = None
+    for method in ("fork", "spawn") if keep_spawned else ("spawn", "fork"):
         t0 = time.perf_counter()
         pool = make_pool(2, method)
         out[f"pool_start_s_{method}"] = time.perf_counter() - t0
@@ -91,8 +113,11 @@ def _design_and_pools(scenario: Scenario) -> dict[str, float]:
             t0 = time.perf_counter()
             design_in_pool(scenario, pool)
             out["design_s_pool"] = time.perf_counter() - t0
-        pool.shutdown()
-    return out
+        if keep_spawned and method == "spawn":
+            kept = pool
+        else:
+            pool.shutdown()
+    return out, kept
 
 
 def run(args: argparse.Namespace) -> dict[str, float]:
@@ -102,19 +127,28 @@ def run(args: argparse.Namespace) -> dict[str, float]:
     t0 = time.perf_counter()
     design = design_scenario(scenario, axes=("xy", "z", "yaw"))
     design_serial = time.perf_counter() - t0
-    start = {"design_s_serial": design_serial, **_design_and_pools(scenario)}
+    pools, spawned = _design_and_pools(scenario, keep_spawned=quick)
+    start = {"design_s_serial": design_serial, **pools}
     factors = np.array([0.8, 1.25]) if quick else np.geomspace(0.8, 1.25, 4)
     flights = sweep_flights(design, factors, axes=("xy",))
+    if quick:
+        # The smoke run: the grid's diagonal only (kp and kd scaled alike), 2 real flights.
+        flights = flights[:: len(factors) + 1]
     # Alternate the set-ups and keep each one's best round: the machine is shared, and a
     # burst of someone else's work should not decide the ratios.
     rounds = 1 if quick else 3
     best = {key: (float("inf"), float("inf")) for key in ("w1_p1", "w1_p4", "w2_p4")}
-    for r in range(rounds):
-        for key, workers, per_world in (("w1_p4", 1, 4), ("w2_p4", 2, 4), ("w1_p1", 1, 1)):
-            if key == "w1_p1" and r > 0:
-                continue  # the slow reference once
-            wall, cpu = _time_flights(scenario, flights, workers, per_world)
-            best[key] = (min(best[key][0], wall), min(best[key][1], cpu))
+    try:
+        for r in range(rounds):
+            for key, workers, per_world in (("w1_p4", 1, 4), ("w2_p4", 2, 4), ("w1_p1", 1, 1)):
+                if key == "w1_p1" and r > 0:
+                    continue  # the slow reference once
+                pool = spawned if workers == 2 else None
+                wall, cpu = _time_flights(scenario, flights, workers, per_world, pool)
+                best[key] = (min(best[key][0], wall), min(best[key][1], cpu))
+    finally:
+        if spawned is not None:
+            spawned.shutdown()
     n = len(flights)
     (t_single, cpu_single), (t1, cpu1), (t2, _) = best["w1_p1"], best["w1_p4"], best["w2_p4"]
 

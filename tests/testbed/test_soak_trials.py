@@ -20,7 +20,8 @@ from testbed.cli import main
 from testbed.runs import Interrupted, install_signal_handlers
 
 BUDGET_S = 50.0  # trials start while this much time has not passed
-MAX_TRIALS = 8
+# 6 trials: each (format, writer) combination at least once, each signal (and none) twice.
+MAX_TRIALS = 6
 EXIT = {"completed": 0, "failed": 1, "interrupted": 130}
 
 
