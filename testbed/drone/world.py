@@ -48,6 +48,7 @@ Order inside one tick: link (send, deliver), firmware (at its rate), motor lag, 
 from __future__ import annotations
 
 import logging
+import math
 import time
 from collections.abc import Sequence
 from types import TracebackType
@@ -485,7 +486,7 @@ class LabWorld:
             step_simulation(client)
             tick += 1
             self.tick = tick
-            before = self._rows
+            before, before_flat = self._rows, self._flat
             # The state read (as _read_state, inlined: it is a quarter of the tick's Python).
             flat = []
             for _, body in bodies:
@@ -506,7 +507,10 @@ class LabWorld:
                 if self._contact_possible or min(flat[2::13]) < floor_clear
                 else ()
             )
-            if contacts or not clear:  # the reasons, worded, only when something is up
+            # The reasons, worded, only when something is up: a geometric check failed, two
+            # drones touch, or one touched the floor too fast (a landed drone touches it at
+            # every tick, which is no reason to word anything).
+            if not clear or (contacts and self._contact_alarm(contacts, before_flat)):
                 events.extend(self._check_safety(before[:, 7:10], contacts))
         if self._overlay is not None:
             self._gui_frame()
@@ -568,6 +572,27 @@ class LabWorld:
             elif b is not None:
                 floor[b] = True
         return floor, pair
+
+    def _contact_alarm(self, contacts: tuple[Any, ...], before_flat: list[float]) -> bool:
+        """Whether PyBullet's contacts may crash a drone: drones touching, or a hard landing.
+
+        The same tests as :func:`testbed.drone.safety.check`'s contact part (the speed is
+        the velocity before the tick, from ``before_flat``, the previous state read's
+        floats), on the contact tuples themselves: no arrays for the usual landed drone.
+        """
+        index = self._index
+        limit = self.limits.max_landing_speed_m_s
+        for c in contacts:
+            a, b = index.get(c[1]), index.get(c[2])
+            if a is not None and b is not None:
+                return True
+            i = a if a is not None else b
+            if i is not None:
+                k = 13 * i + 7
+                vx, vy, vz = before_flat[k], before_flat[k + 1], before_flat[k + 2]
+                if not (math.sqrt(vx * vx + vy * vy + vz * vz) <= limit):
+                    return True
+        return False
 
     def _check_safety(
         self, impact_velocity: FloatArray, contacts: tuple[Any, ...]
