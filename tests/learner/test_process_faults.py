@@ -121,8 +121,10 @@ def test_without_repeats_the_same_messages_are_lost_and_the_same_rounds_fall_bac
             "learner.max_steps": 15,
             "agents.message_loss_prob": 0.05,
             "agents.resend_after_s": 0.0,
-            # Far above a round's computing (ms), so only lost messages make rounds time out.
-            "agents.round_timeout_s": 0.3,
+            # Far above a round's computing (ms) and a busy machine's scheduling delays (0.3 s
+            # was not, at load 12 on 2 cores), so only lost messages make rounds time out.
+            "agents.round_timeout_s": 1.0,
+            "agents.dead_after_s": 3.0,
         }
     )
     runs = []
