@@ -255,13 +255,16 @@ class Recorder:
         payload = (self._ns(t_s), bodies, rows, raw)
         w.write_group("odometry", msgs.ODOMETRY, self._group_topics("est", bodies), rows, payload)
         if self._scene is not None:
-            names = [bodies[i] for i in rows]
-            pos = np.asarray(estimate.position_m)[rows]
-            if t_s >= self._est_tf_next_s:  # the estimated frames at the scene's rate
-                self._est_tf_next_s = t_s + SCENE_PERIOD_S
-                q = yaw_quaternions(np.asarray(estimate.yaw_rad)[rows])
-                self._write_tf(t_s, [f"{n}/estimate" for n in names], pos, q)
-            self._scene.estimate(names, pos)
+            tf_due = t_s >= self._est_tf_next_s  # the estimated frames at the scene's rate
+            # The estimates place the scene only until a true pose is known.
+            if tf_due or not self._scene.follows_truth:
+                names = [bodies[i] for i in rows]
+                pos = np.asarray(estimate.position_m)[rows]
+                if tf_due:
+                    self._est_tf_next_s = t_s + SCENE_PERIOD_S
+                    q = yaw_quaternions(np.asarray(estimate.yaw_rad)[rows])
+                    self._write_tf(t_s, [f"{n}/estimate" for n in names], pos, q)
+                self._scene.estimate(names, pos)
             self._write_scene(t_s)
 
     def record_ground_truth(self, t_s: float, state: WorldState) -> None:
@@ -302,8 +305,8 @@ class Recorder:
         w = self.writer
         if w is None:
             return
-        values = np.hstack(
-            [np.asarray(position_m).reshape(-1, 3), np.asarray(q_xyzw).reshape(-1, 4)]
+        values = np.concatenate(
+            (np.asarray(position_m).reshape(-1, 3), np.asarray(q_xyzw).reshape(-1, 4)), axis=1
         )
         stamp = self._ns(t_s)
         # Serialised by whoever writes the bag (the writer process, by default).

@@ -91,6 +91,12 @@ class BagScene:
         self._next_path_s = -np.inf
         self._pending: dict[str, list[tuple[float, float, float]]] = {}
         self._chunks: dict[str, int] = {}
+        self._hulls: dict[str, list[MarkerSpec]] = {}
+
+    @property
+    def follows_truth(self) -> bool:
+        """Whether a true pose was given: the estimates no longer place the scene."""
+        return self._truth
 
     def truth(self, names: Sequence[str], position_m: FloatArray) -> None:
         """The true positions (n, 3) of ``names``: the scene follows them from now on."""
@@ -119,14 +125,29 @@ class BagScene:
         if t_s >= self._next_static_s:
             self._next_static_s = t_s + STATIC_PERIOD_S
             out += self._static
-        for e in sc.dynamic_entities(self.scenario, names, pos, self._waypoints, None):
-            out += entity_markers(e)
+        moving = sc.dynamic_entities(self.scenario, names, pos, self._waypoints, hulls=False)
+        for k, name in enumerate(names):  # each drone's hull (built once), then its markers
+            out += self._hull(name, k)
+            for e in moving:
+                if e.id.rsplit("/", 1)[0] == name:
+                    out += entity_markers(e)
         for n, p in zip(names, pos.tolist(), strict=True):
             self._pending.setdefault(n, []).append((p[0], p[1], p[2]))
         if t_s >= self._next_path_s:
             self._next_path_s = t_s + PATH_PERIOD_S
             out += self._path_chunks()
         return out
+
+    def _hull(self, name: str, k: int) -> list[MarkerSpec]:
+        """The hull markers of ``name``, the ``k``-th body drawn (its own frame: never change)."""
+        markers = self._hulls.get(name)
+        if markers is None:
+            order = {u.name: i for i, u in enumerate(self.scenario.uavs)}
+            d = self.scenario.drone
+            colour = sc.uav_colour(order.get(name, k))
+            hull = sc.hull_entity(name, colour, d.hull_size_m, d.hull_height_m)
+            markers = self._hulls[name] = entity_markers(hull)
+        return markers
 
     def _path_chunks(self) -> list[MarkerSpec]:
         """Each drone's path since the last chunk, as one more line strip (a new id)."""
