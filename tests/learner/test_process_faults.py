@@ -7,7 +7,10 @@
 - the loss of a message is a pure function of the seed and the message's identity (sender,
   receiver, kind, step, attempt), not of the timing: two ``testbed learn`` runs with loss and
   delay give the same summary and policy apart from wall times; without repeats, the same
-  rounds fall back.
+  rounds fall back;
+- an agent killed in the middle of an episode, under loss and delay: the driver still holds
+  its theta as of its last report (the end of an episode), the survivor answers with its
+  current one, and each is what the in-process team had after the episodes it says.
 """
 
 from __future__ import annotations
@@ -18,10 +21,11 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from learner.agents import Team
 from learner.game import CoverageGame
-from learner.process_team import ProcessTeam
+from learner.process_team import AgentDead, ProcessTeam
 from learner.train import evaluate_greedy, train
 from learner.transport_zmq import loss_draw
 from scenarios import Scenario, load_scenario, to_toml, with_overrides
@@ -145,3 +149,39 @@ def test_without_repeats_the_same_messages_are_lost_and_the_same_rounds_fall_bac
     assert stats_a.bootstrap_failures == stats_b.bootstrap_failures
     for a, b in zip(thetas_a, thetas_b, strict=True):
         assert np.array_equal(a, b)
+
+
+def test_a_killed_agent_keeps_its_last_reported_theta_and_the_survivor_its_current_one() -> None:
+    s = faulty(**{"learner.max_steps": 30, "agents.dead_after_s": 1.5})
+    game = CoverageGame(s)
+    team = Team(game)
+    ref = [[t.copy() for t in team.thetas]]
+    # batch=1: the thetas right after each episode (the batch does not change the starts).
+    res = train(
+        game, team, 13, seed=s.seed, batch=1,
+        on_episode=lambda e, steps, ok: ref.append([t.copy() for t in team.thetas]),
+    )  # fmt: skip
+    n = 12
+    assert not np.array_equal(ref[n][1], ref[n - 1][1])  # the possible reports differ
+    kill = sum(res.steps_per_episode[:n]) + 5  # in the 6th round of episode n + 1
+    killed = with_overrides(s, {"agents.kill_agent": "ardrone2", "agents.kill_at_step": kill})
+    kgame = CoverageGame(killed)
+    with ProcessTeam(kgame) as pt:
+        with pytest.raises(AgentDead, match="agent 'ardrone2' is dead.*SIGKILL"):
+            train(kgame, pt, 20, seed=s.seed)
+        assert pt.episodes_ended == n
+        kept = pt.salvage()
+        assert kept.sources["ardrone1"].current and kept.sources["ardrone1"].episodes == n
+        last = kept.sources["ardrone2"]
+        assert not last.current and last.episodes in (n - 1, n)
+        assert np.array_equal(last.theta, ref[last.episodes][1])
+        assert kept.describe(first_episode=100)["ardrone2"] == {
+            "episodes_done": 100 + last.episodes,
+            "theta": "last report",
+        }
+        # The team answers with what it kept, also once closed.
+        assert np.array_equal(pt.thetas[1], last.theta)
+    assert [a.name for a in pt.agents] == ["ardrone1", "ardrone2"]
+    for got, want in zip(pt.thetas, (kept.sources["ardrone1"].theta, last.theta), strict=True):
+        assert np.array_equal(got, want)
+    assert all(p.poll() is not None for p in pt._procs.values())  # the survivor said bye
