@@ -6,7 +6,9 @@ Used by ``testbed learn`` and ``testbed paper``: :func:`learn_run` trains, check
 In-process runs use the compiled team (``learner.engine = "compiled"``, the default) when it
 applies, else the agent objects. Agents as processes train as processes; their greedy
 evaluation then runs in this process on the learned thetas (compiled when it applies), with
-a progress display.
+a progress display. However training ends (done, interrupted, an agent process dead),
+``policy.npz`` holds every agent's theta and the summary ``episodes_done``
+(:func:`save_final_policy`).
 """
 
 from __future__ import annotations
