@@ -7,7 +7,10 @@ makes a publisher serialise and send). Two drones (``lab_2drone``).
 - ``cpu_share_real_time_2_drones``: CPU seconds of the serve process and of its bag writer
   process while serving (after their start-up), per wall second, at real time. Target: at most
   :data:`TARGET_CPU_SHARE` of one core. ``cpu_share_serve_process`` and
-  ``cpu_share_bag_writer`` are the two parts.
+  ``cpu_share_bag_writer`` are the two parts. On a machine too busy for serve to keep up
+  (``real_time_kept_up`` false) a wall second holds less than a simulated second of work:
+  ``cpu_s_per_simulated_s`` (the same CPU seconds per simulated second) is then the figure
+  to compare; when serve keeps up the two are equal.
 - ``max_real_time_factor``: on sim time, serve unpaced (a factor far above what it reaches):
   simulated seconds per wall second it achieved, i.e. the highest factor it keeps up with.
   ``kept_up_at_80pct_of_max`` (not with ``--quick``): a paced run at 80 % of it never fell
@@ -171,6 +174,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "cpu_share_real_time_2_drones": serve_share + writer_share,
         "cpu_share_serve_process": serve_share,
         "cpu_share_bag_writer": writer_share,
+        "cpu_s_per_simulated_s": (float(real["cpu_s"]) + float(real["writer_cpu_s_serving"]))
+        / float(real["sim_s"]),
         "cpu_share_target": TARGET_CPU_SHARE,
         "real_time_kept_up": bool(real["kept_up"]),
         "max_real_time_factor": max_factor,
