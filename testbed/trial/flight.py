@@ -28,7 +28,7 @@ from scenarios import Scenario
 from testbed.drone import LabWorld, Mode
 from testbed.recorder import Recorder
 from testbed.trial.figures import MissionSpan, flight_figures, tilt_deg
-from testbed.trial.kernels import all_settled
+from testbed.trial.kernels import airborne_mask, all_settled
 from testbed.trial.plant import STREAM_TRIAL_MOCAP, DroneCrashError, Plant, SimPlant
 from testbed.trial.reference import Feedforward, LegReference, Limits
 
@@ -129,6 +129,10 @@ def _warm_up(scenario: Scenario, names: tuple[str, ...]) -> None:
     ctl = PositionController.from_scenario(scenario, n)
     ctl.command(0.01, est.position_m, est.velocity_m_s, est.yaw_rad, est.yaw_rate_rad_s, pos)
     all_settled(est.position_m, pos, est.velocity_m_s, est.valid, 0.1, 0.1)
+    mode = np.zeros(n, np.int8)
+    airborne_mask(mode, est.valid, HOVERING, FLYING, np.zeros(n, dtype=bool))
+    mode.setflags(write=False)  # the simulated plant's modes are read-only copies
+    airborne_mask(mode, est.valid, HOVERING, FLYING, np.zeros(n, dtype=bool))
 
 
 class FlightLoop:
@@ -174,6 +178,7 @@ class FlightLoop:
         self.mission = MissionSpan()
         self._tol_p = scenario.trial.settle_position_tol_m
         self._tol_v = scenario.trial.settle_speed_tol_m_s
+        self._airborne = np.zeros(self.n, dtype=bool)  # the control tick's mask (scratch)
 
     @classmethod
     def create(cls, scenario: Scenario, recorder: Recorder, *, gui: bool = False) -> FlightLoop:
@@ -254,11 +259,12 @@ class FlightLoop:
         est = self.bank.estimate(t)
         self.estimate = est
         self.recorder.record_estimates(t, est)
-        mode = p.navdata().mode
-        airborne = ((mode == HOVERING) | (mode == FLYING)) & est.valid
+        # Airborne (hovering or flying) with an estimate: one compiled call, into a buffer.
+        airborne = self._airborne
+        every = airborne_mask(p.navdata().mode, est.valid, HOVERING, FLYING, airborne)
         # The PD law is handed the reference plus its feedforward (testbed.trial.reference).
         reference, lead = self._ff.targets(self._ramp, t)
-        if airborne.all():  # the usual tick: the estimates as they are
+        if every:  # the usual tick: the estimates as they are
             cmd = self.controller.command(
                 t, est.position_m, est.velocity_m_s, est.yaw_rad, est.yaw_rate_rad_s, lead
             )

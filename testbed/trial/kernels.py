@@ -53,3 +53,32 @@ def all_settled(
         if not (v0 * v0 + v1 * v1 + v2 * v2 <= tv2):
             return False
     return True
+
+
+@njit(cache=True)
+def airborne_mask(
+    mode: NDArray[np.int8],
+    valid: NDArray[np.bool_],
+    hovering: int,
+    flying: int,
+    out: NDArray[np.bool_],
+) -> bool:  # pragma: no cover - compiled
+    """``out`` (n,) = (mode is ``hovering`` or ``flying``) and the estimate is valid; all of them?
+
+    Args:
+        mode: (n,) int8 firmware modes (:class:`testbed.drone.Mode` values).
+        valid: (n,) the estimates exist.
+        hovering: the HOVERING code.
+        flying: the FLYING code.
+        out: (n,) bool, written.
+
+    Returns:
+        Whether every drone is airborne with an estimate.
+    """
+    every = True
+    for i in range(mode.shape[0]):
+        m = mode[i]
+        up = (m == hovering or m == flying) and valid[i]  # noqa: SIM109 - compiled, no tuple
+        out[i] = up
+        every = every and up
+    return every

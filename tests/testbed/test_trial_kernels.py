@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from testbed.trial.kernels import all_settled
+from testbed.drone import Mode
+from testbed.trial.kernels import airborne_mask, all_settled
 
 
 def settled_reference(
@@ -36,3 +37,18 @@ def test_all_settled_matches_the_numpy_check(seed: int) -> None:
         assert all_settled(pos, goal, vel, valid, 0.15, 0.15) == want
         outcomes.add(want)
     assert outcomes == {True, False}  # both answers were exercised
+
+
+def test_airborne_mask_matches_the_numpy_mask() -> None:
+    rng = np.random.default_rng(11)
+    seen = set()
+    for _ in range(200):
+        mode = rng.integers(0, 6, size=3).astype(np.int8)
+        valid = rng.random(3) < 0.8
+        want = ((mode == Mode.HOVERING) | (mode == Mode.FLYING)) & valid
+        out = np.zeros(3, dtype=bool)
+        every = airborne_mask(mode, valid, int(Mode.HOVERING), int(Mode.FLYING), out)
+        np.testing.assert_array_equal(out, want)
+        assert every == bool(want.all())
+        seen.add(every)
+    assert seen == {True, False}
