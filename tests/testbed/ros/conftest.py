@@ -16,7 +16,7 @@ import sys
 import threading
 import time
 import xmlrpc.client
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -27,7 +27,7 @@ from testbed.ros.environment import import_rospy, ros_available
 from testbed.ros.master import RosMaster
 
 SERVE_READY_PARAM = "/testbed_serve/ready"
-READY_TIMEOUT_S = 90.0
+READY_TIMEOUT_S = 180.0  # wall s: serve starts in seconds, but the machine may be loaded
 
 
 def _require_ros() -> None:
@@ -112,6 +112,30 @@ class ServeHandle:
 
     def output(self) -> str:
         return self.log.read_text(errors="replace")
+
+
+def wait_subscribed(
+    uri: str, topics: Iterable[str], node_prefix: str, proc: subprocess.Popen[Any]
+) -> None:
+    """Until a node named ``node_prefix...`` subscribes to every one of ``topics`` on the
+    master at ``uri`` (fails if ``proc``, the node's process, exits first)."""
+    want = set(topics)
+    deadline = time.monotonic() + READY_TIMEOUT_S
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise AssertionError(f"{node_prefix}: exited {proc.returncode} before subscribing")
+        _pubs, subs, _srvs = master_call(uri, "getSystemState")
+        have = {t for t, nodes in subs if any(n.startswith(node_prefix) for n in nodes)}
+        if want <= have:
+            return
+        time.sleep(0.1)
+    raise AssertionError(f"{node_prefix}: not subscribed to {sorted(want)} in {READY_TIMEOUT_S} s")
+
+
+@pytest.fixture(scope="session")
+def subscribed() -> Callable[[str, Iterable[str], str, subprocess.Popen[Any]], None]:
+    """:func:`wait_subscribed`: ``subscribed(uri, topics, "/record", proc)``."""
+    return wait_subscribed
 
 
 def wait_ready(h: ServeHandle, timeout_s: float = READY_TIMEOUT_S) -> None:

@@ -11,8 +11,14 @@ import sys
 from pathlib import Path
 from typing import Any
 
+import pytest
+
+from testbed.cli import main
 from testbed.ros.environment import import_ros_module
 from testbed.ros.master import free_port
+
+# Serve's real-time factor on sim time for the dry run.
+FACTOR = 2.0
 
 
 def trial(env: dict[str, str], out: Path, *extra: str) -> subprocess.CompletedProcess[str]:
@@ -37,8 +43,9 @@ def one_line(p: subprocess.CompletedProcess[str]) -> str:
 def test_dry_run_checks_every_topic_type_and_rate_then_an_unseen_body_is_refused(
     serve: Any, ros_env: dict[str, str], rospy_node: Any, tmp_path: Path
 ) -> None:
-    # On sim time the rates are per simulated second, whatever the machine's load.
-    h = serve("lab_2drone", sim_time=True)
+    # On sim time the rates are per simulated second, whatever the machine's load; at twice
+    # real time the dry run's window and the unseen body's wait (plant s) take half the wall time.
+    h = serve("lab_2drone", sim_time=True, factor=FACTOR)
     p = trial(ros_env, tmp_path / "dry", "--dry-run")
     assert p.returncode == 0, p.stdout + p.stderr
     s: dict[str, Any] = json.loads((tmp_path / "dry" / "summary.json").read_text())
@@ -98,10 +105,14 @@ def test_a_topic_of_the_wrong_type_is_one_line_naming_it(
     assert line.endswith("expected a publisher of geometry_msgs/PoseStamped")
 
 
-def test_ros_flags_without_the_ros_plant_are_refused(tmp_path: Path) -> None:
-    env = {k: v for k, v in os.environ.items() if not k.startswith("ROS_")}
-    argv = [sys.executable, "-m", "testbed", "trial", "lab_2drone", "--dry-run"]
-    p = subprocess.run(
-        [*argv, "--out", str(tmp_path / "t")], env=env, capture_output=True, text=True, timeout=60
-    )
+def test_ros_flags_without_the_ros_plant_are_refused(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # In this process: the refusal comes from the arguments, before any ROS or simulation.
+    for k in [k for k in os.environ if k.startswith("ROS_")]:
+        monkeypatch.delenv(k)
+    argv = ["trial", "lab_2drone", "--dry-run", "--out", str(tmp_path / "t")]
+    code = main(argv)
+    p = subprocess.CompletedProcess(argv, code, *capsys.readouterr())
     assert one_line(p).endswith("--dry-run: a flag of the ROS plant; expected --plant ros with it")
+    assert not (tmp_path / "t").exists()

@@ -1,6 +1,8 @@
 """Safety of ``trial --plant ros`` against ``testbed serve`` (real roscore, rospy, subprocesses):
 one drone's mocap silenced in flight -> it hovers, then lands, and the trial ends failed with
-the rule; serve killed in flight -> the trial ends failed with the reason, its bag readable."""
+the rule; serve killed in flight -> the trial ends failed with the reason, its bag readable.
+
+The trials fly the session's lab_2drone policy (``policy``, tests/testbed/conftest.py)."""
 
 from __future__ import annotations
 
@@ -13,25 +15,17 @@ import time
 from pathlib import Path
 from typing import Any
 
-import pytest
-
 from mocap.bags import open_bag, read_recorded
 from scenarios import load_scenario
 from testbed.ros.environment import import_ros_module
 from testbed.ros.navdata import navdata_class
-from testbed.trial.run import prepare_team
 
-FACTOR = 3.0
+# The served world at 4x real time on sim time (as the plant trial flies): the rules and
+# stamps are in plant seconds, so a faster clock only shortens the wall time.
+FACTOR = 4.0
 AIRBORNE = (3, 4)  # navdata flying, hovering
 LANDING, LANDED = 8, 2
 S = load_scenario("lab_2drone")
-
-
-@pytest.fixture(scope="module")
-def policy(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    out = tmp_path_factory.mktemp("policy")
-    prepare_team(S, None, out)
-    return out / "policy.npz"
 
 
 class NavdataLog:
@@ -65,6 +59,11 @@ class NavdataLog:
             return [r for r in self.rows if r[0] >= t_s]
 
 
+def fly_for(plant_s: float) -> None:
+    """Let the trial fly about ``plant_s`` simulated seconds (served at :data:`FACTOR`)."""
+    time.sleep(plant_s / FACTOR)
+
+
 def start_trial(env: dict[str, str], out: Path, policy: Path) -> subprocess.Popen[str]:
     argv = [sys.executable, "-m", "testbed", "trial", "lab_2drone", "--plant", "ros"]
     argv += ["--policy", str(policy), "--episodes", "1", "--no-learn", "--greedy", "--quiet"]
@@ -90,7 +89,7 @@ def test_silencing_one_drones_mocap_makes_it_hover_then_land(
     trial = start_trial(ros_env, tmp_path / "trial", policy)
     try:
         nav.wait_state(AIRBORNE, timeout_s=120)
-        time.sleep(1.0)
+        fly_for(3.0)
         t_silent, state = nav.last()
         assert state in AIRBORNE
         silence.publish(std.String(data="ardrone2"))
@@ -127,7 +126,7 @@ def test_killing_serve_in_flight_fails_the_trial_with_the_reason_and_a_readable_
     trial = start_trial(ros_env, tmp_path / "trial", policy)
     try:
         nav.wait_state(AIRBORNE, timeout_s=120)
-        time.sleep(2.0)
+        fly_for(6.0)
         h.proc.send_signal(signal.SIGKILL)
         h.proc.wait(timeout=30)
         _out, err = trial.communicate(timeout=120)
@@ -157,7 +156,7 @@ def test_sigterm_lands_every_drone_closes_the_bag_and_says_interrupted(
     try:
         for nav in navs:
             nav.wait_state(AIRBORNE, timeout_s=120)
-        time.sleep(1.0)
+        fly_for(3.0)
         trial.send_signal(signal.SIGTERM)
         _out, err = trial.communicate(timeout=120)
         time.sleep(0.5)  # the last navdata of the landed drones

@@ -7,6 +7,9 @@ physics ticks), mocap frames reach the filters when rospy delivers them, command
 served firmware a few ticks later, and serve's world started before the trial; so times,
 estimates, tracking errors and the bags' frames differ. The decisions (each step's cells and
 joint action, greedy policy) are the same, since each step settles in its target cell.
+
+Both trials fly the session's lab_2drone policy (``policy``, tests/testbed/conftest.py): the
+shorter hover is no part of the discrete game it was trained on.
 """
 
 from __future__ import annotations
@@ -16,7 +19,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
@@ -24,8 +26,7 @@ import numpy as np
 import pytest
 
 from mocap.bags import open_bag, read_recorded
-from scenarios import load_scenario
-from testbed.trial.run import prepare_team
+from testbed.cli import main
 
 FACTOR = 4.0
 # lab_2drone with a shorter hover before each step is scored: less flight, same decisions.
@@ -33,6 +34,13 @@ SCENARIO = 'extends = "lab_2drone"\n[trial]\ndwell_s = 0.3\n'
 TRIAL_FLAGS = ("--episodes", "1", "--no-learn", "--greedy", "--quiet")
 # What rosbag records of the graph: the drivers' and the mocap's topics (not /clock).
 RECORD_EXCLUDE = "/clock|/rosout.*"
+# What serve publishes from its start, that the bag must hold: rosbag subscribed to these
+# before the trial starts.
+RECORDED = tuple(
+    t
+    for d in ("ardrone1", "ardrone2")
+    for t in (f"/vrpn_client_node/{d}/pose", f"/{d}/ardrone/navdata")
+)
 
 
 @pytest.fixture(scope="module")
@@ -40,14 +48,6 @@ def scenario(tmp_path_factory: pytest.TempPathFactory) -> Path:
     path = tmp_path_factory.mktemp("scenario") / "lab_2drone_short.toml"
     path.write_text(SCENARIO)
     return path
-
-
-@pytest.fixture(scope="module")
-def policy(tmp_path_factory: pytest.TempPathFactory, scenario: Path) -> Path:
-    """A policy trained once for the module (the trials fly it instead of training)."""
-    out = tmp_path_factory.mktemp("policy")
-    prepare_team(load_scenario(scenario), None, out)
-    return out / "policy.npz"
 
 
 def trial_argv(scenario: Path, out: Path, *extra: str) -> list[str]:
@@ -66,14 +66,24 @@ def decisions(out: Path) -> list[tuple[list[list[int]], list[int]]]:
 
 
 def test_trial_through_serve_reaches_the_goal_with_the_in_process_decisions(
-    serve: Any, ros_env: dict[str, str], tmp_path: Path, policy: Path, scenario: Path
+    serve: Any,
+    ros_env: dict[str, str],
+    subscribed: Any,
+    tmp_path: Path,
+    policy: Path,
+    scenario: Path,
 ) -> None:
     flags = ("--policy", str(policy), *TRIAL_FLAGS)
     sim_env = {k: v for k, v in os.environ.items() if not k.startswith("ROS_")}
     # The in-process trial of the same seed, while serve starts.
     ref = subprocess.Popen(trial_argv(scenario, tmp_path / "sim", *flags), env=sim_env)
-    h = serve(str(scenario), sim_time=True, factor=FACTOR)
-    assert ref.wait(timeout=300) == 0
+    try:
+        h = serve(str(scenario), sim_time=True, factor=FACTOR)
+        assert ref.wait(timeout=300) == 0
+    finally:
+        if ref.poll() is None:  # serve failed to start: no orphan trial
+            ref.kill()
+            ref.wait()
     bag = tmp_path / "graph.bag"
     rec = subprocess.Popen(
         ["rosbag", "record", "--all", "--exclude", RECORD_EXCLUDE, "-O", str(bag)],
@@ -82,7 +92,8 @@ def test_trial_through_serve_reaches_the_goal_with_the_in_process_decisions(
         stderr=subprocess.DEVNULL,
     )
     try:
-        time.sleep(2.0)  # rosbag subscribes to what exists
+        # rosbag subscribes to what exists: the drivers' and the mocap's topics.
+        subscribed(h.uri, RECORDED, "/record", rec)
         ros = subprocess.run(
             trial_argv(scenario, tmp_path / "ros", "--plant", "ros", *flags),
             env=ros_env,
@@ -117,15 +128,9 @@ def test_trial_through_serve_reaches_the_goal_with_the_in_process_decisions(
         assert served["received"][f"/{name}/ardrone/takeoff"] >= 1
         assert served["received"][f"/{name}/ardrone/land"] >= 1
     # rosbag record of the graph meanwhile: testbed replay reads and re-simulates it.
-    replay_argv = [sys.executable, "-m", "testbed", "replay", str(bag)]
-    replay_argv += ["--scenario", str(scenario), "--out", str(tmp_path / "replay"), "--quiet"]
-    replay = subprocess.run(
-        replay_argv,
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-    assert replay.returncode == 0, replay.stderr
+    # In this process (it needs no ROS): one interpreter start less.
+    replay_argv = ["replay", str(bag), "--scenario", str(scenario)]
+    assert main([*replay_argv, "--out", str(tmp_path / "replay"), "--quiet"]) == 0
     r = summary(tmp_path / "replay")
     assert r["status"] == "completed"
     assert r["topics"]["/ardrone1/cmd_vel"]["count"] > 0
