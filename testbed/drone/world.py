@@ -229,6 +229,7 @@ class LabWorld:
         self._everyone.setflags(write=False)
         self._clipped = np.zeros((self.n, 4))  # send_command's clipped commands
         self._wrench = np.zeros((self.n, 6))  # world-frame force, torque of the tick (kernel)
+        self._wrench_pairs = self._wrench.reshape(self.n, 2, 3)
         # Body-to-world rotations of the last state read, written by the kernels that use
         # them (firmware, motors, state()), not by the read itself.
         self._rot = np.empty((self.n, 3, 3))
@@ -453,6 +454,9 @@ class LabWorld:
         link = self.link
         bodies = tuple(enumerate(self.body_ids))
         rot, wrench = self._rot, self._wrench
+        # The same memory as (n, 2, 3): its tolist() gives each body's [force, torque] lists.
+        pairs = self._wrench_pairs
+        motor_command, yaw_torque = fw.motor_command, fw.yaw_torque_n_m  # written in place
         motor, ext, consts = self.motor_thrust_n, self.external_force_n, self._airframe_consts
         lim = self._limits_flat
         fw_div, cmd_div, dt, n = self._fw_div, self._cmd_div, self._dt, self.n
@@ -472,17 +476,15 @@ class LabWorld:
                 self._derived_fresh = True
             # Rotations (again on a firmware tick: cheaper than a second call), motor lag and
             # the loads (the motor commands hold until the next firmware tick).
-            motor_step(
-                self._rows, rot, motor, fw.motor_command, fw.yaw_torque_n_m, ext, consts, wrench
-            )
-            loads, flat = wrench.tolist(), self._flat
+            motor_step(self._rows, rot, motor, motor_command, yaw_torque, ext, consts, wrench)
+            loads, flat = pairs.tolist(), self._flat
             for i, body in bodies:
                 # Positional client ids: PyBullet's keyword parsing costs ~0.7 us a call.
                 # The position is the state read's own floats (row i starts at 13 i).
                 k = 13 * i
-                w = loads[i]
-                apply_force(body, -1, w[:3], flat[k : k + 3], world_frame, client)
-                apply_torque(body, -1, w[3:], world_frame, client)
+                force, torque = loads[i]
+                apply_force(body, -1, force, flat[k : k + 3], world_frame, client)
+                apply_torque(body, -1, torque, world_frame, client)
             step_simulation(client)
             tick += 1
             self.tick = tick
