@@ -246,6 +246,34 @@ class _Clock:
         return self._cond
 
 
+# -- when a control tick runs ----------------------------------------------------------------
+def frames_ready(now_s: float, last_pose_s: FloatArray, due_s: float, period_s: float) -> bool:
+    """Whether the control tick due at ``due_s`` can run at ``now_s`` (plant seconds).
+
+    Within :data:`TICK_WINDOW` periods before ``due_s``, once a frame of every drone heard in
+    the last two periods has arrived (``last_pose_s`` (n,): each drone's last arrival,
+    -inf before any), and at least one did.
+    """
+    opens = due_s - TICK_WINDOW * period_s
+    if now_s < opens:
+        return False
+    fresh = last_pose_s >= opens
+    expected = last_pose_s >= due_s - 2.0 * period_s
+    return bool(fresh.any() and (fresh | ~expected).all())
+
+
+def next_due(due_s: float, tick_s: float, woken: bool, period_s: float) -> float:
+    """The due time the next period counts from, after the tick due at ``due_s`` ran at ``tick_s``.
+
+    A tick woken by its frames moves the grid :data:`PHASE_GAIN` of the way to them (at most
+    :data:`TICK_WINDOW` periods); a tick at its window's end (no frames) keeps the grid.
+    """
+    if not woken:
+        return due_s
+    window = TICK_WINDOW * period_s
+    return due_s + PHASE_GAIN * min(max(tick_s - due_s, -window), window)
+
+
 # -- the plant ------------------------------------------------------------------------------
 class _Mailbox:
     """What rospy's threads heard, for the trial's thread (appends to a deque are atomic)."""
@@ -396,19 +424,15 @@ class RosPlant:
         the ticks keep the controller's rate on average.
         """
         due = max(self._next + self.period_s, self._t)
-        window = TICK_WINDOW * self.period_s
-        opens = due - window
         last = self.mail.last_pose_s
+        woken = [False]
 
         def frames_in(now: float) -> bool:
-            if now < opens:
-                return False
-            fresh = last >= opens
-            expected = last >= due - 2.0 * self.period_s
-            return bool(fresh.any() and (fresh | ~expected).all())
+            woken[0] = frames_ready(now, last, due, self.period_s)
+            return woken[0]
 
-        self._t = self.clock.wait_until(due + window, frames_in)
-        self._next = due + PHASE_GAIN * min(max(self._t - due, -window), window)
+        self._t = self.clock.wait_until(due + TICK_WINDOW * self.period_s, frames_in)
+        self._next = next_due(due, self._t, woken[0], self.period_s)
         self._event += 1
         self._check_alive()
         self._apply_safety()
