@@ -29,6 +29,7 @@ import argparse
 import json
 import logging
 import math
+import os
 import time
 from collections import deque
 from collections.abc import Sequence
@@ -70,8 +71,8 @@ FloatArray = NDArray[np.float64]
 DEFAULT_PORT = 8765
 HOST = "127.0.0.1"
 # Wall-clock rates: one burst of everything due (poses, each topic's latest value) at most
-# PUBLISH_HZ a second, the scene's changes with every third burst at most.
-PUBLISH_HZ = 30.0
+# PUBLISH_HZ a second, the scene's changes with every other burst at most.
+PUBLISH_HZ = 20.0
 SCENE_HZ = 10.0
 # The whole scene again (static part, hulls, every path chunk), besides on each subscription.
 FULL_SCENE_EVERY_S = 5.0
@@ -157,6 +158,7 @@ def start_live(port: int, name: str = "testbed") -> LiveServer:
     check_port(port)
     context = foxglove.Context()
     watchers = SceneWatchers()
+    threads = _threads()
     try:
         server = foxglove.start_server(
             name=name, host=HOST, port=int(port), context=context, server_listener=watchers
@@ -167,7 +169,33 @@ def start_live(port: int, name: str = "testbed") -> LiveServer:
             f"--live: cannot listen on {HOST}:{port} ({reason}); expected a free port "
             "this user may open (e.g. --live 8766)"
         ) from None
+    _batch_scheduling(_threads() - threads)
     return LiveServer(server, context, int(server.port), watchers)
+
+
+def _threads() -> set[int]:
+    """The ids of this process's threads (Linux; empty elsewhere)."""
+    try:
+        return {int(t) for t in os.listdir("/proc/self/task")}
+    except OSError:
+        return set()
+
+
+def _batch_scheduling(tids: set[int]) -> None:
+    """The server's threads as ``SCHED_BATCH``: waking them never preempts the run's thread.
+
+    Each message handed over wakes the server's sending thread; Linux runs it on the caller's
+    core, and on a busy machine the run would wait its turn again. Batch threads get the
+    same share of the CPU, only no wake-up preemption (a viewer's frames a millisecond later).
+    """
+    policy = getattr(os, "SCHED_BATCH", None)
+    if policy is None:
+        return
+    for tid in tids:
+        try:
+            os.sched_setscheduler(tid, policy, os.sched_param(0))
+        except OSError as exc:  # ended meanwhile, or not allowed: the default policy stays
+            log.debug("live: thread %d keeps its scheduling (%s)", tid, exc)
 
 
 # -- scene to Foxglove -------------------------------------------------------------------------
@@ -327,6 +355,8 @@ class LiveView:
         self._estimate: tuple[tuple[str, ...], FloatArray, FloatArray] | None = None
         self._waypoints: dict[str, tuple[float, float, float]] = {}
         self._paths = PathChunks()
+        # (channel, message, log time ns) of the burst being built.
+        self._batch: list[tuple[Any, Any, int]] = []
         self.scenes_sent = 0
         self.transforms_sent = 0
         # Every channel advertised from the start (a viewer lays out its plots at once).
@@ -367,7 +397,9 @@ class LiveView:
     def _log_json(self, topic: str, t_s: float, msg: dict[str, Any]) -> None:
         ch = self._channel(topic)
         if ch.has_sinks():  # nothing encoded for a topic nobody plots
-            ch.log(json.dumps(msg).encode(), log_time=self.epoch_ns + round(t_s * NS_PER_S))
+            self._batch.append(
+                (ch, json.dumps(msg).encode(), self.epoch_ns + round(t_s * NS_PER_S))
+            )
 
     # -- the recorder's calls: kept, published by the next burst ------------------------------
     def frames(self, frames: FrameBatch) -> None:
@@ -430,6 +462,10 @@ class LiveView:
         if now >= self._next_scene:
             self._next_scene = now + 1.0 / SCENE_HZ
             self._publish_scene(now)
+        # Built first, handed over back to back: the server's thread wakes once per burst.
+        batch, self._batch = self._batch, []
+        for channel, message, log_time in batch:
+            channel.log(message, log_time=log_time)
 
     def _publish_decisions(self) -> None:
         pending, self._decisions = self._decisions, []
@@ -521,7 +557,7 @@ class LiveView:
         if self._estimate is not None:
             tfs += sc.body_transforms(*self._estimate, suffix="/estimate")
         ns = self._log_ns()
-        self._tf.log(to_frame_transforms(tfs, _stamp(ns)), log_time=ns)
+        self._batch.append((self._tf, to_frame_transforms(tfs, _stamp(ns)), ns))
         self.transforms_sent += 1
 
     def _publish_scene(self, now: float) -> None:
@@ -559,7 +595,7 @@ class LiveView:
         ]
         if not entities and not deletions:
             return
-        self._scene.log(SceneUpdate(deletions=deletions, entities=entities), log_time=ns)
+        self._batch.append((self._scene, SceneUpdate(deletions=deletions, entities=entities), ns))
         self.scenes_sent += 1
 
     def _hull_messages(self, names: Sequence[str], full: bool) -> list[SceneEntity]:
