@@ -41,6 +41,7 @@ from learner.agents import BaselineAgent, CeqAgent, Team
 from learner.ce import TIE_TOL
 from learner.features import Fsr, Rbf, RbfPaper
 from learner.game import N_ACTIONS, CoverageGame
+from scenarios.stop_signals import signals_deferred
 
 log = logging.getLogger(__name__)
 
@@ -904,6 +905,9 @@ class CompiledTeam:
         self.state = state
         self.learning = True
         self._counts = np.zeros(2, dtype=np.int64)  # closed-form decisions, explorations
+        #: Learning episodes run so far: the weights have learned from exactly these (a stop
+        #: signal waits for the batch in flight, see :meth:`run_episodes`).
+        self.episodes_ended = 0
         if isinstance(state, BaselineState):
             views = [state.thetas[i] for i in range(game.m)]
         else:
@@ -943,13 +947,30 @@ class CompiledTeam:
         Returns:
             ``(steps, reached)``: (E,) int64 steps taken and (E,) bool goal reached.
         """
-        k, g = self.setup, self.setup.arrays
         cells = np.asarray(starts, dtype=np.int64).reshape(-1, self.game.m, 3)
         flat = np.ascontiguousarray(self.game.flat_many(cells), dtype=np.int64)
         eps = np.ascontiguousarray(epsilons, dtype=float).reshape(len(flat))
         steps = np.zeros(len(flat), dtype=np.int64)
         reached = np.zeros(len(flat), dtype=np.bool_)
-        st = self.state
+        # One batch is one kernel call that a signal cannot cut: a stop waits for the batch,
+        # so the count below always matches the weights it changed.
+        with signals_deferred():
+            self._run_kernel(self.state, flat, eps, int(max_steps), steps, reached)
+            if self.learning:
+                self.episodes_ended += len(flat)
+        return steps, reached
+
+    def _run_kernel(
+        self,
+        st: CeqState | BaselineState,
+        flat: np.ndarray,
+        eps: np.ndarray,
+        max_steps: int,
+        steps: np.ndarray,
+        reached: np.ndarray,
+    ) -> None:
+        """The episodes' kernel on the team's state; ``steps`` and ``reached`` filled in place."""
+        k, g = self.setup, self.setup.arrays
         if isinstance(st, BaselineState):
             baseline_episodes(
                 st.thetas, flat, eps, int(max_steps), self.learning, k.alpha, k.gamma, st.rngs,
@@ -962,7 +983,6 @@ class CompiledTeam:
                 st.rng, g.coords, g.targets, g.bits, g.f_counts, g.fb, g.reward, g.rank_order,
                 g.pow6, k.off, k.table, self._counts, steps, reached,
             )  # fmt: skip
-        return steps, reached
 
 
 def why_not_compiled(team: Team) -> str | None:

@@ -52,6 +52,7 @@ from learner.transport_zmq import (
     endpoint_address,
 )
 from scenarios import InputError, ScenarioError, to_toml
+from scenarios.stop_signals import signals_deferred
 
 log = logging.getLogger(__name__)
 
@@ -153,24 +154,6 @@ class AgentView:
         """Forget the agent's pending update (every agent's: one command for the team)."""
         if self.team is not None:
             self.team.drop_pending()
-
-
-#: The signals that stop a run (KeyboardInterrupt, :class:`testbed.runs.Interrupted`).
-STOP_SIGNALS = frozenset({signal.SIGINT, signal.SIGTERM})
-
-
-@contextlib.contextmanager
-def signals_deferred() -> Iterator[None]:
-    """SIGINT and SIGTERM that arrive in the block take effect when it ends.
-
-    Blocks them for the calling thread (two system calls, microseconds); a signal sent
-    meanwhile stays pending and its handler runs right after the block.
-    """
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
-    try:
-        yield
-    finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
 class StayOnFallback:

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -112,14 +112,21 @@ def _episodes(
     rng: np.random.Generator,
     epsilons: list[float],
     limit: int,
-) -> list[tuple[int, bool]]:
-    """Episodes from random starts drawn from ``rng``, one per epsilon: (steps, reached)."""
+) -> Iterator[tuple[int, bool]]:
+    """Episodes from random starts drawn from ``rng``, one per epsilon: (steps, reached).
+
+    A stepped team's episodes come one at a time, each as soon as it ends (so a caller
+    counting them is exact when a stop signal cuts the batch); a compiled team's come as one
+    batch (its kernel call is not cut, see :meth:`CompiledTeam.run_episodes`).
+    """
     many = getattr(team, "run_episodes", None)
     if many is None:
-        return [run_episode(game, team, random_start(game, rng), eps, limit) for eps in epsilons]
+        for eps in epsilons:
+            yield run_episode(game, team, random_start(game, rng), eps, limit)
+        return
     starts = np.stack([random_start(game, rng) for _ in epsilons])
     steps, reached = many(starts, np.array(epsilons, dtype=float), limit)
-    return list(zip(steps.tolist(), reached.tolist(), strict=True))
+    yield from zip(steps.tolist(), reached.tolist(), strict=True)
 
 
 def train(

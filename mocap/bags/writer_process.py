@@ -23,20 +23,17 @@ holding everything handed over up to the last batch sent.
 
 from __future__ import annotations
 
-import contextlib
 import errno
 import logging
 import math
 import os
 import pickle
 import select
-import signal
 import socket
 import subprocess
 import sys
-import threading
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from multiprocessing import Pipe
 from multiprocessing.connection import Connection
 from pathlib import Path
@@ -49,6 +46,7 @@ from mocap.bags import messages as msgs
 from mocap.bags import writer_child as bag_child
 from mocap.bags.bagfile import BagFormat, check_format, header_first_only, serialize_message
 from scenarios import InputError
+from scenarios.stop_signals import signals_deferred
 
 log = logging.getLogger(__name__)
 
@@ -77,53 +75,6 @@ def _grow_send_buffer(conn: Connection) -> None:
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SEND_BUFFER_BYTES)
     except OSError as exc:  # a platform without it: the default buffer still works
         log.debug("send buffer left as it is: %s", exc)
-
-
-_DEFERRED_SIGNALS = (signal.SIGINT, signal.SIGTERM)
-_deferring = False  # signals_deferred() is active (nested use is a no-op)
-
-
-@contextlib.contextmanager
-def signals_deferred() -> Iterator[None]:
-    """SIGINT and SIGTERM arriving inside take effect at its end (in the main thread).
-
-    Python runs a signal's handler between bytecodes, so the trial's handlers (which raise
-    to stop the run) could end a send halfway through a message and leave the connection
-    unreadable. Inside, the handlers are replaced by ones that only note the signal; at the
-    end the real handlers are back and a noted signal is raised again. Outside the main
-    thread, where no Python handler runs, this does nothing.
-    """
-    global _deferring
-    if _deferring or threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    caught: list[int] = []
-    previous: list[tuple[int, Any]] = []
-    _deferring = True
-    try:
-        for sig in _DEFERRED_SIGNALS:
-            handler = signal.getsignal(sig)
-            if handler is None:  # installed outside Python: it could not be put back
-                continue
-            previous.append((sig, handler))  # first, so that it is put back whatever comes
-            signal.signal(sig, lambda signum, _frame: caught.append(signum))
-        yield
-    finally:
-        # A real handler put back may fire (and raise) at once: put them all back again
-        # until one pass completes, then raise what fired.
-        fired: BaseException | None = None
-        while True:
-            try:
-                for signum, handler in previous:
-                    signal.signal(signum, handler)
-                break
-            except BaseException as exc:
-                fired = fired or exc
-        _deferring = False
-        if fired is not None:
-            raise fired
-        if caught:
-            signal.raise_signal(caught[0])
 
 
 class BagWriterProcessError(RuntimeError):

@@ -97,12 +97,13 @@ def evaluate_run(
 
 
 def episodes_done(team: object, first: int, reported: int) -> int:
-    """Episodes finished: a process team counts them itself, the others as reported.
+    """Episodes finished: process and compiled teams count them themselves, others as reported.
 
-    ``reported``: episodes the training loop reported (``on_episode``); a process team's
-    own count also has the episodes of a batch that ended early (a dead agent, an interrupt).
+    ``reported``: episodes the training loop reported (``on_episode``); a team's own count
+    also has the episodes of a batch that a stop cut short of being reported (a dead agent,
+    an interrupt just after a compiled batch), so it always matches the weights.
     """
-    if isinstance(team, ProcessTeam):
+    if isinstance(team, ProcessTeam | CompiledTeam):
         return first + team.episodes_ended
     return first + reported
 

@@ -12,12 +12,16 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
-from learner.train import load_policy
+from learner.agents import Team
+from learner.game import CoverageGame
+from learner.train import load_policy, train
 from scenarios import load_scenario
 from testbed.cli import build_parser
 from testbed.commands.trial import _report
+from testbed.learning.run import engine_team
 from testbed.runs import RunFolder
 from testbed.trial.run import prepare_team
 
@@ -66,7 +70,14 @@ def test_interrupted_learn_keeps_its_policy_and_says_how_far(tmp_path: Path) -> 
     s = _summary(out)
     assert s["status"] == "interrupted" and s["reason"] == "SIGINT"
     assert 50 <= s["episodes_done"] < 100000
-    assert load_policy(out / "policy.npz").meta["episodes_done"] == s["episodes_done"]
+    ck = load_policy(out / "policy.npz")
+    assert ck.meta["episodes_done"] == s["episodes_done"]
+    # The count matches the weights exactly, wherever the signal fell (most often inside a
+    # compiled batch of 50): the saved theta is the one after exactly that many episodes.
+    scenario = load_scenario("lab_2drone")
+    team = engine_team(Team(CoverageGame(scenario), ck.approx, scenario.seed), scenario)
+    train(CoverageGame(scenario), team, s["episodes_done"], seed=scenario.seed)
+    assert all(np.array_equal(a, b) for a, b in zip(ck.thetas, team.thetas, strict=True))
 
 
 def test_trial_interrupted_while_training_keeps_the_policy(tmp_path: Path) -> None:
