@@ -12,12 +12,14 @@ lab's master it flies the lab's drones.
 Time: the plant's clock is ROS time since the plant connected: the wall clock, or ``/clock``
 when the parameter ``/use_sim_time`` is true (the trial then follows the served world at its
 real-time factor). One event per control period (``controller.rate_hz``): :meth:`advance`
-waits for the next period on that clock, then applies the safety rules
+waits for the next tick, which runs as soon as the frames it needs have arrived (the mocap
+callback wakes it; :func:`frames_ready`, :func:`next_due`), then applies the safety rules
 (:mod:`testbed.ros.safety`) and checks that the plant still answers (navdata of every drone,
 and ``/clock`` on sim time).
 
 Latency: every mocap message's arrival (wall clock, in rospy's thread) to the publication of
-the command the control tick computed from it; :meth:`RosPlant.figures` gives p50/p99 in ms.
+the command the control tick computed from it (the first tick whose filters took that frame);
+:meth:`RosPlant.figures` gives p50/p99 in ms.
 
 Checks before any command (:func:`check_graph`, :func:`connect`): the master answers, every
 topic has a publisher (or, for commands, a subscriber: the driver) of the driver's type,

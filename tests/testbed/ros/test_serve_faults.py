@@ -69,7 +69,7 @@ def settle(states: list[States], timeout_s: float = 30.0) -> None:
     """Until every drone reports landed again (the trial's last land requests)."""
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:
-        if all(s.changes()[-1:] == [LANDED] for s in states):
+        if all(st.changes()[-1:] == [LANDED] for st in states):
             return
         time.sleep(0.05)
 
@@ -83,8 +83,8 @@ def test_low_battery_lands_the_drones_and_fails_the_trial_with_the_rule(
         done = run_trial(ros_env, tmp_path / "trial", policy)
         settle(states)
     finally:
-        for s in states:
-            s.sub.unregister()
+        for st in states:
+            st.sub.unregister()
     assert done.returncode == 1, done.stderr
     s = summary(tmp_path / "trial")
     assert s["status"] == "failed" and s["landed"]
