@@ -153,6 +153,11 @@ def fly_live(
         deadline = time.monotonic() + 30.0
         while not view.watched() and time.monotonic() < deadline:
             time.sleep(0.02)
+        if not view.watched():  # an unwatched flight would not measure the live view
+            raise RuntimeError(
+                f"bench trial: the viewer (testbed.live.probe on port {live.port}) did not "
+                "subscribe within 30 s"
+            )
         return fly(s, policy, folder, episodes, live=view)
     finally:
         live.stop()
