@@ -13,7 +13,7 @@ policy, seed and episodes, so the same flight):
   filterpy ``KalmanFilter`` per body, the reference path of the filters that ``lab_2drone``
   runs compiled (``backend = "compiled"``, equal to filterpy's within 1e-9, ``mocap/filter_kernel.py``);
 - ``rtf_bare_physics``: ``testbed bench physics``'s bare PyBullet loop (two bodies, same force and
-  state calls; :func:`testbed.benchmarks.physics.time_bare`), and ``ratio_to_bare_physics``
+  state calls; :func:`testbed.benchmarks.physics.time_bare`, the best of three), and ``ratio_to_bare_physics``
   = ``rtf_trial_full / rtf_bare_physics``; ``rtf_world_only``: the lab world alone (firmware,
   link, safety, a crude P loop; :func:`testbed.benchmarks.physics.time_world`);
 - ``share_*``: one more (instrumented) run of the full trial timing each part: the lab world
@@ -205,7 +205,10 @@ def run(args: argparse.Namespace) -> dict[str, float]:
         # The bag writer's own CPU, on the other core (start-up and imports included).
         out["writer_cpu_ms_per_sim_s"] = 1e3 * best["full"][3] / best["full"][0]
         bare_s = 2.0 if args.quick else 20.0
-        bare, bare_cpu = time_bare(s, len(s.uavs), bare_s)
+        # Best of three: the bare loop's speed swings by a third from run to run on a shared
+        # machine, and the fastest is the conservative reference for the ratio.
+        bare_runs = [time_bare(s, len(s.uavs), bare_s) for _ in range(1 if args.quick else 3)]
+        bare, bare_cpu = max(r[0] for r in bare_runs), max(r[1] for r in bare_runs)
         out["rtf_bare_physics"] = bare
         out["cpu_rtf_bare_physics"] = bare_cpu
         out["ratio_to_bare_physics"] = out["rtf_trial_full"] / bare
