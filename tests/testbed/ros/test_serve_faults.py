@@ -89,9 +89,13 @@ def test_low_battery_lands_the_drones_and_fails_the_trial_with_the_rule(
     s = summary(tmp_path / "trial")
     assert s["status"] == "failed" and s["landed"]
     limit = S.trial.battery_land_percent
-    assert s["reason"] == f"safety: ardrone1: battery 14 % below {limit} %: landed"
-    assert any("ardrone2: battery 14 %" in e for e in s["safety_events"]), s["safety_events"]
-    assert "safety: ardrone1: battery 14 %" in done.stderr.strip().splitlines()[-1]
+    # The first drone whose navdata the rule sees names the stop (either, by arrival order).
+    first = s["reason"].removeprefix("safety: ").split(":")[0]
+    assert first in ("ardrone1", "ardrone2"), s["reason"]
+    assert s["reason"] == f"safety: {first}: battery 14 % below {limit} %: landed"
+    for d in ("ardrone1", "ardrone2"):
+        assert any(f"{d}: battery 14 %" in e for e in s["safety_events"]), s["safety_events"]
+    assert f"safety: {first}: battery 14 %" in done.stderr.strip().splitlines()[-1]
     for st in states:
         seen = st.changes()
         # Off the pad, then down at once (landed from the take-off): never a flight.
