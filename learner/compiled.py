@@ -83,6 +83,24 @@ class GameArrays:
     reward: float
     n_points: int
 
+    def tables(self) -> GameTables:
+        """The tables every episode kernel reads, as one argument.
+
+        numba has no keyword structs: one tuple keeps the kernels' signatures to their own
+        parameters.
+        """
+        return (
+            self.coords, self.targets, self.bits, self.f_counts, self.rank_order, self.pow6,
+            self.fb, self.reward, max(self.n_points, 1),
+        )  # fmt: skip
+
+
+#: :meth:`GameArrays.tables`: (coords, targets, bits, f_counts, rank_order, pow6, fb, reward,
+#: n_points), n_points at least 1 (the baseline's own reward divides by it).
+GameTables = tuple[
+    np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, int, float, int
+]
+
 
 def _words(masks: list[int], n_bits: int) -> np.ndarray:
     w = max(1, (n_bits + 63) // 64)
@@ -439,14 +457,7 @@ def ceq_episode(
     alpha: float,
     gamma: float,
     rng: np.random.Generator,
-    coords: np.ndarray,
-    targets: np.ndarray,
-    bits: np.ndarray,
-    f_counts: np.ndarray,
-    fb: int,
-    reward: float,
-    rank_order: np.ndarray,
-    pow6: np.ndarray,
+    game: GameTables,
     off: np.ndarray,
     table: np.ndarray,
     counts: np.ndarray,
@@ -463,14 +474,7 @@ def ceq_episode(
         alpha: the TD step size.
         gamma: the discount.
         rng: the shared stream's generator (3 + m uniforms per decision).
-        coords: (n_cells, 3) the cell of each flat index.
-        targets: (n_cells, 6) where each action leads alone.
-        bits: (n_cells, W) the overlap points of each cell, bit words.
-        f_counts: (n_cells,) field points each cell covers.
-        fb: the coverage bound.
-        reward: GR.
-        rank_order: (m,) team indices from the highest rank.
-        pow6: (m,) ``6 ** (m - 1 - i)``.
+        game: the game's tables (:meth:`GameArrays.tables`).
         off: (m, 3) FSR offsets.
         table: (n_cells, l) the bells of each cell.
         counts: (2,) int64, += closed-form decisions (one per agent) and explorations.
@@ -478,6 +482,7 @@ def ceq_episode(
     Returns:
         (steps taken, goal reached, final flat cells (m,)).
     """
+    coords, targets, bits, f_counts, rank_order, pow6, fb, reward, _ = game
     m = start.shape[0]
     n = theta.shape[1] if kind != KIND_RBF_PAPER else N_ACTIONS**m
     nf_active = 3 * m if kind == KIND_FSR else 0
@@ -563,15 +568,8 @@ def baseline_episode(
     alpha: float,
     gamma: float,
     rngs: tuple[np.random.Generator, ...],
-    coords: np.ndarray,
-    targets: np.ndarray,
-    bits: np.ndarray,
-    f_counts: np.ndarray,
-    fb: int,
-    reward: float,
-    n_points: int,
+    game: GameTables,
     penalty: float,
-    rank_order: np.ndarray,
     off: np.ndarray,
 ) -> tuple[int, bool, np.ndarray]:  # fmt: skip  # pragma: no cover - compiled
     """One episode of m independent FSR Q-learners, as :class:`~learner.agents.BaselineAgent`.
@@ -585,20 +583,14 @@ def baseline_episode(
         alpha: the TD step size.
         gamma: the discount.
         rngs: one generator per UAV (its exploration and tie breaks).
-        coords: (n_cells, 3) the cell of each flat index.
-        targets: (n_cells, 6) where each action leads alone.
-        bits: (n_cells, W) the overlap points of each cell, bit words.
-        f_counts: (n_cells,) field points each cell covers.
-        fb: the coverage bound.
-        reward: GR.
-        n_points: the field points (the own reward's unit).
+        game: the game's tables (:meth:`GameArrays.tables`).
         penalty: the baseline's penalty per overlapping point.
-        rank_order: (m,) team indices from the highest rank.
         off: (m, 3) FSR offsets.
 
     Returns:
         (steps taken, goal reached, final flat cells (m,)).
     """
+    coords, targets, bits, f_counts, rank_order, _, fb, reward, n_points = game
     m = start.shape[0]
     state = start.copy()
     nxt = np.empty(m, dtype=np.int64)
@@ -704,14 +696,7 @@ def ceq_episodes(
     alpha: float,
     gamma: float,
     rng: np.random.Generator,
-    coords: np.ndarray,
-    targets: np.ndarray,
-    bits: np.ndarray,
-    f_counts: np.ndarray,
-    fb: int,
-    reward: float,
-    rank_order: np.ndarray,
-    pow6: np.ndarray,
+    game: GameTables,
     off: np.ndarray,
     table: np.ndarray,
     counts: np.ndarray,
@@ -730,14 +715,7 @@ def ceq_episodes(
         alpha: as :func:`ceq_episode`.
         gamma: as :func:`ceq_episode`.
         rng: as :func:`ceq_episode`.
-        coords: as :func:`ceq_episode`.
-        targets: as :func:`ceq_episode`.
-        bits: as :func:`ceq_episode`.
-        f_counts: as :func:`ceq_episode`.
-        fb: as :func:`ceq_episode`.
-        reward: as :func:`ceq_episode`.
-        rank_order: as :func:`ceq_episode`.
-        pow6: as :func:`ceq_episode`.
+        game: as :func:`ceq_episode`.
         off: as :func:`ceq_episode`.
         table: as :func:`ceq_episode`.
         counts: as :func:`ceq_episode`.
@@ -746,8 +724,8 @@ def ceq_episodes(
     """
     for e in range(starts.shape[0]):
         n, ok, _ = ceq_episode(
-            kind, theta, starts[e], epsilons[e], max_steps, learning, alpha, gamma, rng,
-            coords, targets, bits, f_counts, fb, reward, rank_order, pow6, off, table, counts,
+            kind, theta, starts[e], epsilons[e], max_steps, learning, alpha, gamma, rng, game,
+            off, table, counts,
         )  # fmt: skip
         steps[e] = n
         reached[e] = ok
@@ -763,15 +741,8 @@ def baseline_episodes(
     alpha: float,
     gamma: float,
     rngs: tuple[np.random.Generator, ...],
-    coords: np.ndarray,
-    targets: np.ndarray,
-    bits: np.ndarray,
-    f_counts: np.ndarray,
-    fb: int,
-    reward: float,
-    n_points: int,
+    game: GameTables,
     penalty: float,
-    rank_order: np.ndarray,
     off: np.ndarray,
     steps: np.ndarray,
     reached: np.ndarray,
@@ -787,23 +758,16 @@ def baseline_episodes(
         alpha: as :func:`baseline_episode`.
         gamma: as :func:`baseline_episode`.
         rngs: as :func:`baseline_episode`.
-        coords: as :func:`baseline_episode`.
-        targets: as :func:`baseline_episode`.
-        bits: as :func:`baseline_episode`.
-        f_counts: as :func:`baseline_episode`.
-        fb: as :func:`baseline_episode`.
-        reward: as :func:`baseline_episode`.
-        n_points: as :func:`baseline_episode`.
+        game: as :func:`baseline_episode`.
         penalty: as :func:`baseline_episode`.
-        rank_order: as :func:`baseline_episode`.
         off: as :func:`baseline_episode`.
         steps: (E,) int64 out: the steps of each episode.
         reached: (E,) bool out: whether it reached the goal.
     """
     for e in range(starts.shape[0]):
         n, ok, _ = baseline_episode(
-            thetas, starts[e], epsilons[e], max_steps, learning, alpha, gamma, rngs,
-            coords, targets, bits, f_counts, fb, reward, n_points, penalty, rank_order, off,
+            thetas, starts[e], epsilons[e], max_steps, learning, alpha, gamma, rngs, game,
+            penalty, off,
         )  # fmt: skip
         steps[e] = n
         reached[e] = ok
@@ -970,18 +934,16 @@ class CompiledTeam:
         reached: np.ndarray,
     ) -> None:
         """The episodes' kernel on the team's state; ``steps`` and ``reached`` filled in place."""
-        k, g = self.setup, self.setup.arrays
+        k = self.setup
         if isinstance(st, BaselineState):
             baseline_episodes(
                 st.thetas, flat, eps, int(max_steps), self.learning, k.alpha, k.gamma, st.rngs,
-                g.coords, g.targets, g.bits, g.f_counts, g.fb, g.reward, max(g.n_points, 1),
-                k.penalty, g.rank_order, k.off, steps, reached,
+                k.arrays.tables(), k.penalty, k.off, steps, reached,
             )  # fmt: skip
         else:
             ceq_episodes(
                 k.kind, st.theta, flat, eps, int(max_steps), self.learning, k.alpha, k.gamma,
-                st.rng, g.coords, g.targets, g.bits, g.f_counts, g.fb, g.reward, g.rank_order,
-                g.pow6, k.off, k.table, self._counts, steps, reached,
+                st.rng, k.arrays.tables(), k.off, k.table, self._counts, steps, reached,
             )  # fmt: skip
 
 
