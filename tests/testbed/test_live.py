@@ -9,6 +9,7 @@ is refused in one line (exit 2) before any run folder is made.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import os
 import signal
@@ -18,7 +19,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -166,13 +167,19 @@ def test_a_live_trial_streams_the_scene_and_tf_to_a_foxglove_client(
     assert summary["live"] == f"ws://127.0.0.1:{port}"
 
 
-def test_a_busy_port_is_refused_in_one_line_before_the_run(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
-) -> None:
+@contextlib.contextmanager
+def busy_port() -> Iterator[int]:
+    """A localhost port another socket listens on, for as long as the block runs."""
     with socket.socket() as busy:
         busy.bind(("127.0.0.1", 0))
         busy.listen()
-        port = busy.getsockname()[1]
+        yield int(busy.getsockname()[1])
+
+
+def test_a_busy_port_is_refused_in_one_line_before_the_run(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    with busy_port() as port:
         out = tmp_path / "run"
         code = main(["trial", "lab_2drone", "--live", str(port), "--out", str(out), "--quiet"])
     err = capsys.readouterr().err.strip()
@@ -263,10 +270,7 @@ def test_serve_live_streams_the_served_lab(tmp_path: Path) -> None:
 def test_serve_refuses_a_busy_live_port_before_any_master(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    with socket.socket() as busy:
-        busy.bind(("127.0.0.1", 0))
-        busy.listen()
-        port = busy.getsockname()[1]
+    with busy_port() as port:
         out = tmp_path / "serve"
         code = main(
             ["serve", "lab_2drone", "--start-master", "--live", str(port), "--out", str(out)]
