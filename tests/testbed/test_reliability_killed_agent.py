@@ -110,6 +110,15 @@ def _start(argv: list[str]) -> subprocess.Popen[str]:
     return subprocess.Popen(argv, stderr=subprocess.PIPE, text=True, start_new_session=True)
 
 
+def _long_learn(tmp_path: Path) -> tuple[subprocess.Popen[str], Path]:
+    """A learn run with agent processes, far longer than any test waits; and its run folder."""
+    path = tmp_path / "quick.toml"
+    path.write_text(to_toml(with_overrides(load_scenario("lab_2drone"), QUICK)))
+    out = tmp_path / "run"
+    argv = [TESTBED, "learn", str(path), "--agents", "processes", "--episodes", "100000"]
+    return _start([*argv, "--quiet", "--out", str(out)]), out
+
+
 def _wait_for_checkpoint(proc: subprocess.Popen[str], out: Path) -> None:
     deadline = time.monotonic() + 240
     while "episodes_done" not in _summary(out):
@@ -119,11 +128,7 @@ def _wait_for_checkpoint(proc: subprocess.Popen[str], out: Path) -> None:
 
 
 def test_ctrl_c_with_agent_processes_keeps_every_current_theta(tmp_path: Path) -> None:
-    path = tmp_path / "quick.toml"
-    path.write_text(to_toml(with_overrides(load_scenario("lab_2drone"), QUICK)))
-    out = tmp_path / "run"
-    argv = [TESTBED, "learn", str(path), "--agents", "processes", "--episodes", "100000"]
-    proc = _start([*argv, "--quiet", "--out", str(out)])
+    proc, out = _long_learn(tmp_path)
     try:
         _wait_for_checkpoint(proc, out)
         os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C at a terminal does
@@ -144,11 +149,7 @@ def test_ctrl_c_with_agent_processes_keeps_every_current_theta(tmp_path: Path) -
 
 
 def test_sigkill_of_learn_leaves_a_running_summary_and_its_checkpoint(tmp_path: Path) -> None:
-    path = tmp_path / "quick.toml"
-    path.write_text(to_toml(with_overrides(load_scenario("lab_2drone"), QUICK)))
-    out = tmp_path / "run"
-    argv = [TESTBED, "learn", str(path), "--agents", "processes", "--episodes", "100000"]
-    proc = _start([*argv, "--quiet", "--out", str(out)])
+    proc, out = _long_learn(tmp_path)
     try:
         _wait_for_checkpoint(proc, out)
         proc.kill()  # the driver only: its agents notice the silence and exit by themselves
