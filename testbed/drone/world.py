@@ -447,8 +447,6 @@ class LabWorld:
         apply_force = pb.applyExternalForce
         apply_torque = pb.applyExternalTorque
         step_simulation = pb.stepSimulation
-        get_pose = pb.getBasePositionAndOrientation
-        get_vel = pb.getBaseVelocity
         world_frame = pb.WORLD_FRAME
         fw = self.firmware
         link = self.link
@@ -459,7 +457,7 @@ class LabWorld:
         motor_command, yaw_torque = fw.motor_command, fw.yaw_torque_n_m  # written in place
         motor, ext, consts = self.motor_thrust_n, self.external_force_n, self._airframe_consts
         lim = self._limits_flat
-        fw_div, cmd_div, dt, n = self._fw_div, self._cmd_div, self._dt, self.n
+        fw_div, cmd_div, dt = self._fw_div, self._cmd_div, self._dt
         floor_clear = self._floor_clear_m
         tick = self.tick
         for _ in range(ticks):
@@ -489,18 +487,8 @@ class LabWorld:
             tick += 1
             self.tick = tick
             before, before_flat = self._rows, self._flat
-            # The state read (as _read_state, inlined: it is a quarter of the tick's Python).
-            flat = []
-            for _, body in bodies:
-                (p, q) = get_pose(body, client)
-                (v, w_) = get_vel(body, client)
-                flat += p
-                flat += q
-                flat += v
-                flat += w_
-            self._flat = flat
-            self._rows = np.array(flat).reshape(n, 13)
-            self._derived_fresh = False
+            self._read_state()
+            flat = self._flat
             clear = True
             if tick % SAFETY_GEOMETRY_TICKS == 0:
                 clear, self._contact_possible = geometry_screen(self._rows, lim)
