@@ -110,10 +110,7 @@ class BagScene:
 
     def decision(self, next_state: NDArray[np.int64], uavs: Sequence[str]) -> None:
         """A decision's cells reached: the waypoints drawn."""
-        cells = np.asarray(next_state, dtype=np.int64).reshape(-1, 3).tolist()
-        names = list(uavs) or [u.name for u in self.scenario.uavs][: len(cells)]
-        for n, (x, y, lv) in zip(names, cells, strict=False):
-            self._waypoints[n] = sc.cell_centre_m(self.scenario, x, y, lv)
+        self._waypoints.update(sc.decision_waypoints(self.scenario, next_state, uavs))
 
     def due(self, t_s: float) -> list[MarkerSpec] | None:
         """The markers to write at ``t_s`` (seconds of the run), or None when none is due."""

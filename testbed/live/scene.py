@@ -135,6 +135,21 @@ def cell_centre_m(s: Scenario, x: int, y: int, level: int) -> tuple[float, float
     )
 
 
+def decision_waypoints(
+    s: Scenario, next_state: NDArray[np.int64], uavs: Sequence[str]
+) -> dict[str, tuple[float, float, float]]:
+    """Each UAV's waypoint after a decision: the centre of its cell in ``next_state``, metres.
+
+    Args:
+        s: the scenario (its grid; its UAVs' names when ``uavs`` is empty).
+        next_state: the decision's cells, (m, 3) ``(x, y, level)`` or flat (3 m,).
+        uavs: the UAVs of the rows, in order (empty: the scenario's first m).
+    """
+    cells = np.asarray(next_state, dtype=np.int64).reshape(-1, 3).tolist()
+    names = list(uavs) or [u.name for u in s.uavs][: len(cells)]
+    return {n: cell_centre_m(s, x, y, lv) for n, (x, y, lv) in zip(names, cells, strict=False)}
+
+
 def _rectangle(x0: float, y0: float, x1: float, y1: float, z: float) -> FloatArray:
     return np.array([[x0, y0, z], [x1, y0, z], [x1, y1, z], [x0, y1, z]], dtype=np.float64)
 

@@ -470,10 +470,7 @@ class LiveView:
     def _publish_decisions(self) -> None:
         pending, self._decisions = self._decisions, []
         for t_s, values, next_state, uavs in pending:
-            cells = np.asarray(next_state, dtype=np.int64).reshape(-1, 3).tolist()
-            names = list(uavs) or [u.name for u in self.scenario.uavs][: len(cells)]
-            for n, (x, y, lv) in zip(names, cells, strict=False):
-                self._waypoints[n] = sc.cell_centre_m(self.scenario, x, y, lv)
+            self._waypoints.update(sc.decision_waypoints(self.scenario, next_state, uavs))
             self._log_json("/decision", t_s, values)
 
     def _publish_frames(self) -> None:

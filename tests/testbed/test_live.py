@@ -378,3 +378,18 @@ def test_a_new_viewer_gets_the_whole_scene_then_only_what_moves() -> None:
     for update in later:
         assert b"capture_volume" not in update and b"/hull" not in update
         assert b"ardrone1/footprint" in update and b"ardrone2/path/0" in update
+
+
+def test_a_decision_places_each_uavs_waypoint_at_its_cell_centre() -> None:
+    s = load_scenario("lab_2drone")
+    g = s.grid
+    cells = np.array([[0, 0, 0], [2, 1, 1]], dtype=np.int64)
+    got = sc.decision_waypoints(s, cells.reshape(-1), ())
+    assert list(got) == [u.name for u in s.uavs]
+    x, y, z = got[s.uavs[1].name]
+    assert (x, y, z) == (
+        g.origin_m[0] + 2.5 * g.cell_size_m,
+        g.origin_m[1] + 1.5 * g.cell_size_m,
+        2 * g.level_height_m,
+    )
+    assert list(sc.decision_waypoints(s, cells[1:], ("ardrone2",))) == ["ardrone2"]
