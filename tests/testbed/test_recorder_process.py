@@ -338,7 +338,7 @@ def test_a_signal_during_a_hand_over_takes_effect_after_it():
     through the handler in place before, which is back afterwards."""
     import signal
 
-    from mocap.bags.writer_process import signals_deferred
+    from scenarios.stop_signals import signals_deferred
 
     seen = []
 
