@@ -30,7 +30,7 @@ import math
 import struct
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from functools import cache
+from functools import cache, lru_cache
 from typing import Any
 
 import numpy as np
@@ -807,9 +807,117 @@ def _tf_group(
     return [(0, stamp_ns, tf_packed(encoding, stamp_ns, parent, children, values))]
 
 
+def _ros1_string(text: str) -> bytes:
+    """A ROS 1 string: length, bytes (no NUL)."""
+    raw = text.encode()
+    return struct.pack("<I", len(raw)) + raw
+
+
+_ZERO_STAMP = bytes(8)  # (sec, nanosec) 0: a marker's stamp before it is spliced in
+# ROS 2 (Humble on) Marker's fields after the text-less tail: texture_resource "", texture
+# (CompressedImage: header stamp 0 frame "", format "", data []), uv_coordinates [].
+_CDR_EMPTY = struct.pack("<II", 1, 0)  # "" as CDR: length 1, NUL (+ 3 bytes of padding)
+
+
+def _cdr_align(out: bytearray, n: int) -> None:
+    """Pad ``out`` to a multiple of ``n`` counted from after the 4-byte encapsulation."""
+    out += b"\0" * (-(len(out) - 4) % n)
+
+
+def _cdr_put_string(out: bytearray, text: str) -> None:
+    _cdr_align(out, 4)
+    out += _cdr_string(text, 0)
+
+
+@lru_cache(maxsize=1024)
+def _marker_body(encoding: str, m: MarkerSpec, offset8: int) -> bytes:
+    """One Marker's bytes with a zero stamp (cached: the scene repeats its markers).
+
+    ROS 1: from the header's ``seq``; the stamp is bytes 4 to 12. CDR: the marker starting
+    at a 4-aligned offset ``offset8`` (0 or 4) modulo 8 from the encapsulation's end (the
+    doubles' padding depends on it); the stamp is bytes 0 to 8.
+    """
+    points = np.asarray(m.points, dtype=np.float64).reshape(-1, 3)
+    pose = (*m.position_m, 0.0, 0.0, 0.0, 1.0)  # orientation identity
+    locked = m.frame_id != WORLD_FRAME
+    if encoding == "ros1":
+        return b"".join(
+            (
+                struct.pack("<I", 0),
+                _ZERO_STAMP,
+                _ros1_string(m.frame_id),
+                _ros1_string(m.ns),
+                struct.pack("<iii7d3d4f", m.id, m.type, 0, *pose, *m.scale, *m.rgba),
+                struct.pack("<iiBI", 0, 0, locked, len(points)),
+                points.tobytes(),
+                struct.pack("<I", 0),  # colors
+                _ros1_string(m.text),
+                _ros1_string(""),  # mesh_resource
+                b"\0",  # mesh_use_embedded_materials
+            )
+        )
+    # Built after ``offset8`` bytes of filler so that the alignment is the bag's; cut after.
+    out = bytearray(b"\x00\x01\x00\x00" + bytes(offset8))
+    start = len(out)
+    out += _ZERO_STAMP
+    _cdr_put_string(out, m.frame_id)
+    _cdr_put_string(out, m.ns)
+    _cdr_align(out, 4)
+    out += struct.pack("<iii", m.id, m.type, 0)
+    _cdr_align(out, 8)
+    out += struct.pack("<7d3d4f", *pose, *m.scale, *m.rgba)
+    out += struct.pack("<iiB", 0, 0, locked)  # lifetime 0, frame_locked
+    _cdr_align(out, 4)
+    out += struct.pack("<I", len(points))
+    if len(points):
+        _cdr_align(out, 8)
+        out += points.tobytes()
+    _cdr_align(out, 4)
+    out += struct.pack("<I", 0)  # colors
+    _cdr_put_string(out, "")  # texture_resource
+    out += _ZERO_STAMP  # texture.header.stamp (4-aligned after a string's padding)
+    _cdr_put_string(out, "")  # texture.header.frame_id
+    _cdr_put_string(out, "")  # texture.format
+    _cdr_align(out, 4)
+    out += struct.pack("<II", 0, 0)  # texture.data, uv_coordinates
+    _cdr_put_string(out, m.text)
+    _cdr_put_string(out, "")  # mesh_resource
+    _cdr_put_string(out, "")  # mesh_file.filename
+    _cdr_align(out, 4)
+    out += struct.pack("<IB", 0, 0)  # mesh_file.data, mesh_use_embedded_materials
+    return bytes(out[start:])
+
+
+def marker_array_packed(encoding: str, stamp_ns: int, markers: Sequence[MarkerSpec]) -> bytes:
+    """The bytes of :func:`marker_array_bytes`, packed directly (the fast path; pinned by a test).
+
+    Each marker's bytes are cached (:func:`_marker_body`) and only the stamp is spliced in:
+    the scene sends the same static and hull markers again and again.
+    """
+    sec, nsec = divmod(int(stamp_ns), NS_PER_S)
+    count = struct.pack("<I", len(markers))
+    if encoding == "ros1":
+        sec_nsec = struct.pack("<II", sec, nsec)
+        parts = [count]
+        for m in markers:
+            body = _marker_body(encoding, m, 0)
+            parts += (body[:4], sec_nsec, body[12:])
+        return b"".join(parts)
+    sec_nsec = struct.pack("<iI", sec, nsec)
+    parts = [b"\x00\x01\x00\x00", count]
+    offset = 4  # from the encapsulation's end
+    for m in markers:
+        pad = -offset % 4
+        offset += pad
+        body = _marker_body(encoding, m, offset % 8)
+        parts += (b"\0" * pad, sec_nsec, body[8:])
+        offset += len(body)
+    return b"".join(parts)
+
+
 def _markers_group(encoding: str, stamp_ns: int, markers: tuple[MarkerSpec, ...]) -> GroupMessages:
     """One MarkerArray (topic index 0) of ``markers``."""
-    return [(0, stamp_ns, marker_array_bytes(encoding, stamp_ns, markers))]
+    return [(0, stamp_ns, marker_array_packed(encoding, stamp_ns, markers))]
 
 
 # The scene's groups: built in the writer process too, off the recording process's core.

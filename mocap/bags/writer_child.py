@@ -48,6 +48,7 @@ BOOTSTRAP = (
 
 
 SWITCH_INTERVAL_S = 0.0002
+DEFAULT_SWITCH_INTERVAL_S = sys.getswitchinterval()
 # Batches read ahead of the writing (~0.35 MB each in a trial: ~20 MB at most).
 MAX_QUEUED_BATCHES = 64
 
@@ -77,13 +78,59 @@ def _import_mocap_without_its_init() -> None:
         sys.modules["mocap"] = package
 
 
-def _reader(conn: Connection, inbox: Queue[bytes | None]) -> None:
-    """Move every message from the connection to ``inbox``; None at end of file."""
+_HANDED_OVER = b""  # the reader thread's last item: read the connection itself from now on
+
+
+def _reader(conn: Connection, inbox: Queue[bytes | None], stop: threading.Event) -> None:
+    """Move messages from the connection to ``inbox`` until ``stop``; None at end of file.
+
+    After ``stop`` is set it moves one more message (it is blocked reading it), then puts
+    :data:`_HANDED_OVER` and ends.
+    """
     try:
-        while True:
+        while not stop.is_set():
             inbox.put(conn.recv_bytes())
     except (EOFError, OSError):  # the parent closed its end, or died
         inbox.put(None)
+        return
+    inbox.put(_HANDED_OVER)
+
+
+class _Inbox:
+    """The parent's messages in order: from a reader thread at start-up, then read directly.
+
+    The thread drains the connection while the main thread imports (0.3 to 0.8 s), so the
+    parent never waits on a full socket at start-up. Once the bag is open it hands over: a
+    second thread waking for every batch would contend for the GIL with the writing, and the
+    4 MiB send buffer (:data:`mocap.bags.writer_process.SEND_BUFFER_BYTES`) holds the batches
+    the parent sends while one is written.
+    """
+
+    def __init__(self, conn: Connection) -> None:
+        self._conn = conn
+        # Bounded: a writer slower than the recording process (a slow disk) holds the
+        # parent back through the socket instead of growing without end here.
+        self._queue: Queue[bytes | None] = Queue(maxsize=MAX_QUEUED_BATCHES)
+        self._stop = threading.Event()
+        self._direct = False
+        threading.Thread(target=_reader, args=(conn, self._queue, self._stop), daemon=True).start()
+
+    def hand_over(self) -> None:
+        """Let the reader thread end after its current message (see the class doc)."""
+        self._stop.set()
+
+    def get(self) -> bytes | None:
+        """The next message's bytes, or None at end of file."""
+        if not self._direct:
+            raw = self._queue.get()
+            if raw is not _HANDED_OVER:
+                return raw
+            self._direct = True
+            sys.setswitchinterval(DEFAULT_SWITCH_INTERVAL_S)  # one thread left
+        try:
+            return self._conn.recv_bytes()
+        except (EOFError, OSError):  # the parent closed its end, or died
+            return None
 
 
 def _reply(conn: Connection, message: tuple[Any, ...]) -> None:
@@ -110,14 +157,11 @@ def main(fd: int, search_path: str = "") -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     _yield_to_the_recorder()
-    # The reader thread must get the GIL back soon after each message it waits for, or the
-    # parent's sends block on a full socket while this process writes (default 5 ms).
+    # While importing, the reader thread must get the GIL back soon after each message it
+    # waits for, or the parent's sends block on a full socket (default 5 ms).
     sys.setswitchinterval(SWITCH_INTERVAL_S)
     conn = Connection(fd)
-    # Bounded: a writer slower than the recording process (a slow disk) holds the parent
-    # back through the socket instead of growing without end here.
-    inbox: Queue[bytes | None] = Queue(maxsize=MAX_QUEUED_BATCHES)
-    threading.Thread(target=_reader, args=(conn, inbox), daemon=True).start()
+    inbox = _Inbox(conn)
 
     if search_path:
         sys.path[:] = search_path.split(os.pathsep)
@@ -145,6 +189,7 @@ def main(fd: int, search_path: str = "") -> None:
                 if kind == "open":
                     writer = BagWriter(Path(msg[1]), msg[2], messages.typestore())
                     writer.open()
+                    inbox.hand_over()  # started: the main thread reads from now on
                 elif kind == "batch":
                     assert writer is not None
                     for tid, topic, msgtype in msg[1]:

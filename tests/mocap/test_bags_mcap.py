@@ -161,3 +161,42 @@ def test_packed_tf_bytes_are_rosbags_bytes(encoding: str) -> None:
         for stamp in (5, START_NS + 123):
             ref = msgs.tf_bytes(encoding, stamp, "world", children, v)
             assert msgs.tf_packed(encoding, stamp, "world", children, v.tobytes()) == ref
+
+
+@pytest.mark.parametrize("encoding", ["cdr", "ros1"])
+def test_packed_marker_arrays_are_rosbags_bytes(encoding: str) -> None:
+    """The fast MarkerArray packer against rosbags' serialiser.
+
+    Names and texts of every length modulo 8 put each marker at both 4-aligned offsets
+    (modulo 8); markers with and without points, in ``world`` and in a body's frame; the
+    same markers again (from the packer's cache) at another stamp; the real scene's markers.
+    """
+    from mocap.bags import messages as msgs
+    from testbed.live.markers import BagScene
+
+    rng = np.random.default_rng(1)
+    specs = []
+    for k in range(24):
+        n_points = (0, 1, 2, 5)[k % 4]
+        specs.append(
+            msgs.MarkerSpec(
+                ns="n" * (k % 9),
+                id=k * 7 - 3,
+                type=(msgs.MARKER_CUBE, msgs.MARKER_LINE_STRIP, msgs.MARKER_TEXT)[k % 3],
+                frame_id=("world", "ardrone1", "a")[k % 3],
+                position_m=tuple(rng.normal(size=3).tolist()),
+                scale=tuple(rng.uniform(size=3).tolist()),
+                rgba=tuple(rng.uniform(size=4).tolist()),
+                points=tuple(tuple(p) for p in rng.normal(size=(n_points, 3)).tolist()),
+                text="t" * (k % 5),
+            )
+        )
+    s = load_scenario("lab_2drone")
+    scene = BagScene(s)
+    scene.truth(NAMES, np.array([[-0.6, 0.0, 0.9], [0.6, 0.1, 1.0]]))
+    real = scene.due(0.0)
+    assert real
+    for markers in (specs[:1], specs, specs[5:17], specs[::-1], [], real):
+        for stamp in (5, START_NS + 123, START_NS + 10**9 - 1):
+            ref = msgs.marker_array_bytes(encoding, stamp, markers)
+            assert msgs.marker_array_packed(encoding, stamp, markers) == ref
