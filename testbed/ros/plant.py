@@ -13,9 +13,11 @@ Time: the plant's clock is ROS time since the plant connected: the wall clock, o
 when the parameter ``/use_sim_time`` is true (the trial then follows the served world at its
 real-time factor). One event per control period (``controller.rate_hz``): :meth:`advance`
 waits for the next tick, which runs as soon as the frames it needs have arrived (the mocap
-callback wakes it; :func:`frames_ready`, :func:`next_due`), then applies the safety rules
-(:mod:`testbed.ros.safety`) and checks that the plant still answers (navdata of every drone,
-and ``/clock`` on sim time).
+callback wakes it). The ticks sit on a grid of *capture* times (the PoseStamped stamps), one
+period apart: a tick waits for every drone's frame captured at its grid point
+(:func:`tick_ready`, :func:`tick_grid`), so the arrival jitter of the frames does not move
+the ticks' phase. It then applies the safety rules (:mod:`testbed.ros.safety`) and checks that
+the plant still answers (navdata of every drone, and ``/clock`` on sim time).
 
 Latency: every mocap message's arrival (wall clock, in rospy's thread) to the publication of
 the command the control tick computed from it (the first tick whose filters took that frame);
@@ -67,12 +69,16 @@ CONNECT_S = 5.0
 NAVDATA_LOST_S = 1.0
 # /clock standing still for this long (wall s) on sim time: the simulated lab is gone.
 CLOCK_LOST_S = 2.0
-# A control tick runs when the frames it needs have arrived: within this fraction of a period
-# of its due time (a tick with no frame in that window runs at the window's end).
+# A control tick takes the frames captured from this fraction of a period before its grid
+# point on, and waits for them at most this fraction of a period past their usual arrival
+# (then it runs without them: a lost frame). A quarter period is half a frame at 100 Hz
+# mocap and 50 Hz control, so exactly one capture of each drone falls to each grid point.
 TICK_WINDOW = 0.25
-# How far each tick's arrival moves the next due time toward it (0: a fixed grid, 1: each
-# tick one period after the last): enough to lock onto the frames, smooth against jitter.
-PHASE_GAIN = 0.5
+# The usual arrival of a frame is its capture time plus this quantile of the recent frames'
+# delays (arrival minus capture, plant s), over the last LAG_FRAMES frames: a high one, so
+# that a tick does not give up on frames that are merely a little late.
+LAG_QUANTILE = 90.0
+LAG_FRAMES = 64
 # --dry-run listens this long (plant s) to measure each topic's rate.
 DRY_RUN_S = 3.0
 # ardrone_autonomy's navdata (and imu, odometry) rate: its node's ``looprate``, 50 Hz.
@@ -249,31 +255,58 @@ class _Clock:
 
 
 # -- when a control tick runs ----------------------------------------------------------------
-def frames_ready(now_s: float, last_pose_s: FloatArray, due_s: float, period_s: float) -> bool:
-    """Whether the control tick due at ``due_s`` can run at ``now_s`` (plant seconds).
+def tick_ready(
+    now_s: float,
+    grid_s: float,
+    last_capture_s: FloatArray,
+    last_arrival_s: FloatArray,
+    period_s: float,
+) -> bool:
+    """Whether the control tick on the capture-time grid point ``grid_s`` can run at ``now_s``.
 
-    Within :data:`TICK_WINDOW` periods before ``due_s``, once a frame of every drone heard in
-    the last two periods has arrived (``last_pose_s`` (n,): each drone's last arrival,
-    -inf before any), and at least one did.
+    It can once every drone heard in the last two periods has a frame captured at or after
+    ``grid_s`` minus :data:`TICK_WINDOW` periods, and at least one drone has. Times in plant
+    seconds; ``last_capture_s`` (n,): each drone's newest capture stamp, ``last_arrival_s``
+    (n,): its newest frame's arrival (-inf before any).
     """
-    opens = due_s - TICK_WINDOW * period_s
-    if now_s < opens:
-        return False
-    fresh = last_pose_s >= opens
-    expected = last_pose_s >= due_s - 2.0 * period_s
+    fresh = last_capture_s >= grid_s - TICK_WINDOW * period_s
+    expected = last_arrival_s >= now_s - 2.0 * period_s
     return bool(fresh.any() and (fresh | ~expected).all())
 
 
-def next_due(due_s: float, tick_s: float, woken: bool, period_s: float) -> float:
-    """The due time the next period counts from, after the tick due at ``due_s`` ran at ``tick_s``.
+def tick_grid(
+    last_grid_s: float,
+    now_s: float,
+    lag_s: float,
+    newest_capture_s: float,
+    newest_arrival_s: float,
+    period_s: float,
+) -> float:
+    """The capture-time grid point of the next control tick (plant seconds).
 
-    A tick woken by its frames moves the grid :data:`PHASE_GAIN` of the way to them (at most
-    :data:`TICK_WINDOW` periods); a tick at its window's end (no frames) keeps the grid.
+    One period after the last one's (``last_grid_s``), unless the grid and the frames part:
+
+    - the frames flow (one arrived within the last period) and the tick's frames would have
+      arrived more than :data:`TICK_WINDOW` periods ago (``lag_s``: the usual arrival delay),
+      i.e. the trial ran late: the grid moves to the newest capture (the tick runs on it at
+      once);
+    - the frames flow and the grid point is more than a period past the newest capture (the
+      capture clock jumped back, or the grid started off the frames): it moves to one period
+      after the newest capture;
+    - no frames flow and the grid point is past: whole periods are skipped, keeping the grid.
     """
-    if not woken:
-        return due_s
+    grid = last_grid_s + period_s
     window = TICK_WINDOW * period_s
-    return due_s + PHASE_GAIN * min(max(tick_s - due_s, -window), window)
+    late = grid + lag_s + window < now_s
+    if newest_arrival_s >= now_s - period_s:
+        if late:
+            return newest_capture_s
+        if grid - window > newest_capture_s + period_s:
+            return newest_capture_s + period_s
+        return grid
+    if late:
+        grid += (math.floor((now_s - lag_s - window - grid) / period_s) + 1) * period_s
+    return grid
 
 
 # -- the plant ------------------------------------------------------------------------------
@@ -283,7 +316,11 @@ class _Mailbox:
     def __init__(self, n: int) -> None:
         # (body index, capture s, arrival plant s, arrival wall perf_counter, x, y, z, qx..qw)
         self.poses: collections.deque[tuple[float, ...]] = collections.deque()
-        self.last_pose_s = np.full(n, -math.inf)
+        self.last_pose_s = np.full(n, -math.inf)  # each drone's newest arrival, plant s
+        self.last_capture_s = np.full(n, -math.inf)  # and its last frame's capture stamp
+        # Arrival minus capture of the last LAG_FRAMES frames (a ring), plant s.
+        self.lag_s = np.full(LAG_FRAMES, math.nan)
+        self.frames = 0
         self.position_m = np.full((n, 3), math.nan)
         self.state = np.full(n, -1, dtype=np.int64)
         self.battery = np.full(n, math.nan)
@@ -329,7 +366,7 @@ class RosPlant:
         )
         self._event = 0
         self._t = clock.now()
-        self._next = self._t
+        self._grid = self._t
         self._hold = np.zeros(self.n, dtype=bool)
         self._stopped = False
         self._closed = False
@@ -381,7 +418,7 @@ class RosPlant:
                 )
             time.sleep(0.01)
         self._t = self.clock.now()
-        self._next = self._t
+        self._restart_grid()
 
     # -- Plant: time -----------------------------------------------------------------------
     def start(self) -> None:
@@ -390,7 +427,12 @@ class RosPlant:
         """Begin the plant's events now (after any setup, e.g. training the team)."""
         self.mail.poses.clear()
         self._t = self.clock.now()
-        self._next = self._t
+        self._restart_grid()
+
+    def _restart_grid(self) -> None:
+        """Count the ticks' grid from the newest capture (from now before any frame)."""
+        newest = float(self.mail.last_capture_s.max())
+        self._grid = newest if math.isfinite(newest) else self._t
 
     @property
     def t_s(self) -> float:
@@ -418,26 +460,37 @@ class RosPlant:
     def advance(self) -> None:
         """Run the plant to its next event: the next control tick.
 
-        The tick is due one period after the last one's due time; it runs as soon as a
-        fresh mocap frame of every drone still heard has arrived within
-        :data:`TICK_WINDOW` periods of that time (at once, not at the next poll), else at the
-        window's end. The due times follow the frames' phase (:data:`PHASE_GAIN`), so a
-        control tick settles on the arrival of every other frame at 100 Hz mocap, while
-        the ticks keep the controller's rate on average.
+        The tick's grid point is one period of capture time after the last one's
+        (:func:`tick_grid`); it runs as soon as every drone still heard has a frame of that
+        capture (:func:`tick_ready`; at once, not at the next poll), else :data:`TICK_WINDOW`
+        periods after the frames' usual arrival (a lost frame). At 100 Hz mocap and 50 Hz
+        control it runs on every other capture, as the frames arrive, whatever their jitter.
         """
-        due = max(self._next + self.period_s, self._t)
-        last = self.mail.last_pose_s
-        woken = [False]
+        mail = self.mail
+        now = self.clock.now()
+        lag = self._usual_lag_s()
+        grid = tick_grid(
+            self._grid,
+            now,
+            lag,
+            float(mail.last_capture_s.max()),
+            float(mail.last_pose_s.max()),
+            self.period_s,
+        )
 
         def frames_in(now: float) -> bool:
-            woken[0] = frames_ready(now, last, due, self.period_s)
-            return woken[0]
+            return tick_ready(now, grid, mail.last_capture_s, mail.last_pose_s, self.period_s)
 
-        self._t = self.clock.wait_until(due + TICK_WINDOW * self.period_s, frames_in)
-        self._next = next_due(due, self._t, woken[0], self.period_s)
+        self._t = self.clock.wait_until(grid + lag + TICK_WINDOW * self.period_s, frames_in)
+        self._grid = grid
         self._event += 1
         self._check_alive()
         self._apply_safety()
+
+    def _usual_lag_s(self) -> float:
+        """A frame's usual delay, arrival minus capture (plant s; 0 before any frame)."""
+        n = min(self.mail.frames, LAG_FRAMES)
+        return float(np.percentile(self.mail.lag_s[:n], LAG_QUANTILE)) if n else 0.0
 
     def _check_alive(self) -> None:
         quiet = self._t - self.mail.last_navdata_s > NAVDATA_LOST_S
@@ -638,6 +691,9 @@ def _subscribe(
             mail.poses.append((i, cap, now, wall, p.x, p.y, p.z, o.x, o.y, o.z, o.w))
             with mail.lock:
                 mail.last_pose_s[i] = now
+                mail.last_capture_s[i] = cap  # one connection per topic: in order
+                mail.lag_s[mail.frames % LAG_FRAMES] = now - cap
+                mail.frames += 1
                 mail.position_m[i] = (p.x, p.y, p.z)
             mail.counts["pose"] += 1
             with clock.cond:  # a control tick may be waiting for this frame
