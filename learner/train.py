@@ -10,6 +10,7 @@ exploration or learning from ``eval_starts`` random starts of at most ``eval_max
 from __future__ import annotations
 
 import json
+import logging
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -19,10 +20,12 @@ from typing import Any
 import numpy as np
 
 from learner.game import CoverageGame
-from learner.process_team import fallback_rules
+from learner.process_team import AgentDead, ProcessTeam, fallback_rules
 from learner.teamlike import AnyTeam, TrainedTeam, runs_whole_episodes
 from scenarios import InputError, Scenario, scenario_from_dict, streams, to_toml
 from scenarios.streams import Stream
+
+log = logging.getLogger(__name__)
 
 POLICY_FORMAT = 1
 
@@ -253,6 +256,48 @@ def save_policy(
         tmp, scenario_toml=np.array(to_toml(scenario)), meta=np.array(json.dumps(meta)), **arrays
     )
     tmp.replace(path)
+
+
+def save_team_policy(
+    path: Path | str,
+    scenario: Scenario,
+    team: TrainedTeam,
+    *,
+    episodes_done: int,
+    first_episode: int = 0,
+) -> dict[str, dict[str, Any]] | None:
+    """``policy.npz`` of ``team`` (:func:`save_policy`), also of a process team with a dead agent.
+
+    A process team whose agent died (or stopped answering) saves :meth:`ProcessTeam.salvage`'s
+    thetas: the survivors' current ones and the dead agent's last snapshot. Which episode each
+    is from (counted from ``first_episode``, the episodes the team started with) goes into the
+    policy's metadata as ``agent_thetas``.
+
+    Returns:
+        that ``agent_thetas``, or None when every agent's theta is current.
+
+    Raises:
+        learner.process_team.AgentDead: no theta of some agent was ever received.
+    """
+    if not isinstance(team, ProcessTeam):
+        save_policy(path, scenario, team, episodes_done=episodes_done)
+        return None
+    if team.dead is None:
+        try:
+            save_policy(path, scenario, team, episodes_done=episodes_done)
+            return None
+        except AgentDead:
+            pass  # the team now knows which agent is dead: save what it kept
+    where = team.salvage().describe(first_episode)
+    save_policy(path, scenario, team, episodes_done=episodes_done, extra={"agent_thetas": where})
+    log.warning(
+        "%s; %s keeps %s",
+        team.dead,
+        Path(path).name,
+        ", ".join(f"{n}'s theta after {w['episodes_done']} episodes ({w['theta']})"
+                  for n, w in where.items()),
+    )  # fmt: skip
+    return where
 
 
 @dataclass

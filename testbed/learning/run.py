@@ -24,8 +24,8 @@ from learner.agents import Team
 from learner.compiled import CompiledTeam, compiled_team
 from learner.coverability import cover_check, log_cover
 from learner.game import CoverageGame
-from learner.process_team import AgentDead, ProcessTeam, team_for, team_summary
-from learner.train import evaluate_greedy, load_policy, save_policy, train
+from learner.process_team import ProcessTeam, team_for, team_summary
+from learner.train import evaluate_greedy, load_policy, save_policy, save_team_policy, train
 from scenarios import InputError, Scenario
 from testbed.learning.plots import plot_steps
 from testbed.progress import bar
@@ -118,32 +118,14 @@ def save_final_policy(
 ) -> None:
     """Write ``policy.npz`` and the summary's ``episodes_done`` at the end of training.
 
-    A process team whose agent died (or stopped answering while the run was interrupted)
-    saves :meth:`ProcessTeam.salvage`'s thetas: the survivors' current ones and the dead
-    agent's last snapshot; which episode each is from goes into the summary and the policy's
-    metadata as ``agent_thetas``.
+    A process team whose agent died saves what :func:`learner.train.save_team_policy` keeps;
+    which episode each theta is from goes into the summary as ``agent_thetas``.
     """
     done = episodes_done(team, first, reported)
     run.summary["episodes_done"] = done
-    if not isinstance(team, ProcessTeam):
-        save_policy(policy, scenario, team, episodes_done=done)
-        return
-    if team.dead is None:
-        try:
-            save_policy(policy, scenario, team, episodes_done=done)
-            return
-        except AgentDead:
-            pass  # the team now knows which agent is dead: save what it kept
-    kept = team.salvage()
-    where = kept.describe(first)
-    run.summary["agent_thetas"] = where
-    save_policy(policy, scenario, team, episodes_done=done, extra={"agent_thetas": where})
-    log.warning(
-        "%s; policy.npz keeps %s",
-        kept.dead,
-        ", ".join(f"{n}'s theta after {w['episodes_done']} episodes ({w['theta']})"
-                  for n, w in where.items()),
-    )  # fmt: skip
+    where = save_team_policy(policy, scenario, team, episodes_done=done, first_episode=first)
+    if where is not None:
+        run.summary["agent_thetas"] = where
 
 
 def learn_run(

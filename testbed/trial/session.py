@@ -26,7 +26,7 @@ from learner.process_team import (
     in_agents_mode,
     team_summary,
 )
-from learner.train import save_policy
+from learner.train import save_team_policy
 from mocap.bags import DiskFullError
 from scenarios import Scenario
 from testbed.live.server import LiveServer, LiveView
@@ -75,8 +75,8 @@ SUMMARY_KEYS = SummaryKeys.of(
         "solo_cover_configurations", "idle_uav_configurations",
         # Trained here, not loaded with --policy.
         "train_wall_s", "train_last50_mean_steps",
-        # Learning online (the learned policy saved).
-        "policy_after_trial",
+        # Learning online (the learned policy saved); a dead agent's salvage.
+        "policy_after_trial", "agent_thetas",
         # A full disk; --live.
         "disk_full", "live",
         # --agents processes (learner.process_team.team_summary).
@@ -219,11 +219,11 @@ def run_session(
         finally:
             pbar.close()
             finish(run_folder, loop, result, t_start, options.episodes)
-            # Whatever ended the trial (an interruption too), what it learned is kept.
-            if setup.learn and getattr(team, "dead", None) is None:  # a dead agent's is gone
-                save_learned(
-                    run_folder, scenario, team, options.first_episode + len(result.episodes)
-                )
+            # Whatever ended the trial (an interruption, a dead agent too), what it learned
+            # is kept.
+            if setup.learn:
+                first = options.first_episode
+                save_learned(run_folder, scenario, team, first + len(result.episodes), first)
     summary.update(team_summary(team))
     return SessionEnd(stop)
 
@@ -308,19 +308,31 @@ def land_after_interrupt(loop: FlightLoop, game: CoverageGame, result: TrialResu
         loop.plant.land()
 
 
-def save_learned(run_folder: RunFolder, scenario: Scenario, team: Any, episodes_done: int) -> None:
+def save_learned(
+    run_folder: RunFolder, scenario: Scenario, team: Any, episodes_done: int, first_episode: int
+) -> None:
     """Save ``policy_after_trial.npz``: the team's theta after the episodes flown.
 
-    Also those of an interrupted or failed trial. ``episodes_done``: the policy's episodes in
-    all (those it was loaded with and the trial's). A failure to save is logged, never hides
-    the ending.
+    Also those of an interrupted or failed trial, and of a process team whose agent died (the
+    survivors' current thetas, the dead agent's last snapshot; the summary's ``agent_thetas``
+    says which episode each is from). ``episodes_done``: the policy's episodes in all (those
+    it was loaded with, ``first_episode``, and the trial's). A failure to save is logged, never
+    hides the ending.
     """
     try:
-        save_policy(run_folder.file(LEARNED_POLICY), scenario, team, episodes_done=episodes_done)
+        where = save_team_policy(
+            run_folder.file(LEARNED_POLICY),
+            scenario,
+            team,
+            episodes_done=episodes_done,
+            first_episode=first_episode,
+        )
     except Exception:
         log.exception("%s not saved", LEARNED_POLICY)
         return
     run_folder.summary["policy_after_trial"] = LEARNED_POLICY
+    if where is not None:
+        run_folder.summary["agent_thetas"] = where
 
 
 def finish(

@@ -11,6 +11,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+from learner.train import load_policy
 from scenarios import load_scenario, to_toml, with_overrides
 from testbed.cli import build_parser
 
@@ -24,8 +25,12 @@ AGENTS = {
 }
 
 
-def trial(scenario: Path, out: Path, *flags: str) -> tuple[int, dict[str, Any]]:
-    argv = ["trial", str(scenario), "--no-learn", "--quiet", "--out", str(out), *flags]
+def trial(
+    scenario: Path, out: Path, *flags: str, learn: bool = False
+) -> tuple[int, dict[str, Any]]:
+    argv = ["trial", str(scenario), "--quiet", "--out", str(out), *flags]
+    if not learn:
+        argv.append("--no-learn")
     ns = build_parser().parse_args(argv)
     code = int(ns._run(ns))
     return code, json.loads((out / "summary.json").read_text())
@@ -62,9 +67,20 @@ def test_trial_with_agent_processes(tmp_path: Path) -> None:
         )
     )
     out = tmp_path / "killed"
-    code, summary = trial(killed, out, "--agents", "processes")
+    code, summary = trial(killed, out, "--agents", "processes", learn=True)
     assert code == 1
     assert summary["status"] == "failed"
     assert "agent 'ardrone2' is dead: no heartbeat" in summary["reason"]
     assert summary["landed"] is True
     assert (out / summary["bag"]).exists()
+    # What the team learned online is kept: the survivor's current theta, the dead agent's
+    # last snapshot (from before the trial's first episode ended), each said in the summary
+    # and the policy's metadata.
+    trained = summary["trained_episodes"]
+    assert summary["agent_thetas"] == {
+        "ardrone1": {"episodes_done": trained, "theta": "current"},
+        "ardrone2": {"episodes_done": trained, "theta": "last report"},
+    }
+    policy = load_policy(out / summary["policy_after_trial"])
+    assert policy.meta["agent_thetas"] == summary["agent_thetas"]
+    assert len(policy.thetas) == 2
