@@ -309,6 +309,15 @@ def tick_grid(
     return grid
 
 
+def capture_s(stamp_s: float, t0_s: float, arrival_s: float) -> float:
+    """A frame's capture time in plant seconds: its stamp (ROS s) since ``t0_s``.
+
+    An unstamped frame (stamp 0, as a node that never sets its header sends) counts as
+    captured at its arrival (``arrival_s``, plant s), as vrpn_client_ros stamps its own.
+    """
+    return stamp_s - t0_s if stamp_s > 0.0 else arrival_s
+
+
 # -- the plant ------------------------------------------------------------------------------
 class _Mailbox:
     """What rospy's threads heard, for the trial's thread (appends to a deque are atomic)."""
@@ -687,7 +696,7 @@ def _subscribe(
             wall = time.perf_counter()
             now = clock.now()
             p, o = msg.pose.position, msg.pose.orientation
-            cap = msg.header.stamp.to_sec() - clock.t0
+            cap = capture_s(msg.header.stamp.to_sec(), clock.t0, now)
             mail.poses.append((i, cap, now, wall, p.x, p.y, p.z, o.x, o.y, o.z, o.w))
             with mail.lock:
                 mail.last_pose_s[i] = now

@@ -12,7 +12,14 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from testbed.ros.plant import LAG_FRAMES, LAG_QUANTILE, TICK_WINDOW, tick_grid, tick_ready
+from testbed.ros.plant import (
+    LAG_FRAMES,
+    LAG_QUANTILE,
+    TICK_WINDOW,
+    capture_s,
+    tick_grid,
+    tick_ready,
+)
 
 PERIOD = 0.02  # 50 Hz control
 MOCAP = 0.01  # 100 Hz mocap
@@ -195,3 +202,14 @@ def test_a_late_trial_runs_on_the_newest_frames_and_takes_up_the_rate_again() ->
     assert (gaps < 0.5 * PERIOD).sum() <= 1
     assert np.diff(r.grid[205:]) == pytest.approx(np.full(194, PERIOD), abs=1e-9)
     assert r.wait_after(4.3) <= MOCAP + JITTER + 1e-9
+
+
+def test_unstamped_frames_count_as_captured_on_arrival() -> None:
+    assert capture_s(0.0, 1.7e9, 12.5) == 12.5
+    assert capture_s(1.7e9 + 3.25, 1.7e9, 12.5) == pytest.approx(3.25)
+    # Ticking on arrival times instead of stamps: the rate is kept, no frame waits a period
+    # plus its jitter.
+    s = stream()
+    r = run_ticks(Stream(s.arrivals, s.arrivals), 500)
+    assert np.diff(r.ticks[10:]).mean() == pytest.approx(PERIOD, abs=1e-4)
+    assert r.wait_after(0.3) <= PERIOD + 1e-9
