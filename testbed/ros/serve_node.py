@@ -33,6 +33,7 @@ from __future__ import annotations
 import collections
 import contextlib
 import functools
+import heapq
 import logging
 import math
 import os
@@ -209,18 +210,32 @@ def check_graph(
 
 # -- ROS side -----------------------------------------------------------------------------------
 class _Inbox:
-    """Messages from rospy's threads to the simulation loop (a deque: appends are atomic)."""
+    """Messages from rospy's threads to the simulation loop, stamped with their arrival.
+
+    A deque (appends and pops are atomic). Each item carries ``time.perf_counter()`` at its
+    arrival: the loop computes ticks in batches, after their start on the wall clock, and
+    hands each message to the first tick that started after it arrived (as a loop that woke
+    for every tick would have).
+    """
 
     def __init__(self) -> None:
-        self.items: collections.deque[tuple[str, int, Any]] = collections.deque()
+        self.items: collections.deque[tuple[float, str, int, Any]] = collections.deque()
 
     def put(self, kind: str, index: int, value: Any) -> None:
-        self.items.append((kind, index, value))
+        self.items.append((time.perf_counter(), kind, index, value))
 
-    def drain(self) -> list[tuple[str, int, Any]]:
+    def ready(self, until: float) -> bool:
+        """Whether a message arrived by ``until`` (perf_counter seconds) is waiting."""
+        items = self.items
+        return bool(items) and items[0][0] <= until
+
+    def drain(self, until: float = math.inf) -> list[tuple[str, int, Any]]:
+        """The messages that arrived by ``until`` (perf_counter seconds), oldest first."""
         out = []
-        while self.items:
-            out.append(self.items.popleft())
+        items = self.items
+        while items and items[0][0] <= until:
+            _, kind, index, value = items.popleft()
+            out.append((kind, index, value))
         return out
 
 
@@ -433,6 +448,17 @@ class _Served:
         )
         self.nav_period = 1.0 / NAVDATA_HZ
         self.next_nav = 0.0
+        self.dt = world.clock.dt_s()
+        self.mocap_div = world.clock.divisor("mocap")
+        self.truth_div = world.clock.divisor("ground_truth")
+        # Arrival times (s) of the captured frames not yet collected: the emulator is asked
+        # for arrivals only on the ticks one is due, and the loop knows its next wake-up.
+        self.arrivals: list[float] = []
+        # A frame arrives at least this many ticks after its capture tick (6 sigma of the
+        # jitter below the latency): a batch never runs past a capture's earliest arrival.
+        mc = scenario.mocap
+        least_s = max(mc.latency_s - 6.0 * mc.jitter_s, 0.0) if mc.enabled else 0.0
+        self.least_arrival_ticks = max(1, math.ceil(least_s / self.dt - 1e-9))
         # Message stamps: simulated time on sim time, else the wall clock at t = 0 plus it.
         self.t0 = 0.0 if options.sim_time else time.time()
         self.accept_commands = True
@@ -447,9 +473,10 @@ class _Served:
         m[i] = True
         return m
 
-    def handle_inbox(self) -> None:
+    def handle_inbox(self, until: float = math.inf) -> None:
+        """Hand the messages that arrived by ``until`` (perf_counter s) to the world."""
         w, t = self.world, self.world.t_s
-        for kind, i, msg in self.bridge.inbox.drain():
+        for kind, i, msg in self.bridge.inbox.drain(until):
             if kind == "silence":
                 wanted = {b.strip() for b in str(msg.data).split(",") if b.strip()}
                 bodies = [tp.body for tp in self.bridge.topics]
@@ -488,36 +515,93 @@ class _Served:
                     w.emergency(self._mask(i))
                 self.rec.record_request(t, name, "reset")
 
-    def tick(self) -> None:
-        """Commands in, one physics tick, then what the drivers publish at this time."""
+    def tick(self, until: float = math.inf) -> None:
+        """Commands in, one physics tick, then what the drivers publish at this time.
+
+        Args:
+            until: the wall clock (perf_counter s) at which this tick starts: the commands
+                that arrived by then are applied (all, without pacing).
+        """
         w = self.world
-        self.handle_inbox()
+        if self.bridge.inbox.ready(until):
+            self.handle_inbox(until)
         while self.silence_plan and self.silence_plan[0][0] <= w.t_s:
             _, i = self.silence_plan.pop(0)
             self.silenced[i] = True
             log.info("t=%.2f s: mocap of %s silenced", w.t_s, self.names[i])
-        if w.is_tick("mocap"):
+        if w.tick % self.mocap_div == 0:
             pos, quat = w.poses()
-            self.emulator.capture(w.t_s, pos, quat)
+            captured = self.emulator.capture(w.t_s, pos, quat)
+            for a in captured.arrival_time_s.tolist():
+                heapq.heappush(self.arrivals, a)
         for event in w.step():
             self.stats.crashes.append(f"t={event.t_s:.2f} s {event.name}: {event.reason}")
         t = w.t_s
         self.bridge.publish_clock(t)
-        frames = self.emulator.arrived(t)
-        if len(frames):
-            if self.silenced.any():
-                frames = frames.select(~self.silenced[frames.body_index])
-            if len(frames):
-                self.bridge.publish_frames(frames, self.t0)
-                self.rec.record_frames(frames)
-                self.stats.published["pose+tf"] += len(frames)
+        arrivals = self.arrivals
+        if arrivals and arrivals[0] <= t:
+            # The emulator's own test (arrival <= now): the same frames as asking every tick.
+            while arrivals and arrivals[0] <= t:
+                heapq.heappop(arrivals)
+            self._publish_frames(self.emulator.arrived(t))
+        state = None
         if t + 1e-9 >= self.next_nav:
             self.next_nav += self.nav_period
             state = w.state()
             self.bridge.publish_telemetry(self.telemetry.update(state, w.motor_thrust_n), self.t0)
             self.stats.published["navdata+imu+odometry"] += w.n
-        if w.is_tick("ground_truth"):
-            self.rec.record_ground_truth(t, w.state())
+        if w.tick % self.truth_div == 0:
+            self.rec.record_ground_truth(t, w.state() if state is None else state)
+
+    def _publish_frames(self, frames: FrameBatch) -> None:
+        if len(frames) and self.silenced.any():
+            frames = frames.select(~self.silenced[frames.body_index])
+        if len(frames):
+            self.bridge.publish_frames(frames, self.t0)
+            self.rec.record_frames(frames)
+            self.stats.published["pose+tf"] += len(frames)
+
+    def first_tick_at(self, t_s: float) -> int:
+        """The first tick whose time (``tick * dt``, as the world counts) is >= ``t_s``."""
+        dt = self.dt
+        k = math.ceil(t_s / dt)
+        while k * dt < t_s:
+            k += 1
+        while (k - 1) * dt >= t_s:
+            k -= 1
+        return k
+
+    def publishing_ticks(self, stop: int) -> list[int]:
+        """The ticks after the current one, up to ``stop``, that publish (or may), in order.
+
+        The next navdata, the known arrivals, the earliest arrival of the next capture (it
+        may publish); every tick on sim time (``/clock``).
+        """
+        k = self.world.tick
+        if self.options.sim_time:
+            return [min(k + 1, stop), min(k + 2, stop)]
+        nav = self.first_tick_at(self.next_nav - 1e-9)
+        ticks = {nav, self.first_tick_at(self.next_nav + self.nav_period - 1e-9)}
+        ticks.update(self.first_tick_at(a) for a in self.arrivals)
+        capture = -(-k // self.mocap_div) * self.mocap_div  # the next capture tick >= k
+        ticks.add(capture + self.least_arrival_ticks)
+        return sorted({min(max(j, k + 1), stop) for j in ticks})
+
+    def plan(self, stop: int) -> tuple[float, int]:
+        """The next wake-up: ``(simulated time to wake at, last tick to compute)``.
+
+        A tick's messages go out within one tick before their time, as a loop that steps a
+        tick then sleeps until its time publishes them. So one wake-up serves the next
+        publishing tick ``p`` and, when ``p + 1`` publishes too (the two bodies' frames of one
+        capture often arrive a tick apart), that one: the batch wakes at ``p``'s time and
+        computes through ``p + 1``; a lone ``p`` wakes at ``p - 1``'s time, as before. The
+        ticks in between are computed at the wake-up (their commands by arrival time).
+        """
+        ticks = self.publishing_ticks(stop)
+        p = ticks[0]
+        if len(ticks) > 1 and ticks[1] == p + 1:
+            return p * self.dt, p + 1
+        return (p - 1) * self.dt, p
 
     def slip(self, sim_s: float) -> None:
         """The pace dropped ``sim_s`` simulated seconds: wall-clock stamps move on by as much."""
@@ -564,6 +648,10 @@ class _Pacer:
             if self.on_slip is not None:
                 self.on_slip(lag * self.factor)
             log.warning("t=%.2f s: %.2f s behind the wall clock; pace re-anchored", t_s, lag)
+
+    def wall_at(self, t_s: float) -> float:
+        """The wall clock (perf_counter s) at which simulated time ``t_s`` is due."""
+        return self.wall0 + (t_s - self.t0_s) / self.factor
 
     def elapsed(self) -> float:
         return time.perf_counter() - self.wall0 + self.stats.slipped_s
@@ -647,37 +735,35 @@ def _run(
     served.bridge.publish_clock(0.0)
     while served.world.t_s < WARMUP_S:
         served.tick()
-    cpu0 = _cpu_s()
-    writer_pid = getattr(served.rec.writer, "pid", None)
-    writer0 = _proc_cpu_s(writer_pid)
-    pacer = _Pacer(options.real_time_factor, stats, served.world.t_s, served.slip)
-    if not options.sim_time:
-        served.t0 = time.time() - served.world.t_s  # stamps: the wall clock from here on
     world = served.world
     end = math.inf if options.duration_s is None else options.duration_s
+    # The loop's condition (t < end - 1e-9) as a tick: the first tick not served.
+    end_tick = 2**62 if math.isinf(end) else served.first_tick_at(end - 1e-9)
     with _SignalFlag() as flag:
         served.bridge.set_ready(True)
         if on_ready is not None:
             on_ready()
-        while world.t_s < end - 1e-9 and flag.exc is None:
-            served.tick()
-            pacer.wait(world.t_s)
+        # The pace starts at the first paced tick: what arrived while getting ready (a
+        # take-off sent as soon as the ready parameter was seen) is the first tick's.
+        cpu0 = _cpu_s()
+        writer_pid = getattr(served.rec.writer, "pid", None)
+        writer0 = _proc_cpu_s(writer_pid)
+        pacer = _Pacer(options.real_time_factor, stats, world.t_s, served.slip)
+        if not options.sim_time:
+            served.t0 = time.time() - world.t_s  # stamps: the wall clock from here on
+        _serve_until(served, pacer, end_tick, lambda: flag.exc is not None)
         stats.ended_by = "duration" if flag.exc is None else (str(flag.exc) or "SIGINT")
         if flag.exc is not None:
             log.warning("%s: landing every drone", stats.ended_by)
         # Land: the drones come down on their own firmware, the graph still sees them.
         served.accept_commands = False
         world.land()
-        t_stop = world.t_s + LAND_TIMEOUT_S
         try:
-            while not served.all_down() and world.t_s < t_stop:
-                served.tick()
-                pacer.wait(world.t_s)
+            stop = served.first_tick_at(world.t_s + LAND_TIMEOUT_S)
+            _serve_until(served, pacer, stop, served.all_down)
             # Two more navdata periods so subscribers see the landed state.
-            t_last = world.t_s + 2.0 / NAVDATA_HZ
-            while world.t_s < t_last:
-                served.tick()
-                pacer.wait(world.t_s)
+            _serve_until(served, pacer, served.first_tick_at(world.t_s + 2.0 / NAVDATA_HZ))
+            pacer.wait(world.t_s)  # the last tick's time, as the wall time served
         except (KeyboardInterrupt, Interrupted):
             log.warning("second signal: stopping before every drone is down")
         signal_exc = flag.exc
@@ -690,6 +776,24 @@ def _run(
         # The figures ride on the signal's exception to the command, which writes them.
         signal_exc.serve_stats = stats  # type: ignore[attr-defined]
         raise signal_exc
+
+
+def _serve_until(
+    served: _Served, pacer: _Pacer, stop: int, done: Callable[[], bool] | None = None
+) -> None:
+    """Serve, paced, up to tick ``stop`` or until ``done()`` after a tick.
+
+    One sleep per wake-up of :meth:`_Served.plan`, not per physics tick: a wake-up costs
+    far more than its sleep (the loop's code and data come back cold from the caches).
+    """
+    world = served.world
+    while world.tick < stop and not (done is not None and done()):
+        wake_s, last = served.plan(stop)
+        pacer.wait(wake_s)
+        while world.tick < last:
+            served.tick(pacer.wall_at(world.t_s))
+            if done is not None and done():
+                return
 
 
 def _proc_cpu_s(pid: int | None) -> float:
