@@ -56,9 +56,9 @@ from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, get_typestore
 from rosbags.typesys.store import Typestore
 
-from mocap.bags.messages import ROS1_PRESERIALISED, expand_group
+from mocap.bags.groups import ROS1_PRESERIALISED, expand_group
 from mocap.bags.salvage import salvage_counts
-from scenarios import InputError
+from scenarios.errors import InputError
 
 log = logging.getLogger(__name__)
 

@@ -10,10 +10,12 @@ while the main thread imports, so the parent never waits on a full socket at sta
 Protocol (pickled tuples, one per ``send_bytes``), parent to child:
 
 - ``("open", path, fmt)``: create the bag (first message);
-- ``("batch", new_topics, items)``: ``new_topics`` ``[(tid, topic, msgtype)]`` defined since
-  the last batch, ``items`` in call order, each one message ``(tid, stamp_ns, data)``
-  (``data`` the bytes in the bag's encoding) or a group ``(kind, tids, payload)`` expanded
-  here by :func:`mocap.bags.messages.expand_group` (its topic indices point into ``tids``);
+- ``("batch", new_topics, items)``: ``new_topics`` ``[(tid, topic, msgtype, definitions)]``
+  defined since the last batch, with the typestore definitions (``Typestore.fielddefs``
+  entries) of ``msgtype`` and the types it nests that were not sent before; ``items`` in
+  call order, each one message ``(tid, stamp_ns, data)`` (``data`` the bytes in the bag's
+  encoding) or a group ``(kind, tids, payload)`` expanded here by
+  :func:`mocap.bags.groups.expand_group` (its topic indices point into ``tids``);
 - ``("close",)``: close the bag and reply.
 
 Child to parent: ``("error", exc)`` as soon as a call fails (the child then closes the bag,
@@ -22,12 +24,15 @@ SIGINT and SIGTERM are ignored: the child ends when the parent closes (or, dying
 its end of the connection, and then closes the bag so that it stays readable.
 
 Only the standard library is imported at module level (see above), and the child imports
-``mocap.bags.bagfile`` and ``mocap.bags.messages`` without the ``mocap`` package's ``__init__``.
+``mocap.bags.bagfile`` and ``mocap.bags.groups`` without the ``__init__`` of ``mocap``,
+``mocap.bags`` and ``scenarios``, and registers the parent's definitions in an empty typestore
+instead of importing rosbags' ROS 2 stores: 0.35 s of start-up (CPU) instead of 0.8 s.
 """
 
 from __future__ import annotations
 
 import contextlib
+import importlib.util
 import os
 import pickle
 import signal
@@ -65,17 +70,27 @@ def _yield_to_the_recorder() -> None:
             os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
 
 
-def _import_mocap_without_its_init() -> None:
-    """Make ``mocap``'s submodules importable without ``mocap/__init__.py``.
+def _import_packages_without_their_init() -> None:
+    """Make the submodules this process needs importable without their packages' ``__init__``.
 
-    The package's ``__init__`` imports the emulator and the filters (filterpy, scipy): 0.6 s
-    of a 0.9 s start-up this process does not need. A bare package module over the same
-    folder lets ``mocap.bags.bagfile`` and ``mocap.bags.messages`` import alone (0.3 s).
+    ``mocap/__init__.py`` imports the emulator and the filters (filterpy, scipy), and
+    ``mocap/bags/__init__.py`` the readers and this writer's parent side; ``scenarios/__init__.py``
+    the scenario model (pydantic): about 0.3 s of CPU of a 0.7 s start-up that this process
+    does not need. A bare package module over each folder lets ``mocap.bags.bagfile``,
+    ``mocap.bags.groups`` and ``scenarios.errors`` import alone.
     """
-    if "mocap" not in sys.modules:
-        package = types.ModuleType("mocap")
-        package.__path__ = [str(Path(__file__).resolve().parent)]
-        sys.modules["mocap"] = package
+    bags = Path(__file__).resolve().parent
+    spec = importlib.util.find_spec("scenarios")  # found on the path, not imported
+    folders = {
+        "mocap": [str(bags.parent)],
+        "mocap.bags": [str(bags)],
+        "scenarios": [] if spec is None else list(spec.submodule_search_locations or ()),
+    }
+    for name, path in folders.items():
+        if name not in sys.modules and path:
+            package = types.ModuleType(name)
+            package.__path__ = path
+            sys.modules[name] = package
 
 
 _HANDED_OVER = b""  # the reader thread's last item: read the connection itself from now on
@@ -165,9 +180,13 @@ def main(fd: int, search_path: str = "") -> None:
 
     if search_path:
         sys.path[:] = search_path.split(os.pathsep)
-    _import_mocap_without_its_init()
-    from mocap.bags import messages
+    _import_packages_without_their_init()
+    from rosbags.typesys import Stores, get_typestore
+
+    from mocap.bags import groups
     from mocap.bags.bagfile import BagWriter
+
+    store = get_typestore(Stores.EMPTY)  # the parent's definitions, as its topics come
 
     writer: BagWriter | None = None
     topics: dict[int, tuple[str, str]] = {}
@@ -187,12 +206,14 @@ def main(fd: int, search_path: str = "") -> None:
                 continue  # drain: the parent learns of the error and stops
             try:
                 if kind == "open":
-                    writer = BagWriter(Path(msg[1]), msg[2], messages.typestore())
+                    writer = BagWriter(Path(msg[1]), msg[2], store)
                     writer.open()
                     inbox.hand_over()  # started: the main thread reads from now on
                 elif kind == "batch":
                     assert writer is not None
-                    for tid, topic, msgtype in msg[1]:
+                    for tid, topic, msgtype, definitions in msg[1]:
+                        if definitions:
+                            store.register(definitions)
                         topics[tid] = (topic, msgtype)
                     write_raw, encoding = writer.write_raw, writer.encoding
                     for item in msg[2]:
@@ -200,8 +221,8 @@ def main(fd: int, search_path: str = "") -> None:
                             topic, msgtype = topics[item[0]]
                             write_raw(topic, msgtype, item[1], item[2])
                             continue
-                        kind, tids, payload = item  # a group (mocap.bags.messages.expand_group)
-                        for i, stamp, data in messages.expand_group(encoding, kind, payload):
+                        kind, tids, payload = item  # a group (mocap.bags.groups.expand_group)
+                        for i, stamp, data in groups.expand_group(encoding, kind, payload):
                             topic, msgtype = topics[tids[i]]
                             write_raw(topic, msgtype, stamp, data)
                 else:

@@ -3,7 +3,8 @@
 :class:`ProcessBagWriter` has :class:`mocap.bags.bagfile.BagWriter`'s interface; the recording
 process only serialises each message (``write``) or takes its bytes (``write_raw``), and
 hands them over in batches to a child process (:mod:`mocap.bags.writer_child`) that owns the real
-``BagWriter`` (the project's typestore, :func:`mocap.bags.messages.typestore`) and writes them::
+``BagWriter`` (with the definitions of the project's typestore, :func:`mocap.bags.messages.typestore`,
+of the types written) and writes them::
 
     with ProcessBagWriter(path, "mcap") as bag:         # opened; closed readable on exit
         bag.write_raw("/ardrone1/cmd_vel", "geometry_msgs/msg/Twist", stamp_ns, data)
@@ -44,7 +45,13 @@ from rosbags.typesys.store import Typestore
 
 from mocap.bags import messages as msgs
 from mocap.bags import writer_child as bag_child
-from mocap.bags.bagfile import BagFormat, check_format, header_first_only, serialize_message
+from mocap.bags.bagfile import (
+    BagFormat,
+    _closure,
+    check_format,
+    header_first_only,
+    serialize_message,
+)
 from scenarios import InputError
 from scenarios.stop_signals import signals_deferred
 
@@ -115,7 +122,9 @@ class ProcessBagWriter:
         self._topics: dict[str, tuple[int, str, bool]] = {}
         self._names: list[str] = []
         self._counts: list[int] = []
-        self._new: list[tuple[int, str, str]] = []
+        # New topics since the last batch: (tid, topic, msgtype, definitions not sent yet).
+        self._new: list[tuple[int, str, str, dict[str, Any]]] = []
+        self._defined: set[str] = set()  # message types whose definitions the child has
         # Items: (tid, stamp_ns, bytes) or a group (kind, tids, payload); _pending messages.
         self._buf: list[tuple[Any, ...]] = []
         self._pending = 0
@@ -275,8 +284,19 @@ class ProcessBagWriter:
         self._topics[topic] = entry
         self._names.append(topic)
         self._counts.append(0)
-        self._new.append((entry[0], topic, msgtype))
+        self._new.append((entry[0], topic, msgtype, self._definitions(msgtype)))
         return entry
+
+    def _definitions(self, msgtype: str) -> dict[str, Any]:
+        """The typestore definitions of ``msgtype`` and the types it nests, less those sent.
+
+        The child registers them in an empty typestore: importing rosbags' ROS 2 stores would
+        take a third of its start-up.
+        """
+        fielddefs = self.typestore.fielddefs
+        new = {t: fielddefs[t] for t in _closure(self.typestore, msgtype, known=self._defined)}
+        self._defined.update(new)
+        return new
 
     def write_raw(self, topic: str, msgtype: str, stamp_ns: int, data: bytes) -> None:
         """Hand over one message already serialised in this bag's :attr:`encoding`.

@@ -34,6 +34,12 @@ def _contents(path: Path) -> tuple[dict[str, str], list[tuple[str, int, bytes]]]
     return types, rows
 
 
+def _definitions(path: Path) -> dict[str, tuple[str, str, str]]:
+    """{topic: (type, message definition text, digest)} as the bag stores them."""
+    with open_bag(path) as bag:
+        return {c.topic: (c.msgtype, c.msgdef.data, c.digest) for c in bag._reader.connections}
+
+
 def _per_topic(rows: list[tuple[str, int, bytes]]) -> dict[str, list[tuple[int, bytes]]]:
     out: dict[str, list[tuple[int, bytes]]] = {}
     for topic, stamp, data in rows:
@@ -96,9 +102,14 @@ def test_a_flight_recorded_through_both_writers_gives_the_same_bag(tmp_path, fmt
             )  # fmt: skip
             r.record_request(0.6, NAMES[:1], "land")
         assert a.counts == b.counts
+        assert a.path is not None and b.path is not None
         paths = (a.path, b.path)
     (types_a, rows_a), (types_b, rows_b) = (_contents(p) for p in paths)
     assert types_a == types_b
+    # The same definitions (the child registers the parent's in an empty typestore).
+    defs = _definitions(paths[0])
+    assert defs == _definitions(paths[1])
+    assert "int32[] joint_state" in defs[msgs.DECISION_TOPIC][1]
     assert {msgs.estimate_topic("ardrone2"), msgs.DECISION_TOPIC} <= set(types_a)
     assert len(rows_a) > 300
     per_a, per_b = _per_topic(rows_a), _per_topic(rows_b)
