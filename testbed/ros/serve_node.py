@@ -89,7 +89,8 @@ PACE_SLACK_S = 0.002
 # message to a thread per subscriber and then yields the CPU (``time.sleep(0)`` in
 # rospy.impl.tcpros_pubsub.QueuedConnection.write_data), which on a loaded machine costs
 # milliseconds per message and made serve fall behind; a subscriber's socket buffer takes
-# far more than a tick's few hundred bytes.
+# far more than a tick's few hundred bytes. Serve writes its wire bytes to the publishers'
+# connections itself (:func:`testbed.ros.wire.publish_raw`).
 PUBLISHER_QUEUE = None
 
 
@@ -304,13 +305,8 @@ class DriverBridge:
             wire.OdometryPacker(o, b) for o, b in zip(self.odom_frame, self.base_frame, strict=True)
         ]
 
-        def raw(cls: Any, n: int) -> list[wire.RawMessage]:
-            return [wire.RawMessage(cls._md5sum) for _ in range(n)]
-
-        n = len(self.topics)
-        self._raw_pose, self._raw_nav = raw(self.m_pose, n), raw(self.navdata_cls, n)
-        self._raw_imu, self._raw_odom = raw(self.m_imu, n), raw(self.m_odom, n)
-        self._raw_tf, self._raw_clock = raw(self.m_tf, 1)[0], raw(self.m_clock, 1)[0]
+        # Held messages (:meth:`hold`): (publisher, bytes) in publishing order.
+        self._held: list[tuple[Any, bytes]] | None = None
 
     def _on(self, key: tuple[str, int]) -> Callable[[Any], None]:
         kind, index = key
@@ -324,11 +320,30 @@ class DriverBridge:
     def publish_clock(self, t_s: float) -> None:
         """Publish ``/clock`` at ``t_s`` (with ``/use_sim_time`` only)."""
         if self.clock is not None:
-            self._publish(self.clock, self._raw_clock, wire.pack_clock(wire.stamp_of(t_s)))
+            self._publish(self.clock, wire.pack_clock(wire.stamp_of(t_s)))
 
-    def _publish(self, pub: Any, raw: wire.RawMessage, data: bytes) -> None:
-        raw.data = data
-        pub.publish(raw)
+    def hold(self) -> None:
+        """Keep what is published until :meth:`flush` (the ticks of one wake-up).
+
+        Sent back to back, a batch's messages wake their subscribers once: a message sent
+        to an idle subscriber costs several times one sent while it is awake.
+        """
+        if self._held is None:
+            self._held = []
+
+    def flush(self) -> None:
+        """Send the held messages, in the order they were published, and stop holding."""
+        held, self._held = self._held, None
+        if held:
+            send = wire.publish_raw
+            for pub, data in held:
+                send(pub.impl, data)
+
+    def _publish(self, pub: Any, data: bytes) -> None:
+        if self._held is not None:
+            self._held.append((pub, data))
+        else:
+            wire.publish_raw(pub.impl, data)
 
     def _seq(self, key: tuple[str, int]) -> int:
         # rospy numbers a published header's seq per publisher from 1; so do the packers.
@@ -350,10 +365,10 @@ class DriverBridge:
         for k, i in enumerate(idx):
             stamp = wire.stamp_of(t0_s + cap[k])
             data = self._pose_packer.pack(self._seq(("pose", i)), stamp, pos[k], quat[k])
-            self._publish(self.pose[i], self._raw_pose[i], data)
+            self._publish(self.pose[i], data)
             transforms.append((i, stamp, pos[k], quat[k]))
         if transforms:
-            self._publish(self.tf, self._raw_tf, self._tf_packer.pack(transforms))
+            self._publish(self.tf, self._tf_packer.pack(transforms))
         return len(idx)
 
     def publish_telemetry(self, tel: Telemetry, t0_s: float) -> None:
@@ -385,15 +400,15 @@ class DriverBridge:
                 motors[i],
                 tm_us,
             )
-            self._publish(self.navdata[i], self._raw_nav[i], nd)
+            self._publish(self.navdata[i], nd)
             imu = self._imu_packer[i].pack(
                 self._seq(("imu", i)), stamp, quat[i], rates[i], acc_m_s2[i]
             )
-            self._publish(self.imu[i], self._raw_imu[i], imu)
+            self._publish(self.imu[i], imu)
             od = self._odom_packer[i].pack(
                 self._seq(("odometry", i)), stamp, odom[i], quat[i], v_body[i], rates[i]
             )
-            self._publish(self.odom[i], self._raw_odom[i], od)
+            self._publish(self.odom[i], od)
 
     def set_ready(self, ready: bool) -> None:
         """Set (or delete) the ready parameter."""
@@ -786,14 +801,18 @@ def _serve_until(
     One sleep per wake-up of :meth:`_Served.plan`, not per physics tick: a wake-up costs
     far more than its sleep (the loop's code and data come back cold from the caches).
     """
-    world = served.world
+    world, bridge = served.world, served.bridge
     while world.tick < stop and not (done is not None and done()):
         wake_s, last = served.plan(stop)
         pacer.wait(wake_s)
-        while world.tick < last:
-            served.tick(pacer.wall_at(world.t_s))
-            if done is not None and done():
-                return
+        bridge.hold()
+        try:
+            while world.tick < last:
+                served.tick(pacer.wall_at(world.t_s))
+                if done is not None and done():
+                    return
+        finally:
+            bridge.flush()
 
 
 def _proc_cpu_s(pid: int | None) -> float:

@@ -3,10 +3,11 @@
 ``testbed serve`` publishes about 700 messages a second for two drones; building each as a
 genpy object and serialising it field by field cost more than the world's physics. Here each
 message is one :class:`struct.Struct` pack of the values serve has at hand, and
-:class:`RawMessage` hands those bytes to a normal rospy publisher (of the real message
-class, so the topic's type, md5 and connection header are the driver's). The bytes are
-exactly what genpy writes for the same message: ``tests/testbed/ros/test_serve_wire.py``
-pins every packer to genpy's ``serialize``.
+:func:`publish_raw` writes those bytes to the subscribers of a normal rospy publisher (of
+the real message class, so the topic's type, md5 and connection header are the driver's).
+The bytes are exactly what genpy writes for the same message:
+``tests/testbed/ros/test_serve_wire.py`` pins every packer to genpy's ``serialize`` and
+:func:`publish_raw` to rospy's own publish.
 
 ROS 1 serialisation (little-endian, no padding): ``time`` = uint32 secs, uint32 nsecs;
 ``string`` = uint32 length + UTF-8 bytes; ``Header`` = uint32 seq, time stamp, string
@@ -16,10 +17,14 @@ Covariances (Imu, Odometry) are zeros, as serve filled them before: "unknown".
 
 from __future__ import annotations
 
+import contextlib
+import logging
 import math
 import struct
 from collections.abc import Sequence
-from dataclasses import dataclass
+from typing import Any
+
+log = logging.getLogger(__name__)
 
 _TIME = struct.Struct("<II")
 _SEQ_STAMP = struct.Struct("<III")
@@ -47,21 +52,29 @@ def stamp_of(t_s: float) -> tuple[int, int]:
     return int(secs), int(nsecs)
 
 
-@dataclass
-class RawMessage:
-    """Serialised message bytes that rospy publishes as a message of md5 ``_md5sum``.
+def publish_raw(impl: Any, data: bytes) -> None:
+    """Send one serialised message to every subscriber of a rospy publisher.
 
-    rospy's ``Publisher.publish`` accepts any object with the publisher's md5 and calls its
-    ``serialize(buff)``; it fills a header's ``seq`` only on classes with ``_has_header``,
-    which this is not: the packers write the seq themselves.
+    ``impl`` is the publisher's ``rospy.topics._PublisherImpl`` (``Publisher.impl``). Each
+    connection gets the TCPROS frame rospy's ``publish`` writes (uint32 length + the bytes),
+    through the connection's own ``write_data`` (its statistics count it), without the rest
+    of rospy's per-message work (argument checks, a lock, a ``BytesIO``, the header hook): at
+    serve's rate that was a third of its publishing cost. The packers number the headers'
+    seq themselves, as rospy would. A connection that fails is closed, as rospy closes it
+    (which removes it from the topic); the others still get the message.
     """
-
-    _md5sum: str
-    data: bytes = b""
-
-    def serialize(self, buff: object) -> None:
-        """Write the bytes to rospy's buffer (``io.BytesIO``)."""
-        buff.write(self.data)  # type: ignore[attr-defined]
+    conns = impl.connections
+    if not conns or impl.closed:
+        return
+    frame = _U32.pack(len(data)) + data
+    impl.message_data_sent += len(frame)
+    for c in conns:
+        try:
+            c.write_data(frame)
+        except Exception as exc:  # rospy's own rule: any failure ends that connection
+            log.debug("%s: connection %s ended: %s", impl.resolved_name, c.endpoint_id, exc)
+            with contextlib.suppress(Exception):  # closing a broken connection may fail too
+                c.close()
 
 
 class _Header:

@@ -119,3 +119,60 @@ def test_clock() -> None:
     msg = graph.Clock()
     msg.clock.secs, msg.clock.nsecs = 12, 500
     assert wire.pack_clock((12, 500)) == _genpy_bytes(msg)
+
+
+def _publisher_with_connections(topic: str, n: int) -> tuple[Any, list[Any]]:
+    """A rospy publisher implementation with ``n`` TCPROS connections over socket pairs.
+
+    Returns the implementation and the subscriber ends of the sockets.
+    """
+    import socket
+
+    topics = import_ros_module("rospy.topics")
+    tcpros = import_ros_module("rospy.impl.tcpros_pubsub")
+    geometry = import_ros_module("geometry_msgs.msg")
+    impl = topics._PublisherImpl(topic, geometry.PoseStamped)
+    peers = []
+    for k in range(n):
+        ours, theirs = socket.socketpair()
+        theirs.settimeout(5.0)
+        transport = import_ros_module("rospy.impl.tcpros_base").TCPROSTransport(
+            tcpros.TCPROSPub(topic, geometry.PoseStamped), topic
+        )
+        transport.set_socket(ours, f"subscriber{k}")
+        impl.add_connection(transport)
+        peers.append(theirs)
+    return impl, peers
+
+
+def _read(sock: Any, n: int) -> bytes:
+    out = b""
+    while len(out) < n:
+        chunk = sock.recv(n - len(out))
+        assert chunk, "connection closed"
+        out += chunk
+    return out
+
+
+def test_publish_raw_writes_what_rospy_publish_writes() -> None:
+    geometry = import_ros_module("geometry_msgs.msg")
+    impl, (peer,) = _publisher_with_connections("/pose", 1)
+    msg = geometry.PoseStamped()
+    _stamp(msg.header, 0, (5, 123), "world")
+    msg.pose.position.x = 1.5
+    impl.publish(msg)  # rospy numbers the header: seq 1
+    expected = _read(peer, 4 + len(_genpy_bytes(msg)))
+    wire.publish_raw(impl, wire.PosePacker("world").pack(1, (5, 123), [1.5, 0, 0], [0, 0, 0, 0]))
+    assert _read(peer, len(expected)) == expected
+    assert impl.connections[0].stat_num_msg == 2  # the connection's statistics count it
+
+
+def test_publish_raw_drops_a_broken_connection_and_still_serves_the_others() -> None:
+    impl, (gone, alive) = _publisher_with_connections("/pose", 2)
+    gone.close()
+    data = wire.PosePacker("world").pack(1, (5, 123), [1.0, 2.0, 3.0], [0, 0, 0, 1])
+    wire.publish_raw(impl, data)
+    assert _read(alive, 4 + len(data)) == len(data).to_bytes(4, "little") + data
+    assert [c.endpoint_id for c in impl.connections] == ["subscriber1"]
+    wire.publish_raw(impl, data)  # no error with the connection gone
+    assert _read(alive, 4 + len(data))[4:] == data
