@@ -23,8 +23,17 @@ policy, seed and episodes, so the same flight):
   target, 40x, leaves 25 ms per simulated second for all of them together).
 
 ``cpu_*`` divide by the trial process's CPU time instead of wall time, steadier on a shared
-machine; the bag writer process's CPU (on the other core) is ``writer_cpu_ms_per_sim_s``.
-A warm-up trial runs first; the two cases then take turns, best of two (one with ``--quick``).
+machine (``live_cpu_cost_fraction`` = ``1 - cpu_rtf_trial_live / cpu_rtf_trial_full``: the live
+view's CPU in the trial process, its thread's and the server's, without the other processes'
+contention); the bag writer process's CPU (on the other core) is ``writer_cpu_ms_per_sim_s``.
+
+A warm-up trial runs first. The full and the live trial then take turns :data:`LIVE_REPEATS`
+times, in alternating order, and each keeps its best; the other cases take turns
+:data:`REPEATS` times (once each with ``--quick``). Why so many turns for full and live: the
+live view costs a few per cent, while a flight of ~3 s on a machine shared with other work
+swings by a third from one run to the next (another process's burst of CPU lands on one
+flight and not the other); the best of four of each is the flight that such bursts missed,
+and the alternating order gives neither case the quieter end of a drifting load.
 Target: ``rtf_trial_full`` >= 40 on 2 cores.
 """
 
@@ -58,6 +67,8 @@ NAME = "trial"
 HELP = "real-time factor of the full two-drone HIL trial, without recording, and vs bare physics"
 TARGET_RTF = 40.0
 REPEATS = 2
+# Turns of the full and the live trial (see the module doc), one with --quick.
+LIVE_REPEATS = 4
 
 # (class, method, part) timed in the instrumented run.
 PARTS: tuple[tuple[type, str, str], ...] = (
@@ -175,33 +186,38 @@ def run(args: argparse.Namespace) -> dict[str, float]:
         (root / "policy").mkdir()
         prepare_team(s, None, root / "policy")
         policy = root / "policy" / "policy.npz"
-        cases = (
-            ("full", s),
+        others = (
             ("no_recording", with_overrides(s, {"recording.enabled": False})),
             ("filterpy_filters", with_overrides(s, {"filter.backend": "filterpy"})),
         )
         # A first trial warms caches (imports, typestores, PyBullet); then the cases take turns
-        # and each keeps its best, since the machine is shared.
+        # and each keeps its best, since the machine is shared (see the module doc).
         (root / "warm").mkdir()
         fly(s, policy, root / "warm", 1)
         best: dict[str, tuple[float, float, float, float]] = {}
-        for rep in range(1 if args.quick else REPEATS):
-            for label, scenario in cases:
+        pairs, repeats = (1, 1) if args.quick else (LIVE_REPEATS, REPEATS)
+        for rep in range(max(pairs, repeats)):
+            turns: list[tuple[str, Scenario]] = []
+            if rep < pairs:
+                turns += [("full", s), ("live", s)] if rep % 2 == 0 else [("live", s), ("full", s)]
+            if rep < repeats:
+                turns += others
+            for label, scenario in turns:
                 folder = root / f"{label}{rep}"
                 folder.mkdir()
-                flown = fly(scenario, policy, folder, episodes)
+                if label == "live":
+                    flown = fly_live(scenario, policy, folder, episodes)
+                else:
+                    flown = fly(scenario, policy, folder, episodes)
                 if label not in best or flown[1] < best[label][1]:
                     best[label] = flown
-            (root / f"live{rep}").mkdir()
-            flown = fly_live(s, policy, root / f"live{rep}", episodes)
-            if "live" not in best or flown[1] < best["live"][1]:
-                best["live"] = flown
         for label, (sim, wall, cpu, _) in best.items():
             out[f"rtf_trial_{label}"] = sim / wall
             out[f"cpu_rtf_trial_{label}"] = sim / max(cpu, 1e-9)
             out[f"sim_s_trial_{label}"] = sim
         # --live with a viewer watching costs this fraction of the full trial's speed.
         out["live_cost_fraction"] = 1.0 - out["rtf_trial_live"] / out["rtf_trial_full"]
+        out["live_cpu_cost_fraction"] = 1.0 - out["cpu_rtf_trial_live"] / out["cpu_rtf_trial_full"]
         # The bag writer's own CPU, on the other core (start-up and imports included).
         out["writer_cpu_ms_per_sim_s"] = 1e3 * best["full"][3] / best["full"][0]
         bare_s = 2.0 if args.quick else 20.0

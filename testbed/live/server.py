@@ -497,6 +497,8 @@ class LiveView:
         pending, self._commands = self._commands, []
         done: set[str] = set()
         for t_s, names, cmd in reversed(pending):
+            if done.issuperset(names):  # older than each of its drones' latest (most calls)
+                continue
             rows = np.asarray(cmd).reshape(-1, 4).tolist()
             for n, c in zip(names, rows, strict=True):
                 if n in done:

@@ -50,9 +50,12 @@ def _free_port() -> int:
 
 
 async def _watch(
-    port: int, deadline_s: float, enough: Callable[[dict[str, list[bytes]]], bool] | None = None
+    port: int,
+    deadline_s: float,
+    enough: Callable[[dict[str, list[bytes]]], bool] | None = None,
+    topics: tuple[str, ...] = ("/scene", "/tf"),
 ) -> dict[str, list[bytes]]:
-    """Connect (retrying until the server is up), subscribe to /scene and /tf, collect.
+    """Connect (retrying until the server is up), subscribe to ``topics``, collect.
 
     Until ``enough(got)`` (default :func:`_seen_all`), the deadline, or the server's end.
     """
@@ -66,7 +69,7 @@ async def _watch(
             if time.monotonic() > end:
                 raise
             await asyncio.sleep(0.1)
-    got: dict[str, list[bytes]] = {"/scene": [], "/tf": []}
+    got: dict[str, list[bytes]] = {t: [] for t in topics}
     channels: dict[str, dict] = {}
     subs: dict[int, str] = {}
     pending: list[dict] = []
@@ -393,3 +396,41 @@ def test_a_decision_places_each_uavs_waypoint_at_its_cell_centre() -> None:
         2 * g.level_height_m,
     )
     assert list(sc.decision_waypoints(s, cells[1:], ("ardrone2",))) == ["ardrone2"]
+
+
+def test_each_drones_latest_command_goes_out_in_the_next_burst() -> None:
+    """Commands kept since the last burst, some calls naming one drone only: a real client on
+    ``/cmd/<name>`` gets each drone's latest row, in the drone's order of axes."""
+    s = load_scenario("lab_2drone")
+    a1, a2 = (u.name for u in s.uavs)
+    topics = (f"/cmd/{a1}", f"/cmd/{a2}")
+    live = start_live(0)
+    got: dict[str, list[bytes]] = {}
+    client = threading.Thread(
+        target=lambda: got.update(
+            asyncio.run(_watch(live.port, 30.0, lambda g: all(g[t] for t in topics), topics))
+        )
+    )
+    try:
+        client.start()
+        view = LiveView(live, s, clock=lambda: 0.0)  # no burst but the one flushed below
+        deadline = time.monotonic() + 30.0
+        while not all(view._channel(t).has_sinks() for t in topics):
+            assert time.monotonic() < deadline, "the client did not subscribe"
+            time.sleep(0.02)
+        view.commands(0.1, (a1, a2), np.array([[0.1, 0.2, 0.3, 0.4], [0.5, 0.6, 0.7, 0.8]]))
+        view.commands(0.2, (a1, a2), np.array([[0.9, 0.8, 0.7, 0.6], [0.4, 0.3, 0.2, 0.1]]))
+        for k in range(20):  # many calls for the first drone alone since
+            view.commands(0.3 + 0.01 * k, (a1,), np.array([[-0.1 * k, 0.0, 0.0, 1.0]]))
+        view.flush()
+        client.join(timeout=30.0)
+    finally:
+        live.stop()
+    (m1,), (m2,) = (got[t] for t in topics)
+    assert json.loads(m1) == {
+        "linear_y": -0.1 * 19,
+        "linear_x": 0.0,
+        "linear_z": 0.0,
+        "yaw": 1.0,
+    }
+    assert json.loads(m2) == {"linear_y": 0.4, "linear_x": 0.3, "linear_z": 0.2, "yaw": 0.1}
