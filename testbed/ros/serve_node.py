@@ -544,11 +544,6 @@ class _Served:
             _, i = self.silence_plan.pop(0)
             self.silenced[i] = True
             log.info("t=%.2f s: mocap of %s silenced", w.t_s, self.names[i])
-        if w.tick % self.mocap_div == 0:
-            pos, quat = w.poses()
-            captured = self.emulator.capture(w.t_s, pos, quat)
-            for a in captured.arrival_time_s.tolist():
-                heapq.heappush(self.arrivals, a)
         for event in w.step():
             self.stats.crashes.append(f"t={event.t_s:.2f} s {event.name}: {event.reason}")
         t = w.t_s
@@ -567,6 +562,22 @@ class _Served:
             self.stats.published["navdata+imu+odometry"] += w.n
         if w.tick % self.truth_div == 0:
             self.rec.record_ground_truth(t, w.state() if state is None else state)
+        self.capture_if_due()
+
+    def capture_if_due(self) -> None:
+        """The mocap's capture of the poses now, on a mocap tick.
+
+        Taken as soon as the tick's poses exist, at the end of the step that reached them
+        (the emulator sees the same calls in the same order as a capture at the start of the
+        next step): the arrivals of every capture up to the current tick are then known when
+        the next wake-up is planned.
+        """
+        w = self.world
+        if w.tick % self.mocap_div == 0:
+            pos, quat = w.poses()
+            captured = self.emulator.capture(w.t_s, pos, quat)
+            for a in captured.arrival_time_s.tolist():
+                heapq.heappush(self.arrivals, a)
 
     def _publish_frames(self, frames: FrameBatch) -> None:
         if len(frames) and self.silenced.any():
@@ -598,19 +609,20 @@ class _Served:
         nav = self.first_tick_at(self.next_nav - 1e-9)
         ticks = {nav, self.first_tick_at(self.next_nav + self.nav_period - 1e-9)}
         ticks.update(self.first_tick_at(a) for a in self.arrivals)
-        capture = -(-k // self.mocap_div) * self.mocap_div  # the next capture tick >= k
+        capture = (k // self.mocap_div + 1) * self.mocap_div  # the next capture, after k
         ticks.add(capture + self.least_arrival_ticks)
         return sorted({min(max(j, k + 1), stop) for j in ticks})
 
     def plan(self, stop: int) -> tuple[float, int]:
         """The next wake-up: ``(simulated time to wake at, last tick to compute)``.
 
-        A tick's messages go out within one tick before their time, as a loop that steps a
-        tick then sleeps until its time publishes them. So one wake-up serves the next
+        A tick's messages go out within one tick of their time (a loop that steps a tick and
+        then sleeps until its time sends them one tick early). So one wake-up serves the next
         publishing tick ``p`` and, when ``p + 1`` publishes too (the two bodies' frames of one
         capture often arrive a tick apart), that one: the batch wakes at ``p``'s time and
-        computes through ``p + 1``; a lone ``p`` wakes at ``p - 1``'s time, as before. The
-        ticks in between are computed at the wake-up (their commands by arrival time).
+        computes through ``p + 1``; a lone ``p`` wakes at ``p - 1``'s time. The ticks in
+        between are computed at the wake-up, each with the commands that arrived before it
+        started (:meth:`tick`'s ``until``).
         """
         ticks = self.publishing_ticks(stop)
         p = ticks[0]
@@ -748,6 +760,7 @@ def _run(
     # The first ticks compile the world's, the emulator's and the recorder's kernels
     # (seconds, once per process): done before the pacing starts and before ready.
     served.bridge.publish_clock(0.0)
+    served.capture_if_due()  # the capture at t = 0 (later ones end the step reaching them)
     while served.world.t_s < WARMUP_S:
         served.tick()
     world = served.world
