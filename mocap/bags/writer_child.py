@@ -54,8 +54,8 @@ BOOTSTRAP = (
 
 SWITCH_INTERVAL_S = 0.0002
 DEFAULT_SWITCH_INTERVAL_S = sys.getswitchinterval()
-# Batches read ahead of the writing (~0.35 MB each in a trial: ~20 MB at most).
-MAX_QUEUED_BATCHES = 64
+# Batches read ahead of the writing at start-up (~1.4 MB each in a trial: ~22 MB at most).
+MAX_QUEUED_BATCHES = 16
 
 
 def _yield_to_the_recorder() -> None:

@@ -57,11 +57,13 @@ from scenarios.stop_signals import signals_deferred
 
 log = logging.getLogger(__name__)
 
-# Messages per batch handed to the child. A trial records ~530 messages per simulated
-# second (~170 kB); in the lab_2drone trial 1024 spend 0.08 ms per simulated second in
-# sends against 0.2 to 0.8 for 256 (each send wakes the child), and a parent killed hard
-# loses at most the last two simulated seconds (~50 ms of wall time at 40x).
-BATCH_MESSAGES = 1024
+# Messages per batch handed to the child. A trial records ~560 messages per simulated
+# second (~180 kB). Each batch wakes the child, which then writes it with cold caches: in
+# the lab_2drone trial at 40x the child spends 6 ms of CPU per simulated second with 4096,
+# 7.5 with 1024 (and 1024 spent 0.08 ms per simulated second in the parent's sends against
+# 0.2 to 0.8 for 256). A parent killed hard loses at most the last seven simulated seconds
+# (~0.2 s of wall time at 40x; FLUSH_AFTER_S bounds it at slower runs).
+BATCH_MESSAGES = 4096
 # ... or after this long (wall time) since the last hand-over, whichever comes first: a slow
 # run (a GUI trial in real time records ~530 messages a second) still hands over twice a
 # second, so a parent killed hard loses at most about this much.
