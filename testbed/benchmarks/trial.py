@@ -23,9 +23,8 @@ policy, seed and episodes, so the same flight):
   target, 40x, leaves 25 ms per simulated second for all of them together).
 
 ``cpu_*`` divide by the trial process's CPU time instead of wall time, steadier on a shared
-machine (``live_cpu_cost_fraction`` = ``1 - cpu_rtf_trial_live / cpu_rtf_trial_full``: the live
-view's CPU in the trial process, its thread's and the server's, without the other processes'
-contention); the bag writer process's CPU (on the other core) is ``writer_cpu_ms_per_sim_s``.
+machine (though on a virtual machine shared with other work the CPU's own speed swings
+too); the bag writer process's CPU (on the other core) is ``writer_cpu_ms_per_sim_s``.
 
 A warm-up trial runs first. The full and the live trial then take turns :data:`LIVE_REPEATS`
 times, in alternating order, and each keeps its best; the other cases take turns
@@ -217,7 +216,6 @@ def run(args: argparse.Namespace) -> dict[str, float]:
             out[f"sim_s_trial_{label}"] = sim
         # --live with a viewer watching costs this fraction of the full trial's speed.
         out["live_cost_fraction"] = 1.0 - out["rtf_trial_live"] / out["rtf_trial_full"]
-        out["live_cpu_cost_fraction"] = 1.0 - out["cpu_rtf_trial_live"] / out["cpu_rtf_trial_full"]
         # The bag writer's own CPU, on the other core (start-up and imports included).
         out["writer_cpu_ms_per_sim_s"] = 1e3 * best["full"][3] / best["full"][0]
         bare_s = 2.0 if args.quick else 20.0
