@@ -220,7 +220,9 @@ class PositionController:
         return cmd
 
     def _rows(self, a: Array, cols: int | None, name: str) -> Array:
-        arr = np.asarray(a, dtype=float)
+        # Contiguous always: the compiled tick has one specialisation per array layout, and a
+        # layout first seen in flight would compile there (seconds, with a cold cache).
+        arr = np.ascontiguousarray(a, dtype=float)
         shape = (self.n,) if cols is None else (self.n, cols)
         if arr.shape != shape:
             raise ValueError(

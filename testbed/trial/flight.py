@@ -128,7 +128,8 @@ def _warm_up(scenario: Scenario, names: tuple[str, ...]) -> None:
     est = bank.estimate(0.01)
     ctl = PositionController.from_scenario(scenario, n)
     ctl.command(0.01, est.position_m, est.velocity_m_s, est.yaw_rad, est.yaw_rate_rad_s, pos)
-    all_settled(est.position_m, pos, est.velocity_m_s, est.valid, 0.1, 0.1)
+    c = np.ascontiguousarray  # as FlightLoop.settled passes them
+    all_settled(c(est.position_m), pos, c(est.velocity_m_s), c(est.valid), 0.1, 0.1)
     mode = np.zeros(n, np.int8)
     airborne_mask(mode, est.valid, HOVERING, FLYING, np.zeros(n, dtype=bool))
     mode.setflags(write=False)  # the simulated plant's modes are read-only copies
@@ -313,10 +314,11 @@ class FlightLoop:
         # reductions, cost several times the arithmetic at every control tick.
         return bool(
             all_settled(
-                est.position_m,
+                # Contiguous: one compiled specialisation, the one the warm-up loaded.
+                np.ascontiguousarray(est.position_m),
                 self.waypoints,
-                est.velocity_m_s,
-                est.valid,
+                np.ascontiguousarray(est.velocity_m_s),
+                np.ascontiguousarray(est.valid),
                 self._tol_p,
                 self._tol_v,
             )

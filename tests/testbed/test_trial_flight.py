@@ -6,6 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+import controllers.kernels
+import mocap.filter_kernel
+import testbed.trial.kernels
 from learner.agents import Team
 from learner.game import CoverageGame
 from scenarios import load_scenario, with_overrides
@@ -21,11 +24,24 @@ from testbed.trial.run import (
 )
 
 
+def compiled_signatures() -> dict[str, int]:
+    """How many specialisations each compiled kernel of the loop's side has (numba)."""
+    out = {}
+    for module in (controllers.kernels, mocap.filter_kernel, testbed.trial.kernels):
+        for name, f in vars(module).items():
+            if hasattr(f, "signatures") and hasattr(f, "py_func"):
+                out[f"{module.__name__}.{name}"] = len(f.signatures)
+    return out
+
+
 def test_two_drones_swapping_neighbouring_cells_never_come_close(tmp_path) -> None:
     s = with_overrides(load_scenario("lab_2drone"), {"recording.enabled": False})
     game = CoverageGame(s)
     a, b = np.array([[3, 3, 1], [4, 3, 1]])  # neighbours, 0.6 m apart
     with open_recorder(tmp_path, s) as rec, FlightLoop.create(s, rec) as loop:
+        # The loop's warm-up loaded every kernel the flight calls, as the flight calls it: a
+        # specialisation compiled in flight stalls a real-time plant (seconds, cold cache).
+        warm = compiled_signatures()
         loop.takeoff()
         assert fly_to_cells(loop, game, np.stack([a, b]), 24.0)
         np.testing.assert_array_equal(game.geo.snap(loop.estimate.position_m), [a, b])
@@ -38,6 +54,7 @@ def test_two_drones_swapping_neighbouring_cells_never_come_close(tmp_path) -> No
         assert loop.min_separation_m > s.drone.hull_size_m
         assert not loop.world.crashed.any()
         assert loop.land()
+        assert compiled_signatures() == warm
         assert loop.tracking_rmse_m() < 2 * s.trial.settle_position_tol_m
         assert loop.estimate_rmse_m() < 0.01
 
