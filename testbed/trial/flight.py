@@ -111,12 +111,14 @@ class Leg:
     error_m: FloatArray
 
 
-def _warm_up(scenario: Scenario, names: tuple[str, ...]) -> None:
+def _warm_up(scenario: Scenario, names: tuple[str, ...], recorder: Recorder) -> None:
     """Load (or compile) the kernels before the plant's clock runs.
 
-    One filter update, estimate and PD command on throwaway instances, so that the
-    compiled kernels are loaded (or compiled) before the plant's clock runs: on a real-time
-    plant the first control tick must not stall for seconds.
+    One filter update, estimate and PD command on throwaway instances, and the recorder's
+    packers on that estimate, so that the compiled kernels are loaded (or compiled) before
+    the plant's clock runs: on a real-time plant the first control tick must not stall for
+    seconds. The arrays are handed over as the flight hands them (contiguous), so the flight
+    needs no other specialisation.
     """
     n = len(names)
     bank = FilterBank.from_scenario(scenario, bodies=list(names))
@@ -126,6 +128,7 @@ def _warm_up(scenario: Scenario, names: tuple[str, ...]) -> None:
     zero = np.zeros(n)
     bank.update(FrameBatch.of_arrays(names, np.arange(n), zero, zero, pos, quat))
     est = bank.estimate(0.01)
+    recorder.warm_up(est)
     ctl = PositionController.from_scenario(scenario, n)
     ctl.command(0.01, est.position_m, est.velocity_m_s, est.yaw_rad, est.yaw_rate_rad_s, pos)
     c = np.ascontiguousarray  # as FlightLoop.settled passes them
@@ -151,7 +154,7 @@ class FlightLoop:
         controller: PositionController,
         recorder: Recorder,
     ) -> None:
-        _warm_up(scenario, plant.names)
+        _warm_up(scenario, plant.names, recorder)
         plant.start()
         self.s = scenario
         self.plant = plant

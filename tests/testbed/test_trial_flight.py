@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 import controllers.kernels
+import mocap.bags.wire_kernels
 import mocap.filter_kernel
 import testbed.trial.kernels
 from learner.agents import Team
@@ -27,7 +28,13 @@ from testbed.trial.run import (
 def compiled_signatures() -> dict[str, int]:
     """How many specialisations each compiled kernel of the loop's side has (numba)."""
     out = {}
-    for module in (controllers.kernels, mocap.filter_kernel, testbed.trial.kernels):
+    kernels = (
+        controllers.kernels,
+        mocap.filter_kernel,
+        mocap.bags.wire_kernels,
+        testbed.trial.kernels,
+    )
+    for module in kernels:
         for name, f in vars(module).items():
             if hasattr(f, "signatures") and hasattr(f, "py_func"):
                 out[f"{module.__name__}.{name}"] = len(f.signatures)
@@ -35,7 +42,7 @@ def compiled_signatures() -> dict[str, int]:
 
 
 def test_two_drones_swapping_neighbouring_cells_never_come_close(tmp_path) -> None:
-    s = with_overrides(load_scenario("lab_2drone"), {"recording.enabled": False})
+    s = load_scenario("lab_2drone")  # recorded: the recorder's kernels are warmed up too
     game = CoverageGame(s)
     a, b = np.array([[3, 3, 1], [4, 3, 1]])  # neighbours, 0.6 m apart
     with open_recorder(tmp_path, s) as rec, FlightLoop.create(s, rec) as loop:
