@@ -11,10 +11,15 @@ makes a publisher serialise and send). Two drones (``lab_2drone``).
   (``real_time_kept_up`` false) a wall second holds less than a simulated second of work:
   ``cpu_s_per_simulated_s`` (the same CPU seconds per simulated second) is then the figure
   to compare; when serve keeps up the two are equal.
-- ``max_real_time_factor``: on sim time, serve unpaced (a factor far above what it reaches):
-  simulated seconds per wall second it achieved, i.e. the highest factor it keeps up with.
-  ``kept_up_at_80pct_of_max`` (not with ``--quick``): a paced run at 80 % of it never fell
-  behind by more than :data:`testbed.ros.serve_node.KEEP_UP_LAG_S`.
+- ``unpaced_real_time_factor``: on sim time, serve unpaced (a factor far above what it
+  reaches): simulated seconds per wall second it achieved.
+- ``max_real_time_factor`` (not with ``--quick``): the highest factor serve is seen to keep
+  up with: paced runs on sim time at :data:`KEEP_UP_FRACTIONS` of the unpaced factor, highest
+  first; the first that never fell behind by more than
+  :data:`testbed.ros.serve_node.KEEP_UP_LAG_S` (0 when none did).
+  ``max_real_time_factor_fraction`` is its fraction of the unpaced factor. An unpaced burst
+  is not a pace: a whole run at a factor also has ``rosbag record`` and the ROS plumbing
+  keep up, on the same two cores.
 - ``latency_ms_p50``, ``latency_ms_p99``: from a mocap message's arrival to the command it
   causes, measured by the ROS plant (:func:`testbed.ros.plant.measure_latency`) in its own
   process against the served lab, when that module is there (not with ``--quick``).
@@ -44,6 +49,8 @@ HELP = "testbed serve: CPU share of one core at real time (2 drones), highest re
 TARGET_CPU_SHARE = 0.25
 SCENARIO = "lab_2drone"
 UNPACED_FACTOR = 1000.0
+# Paced runs at these fractions of the unpaced factor, highest first, find the highest kept.
+KEEP_UP_FRACTIONS = (0.8, 0.65, 0.5, 0.35, 0.25)
 READY_PARAM = "/testbed_serve/ready"
 READY_TIMEOUT_S = 180.0
 
@@ -141,6 +148,19 @@ def _latency(master: RosMaster, folder: Path, seconds: float) -> dict[str, Any]:
     return {k: figures[k] for k in ("latency_ms_p50", "latency_ms_p99") if k in figures}
 
 
+def _highest_kept(
+    master: RosMaster, folder: Path, seconds: float, unpaced: float
+) -> dict[str, float]:
+    """The highest of :data:`KEEP_UP_FRACTIONS` of ``unpaced`` that a paced run kept up with."""
+    for fraction in KEEP_UP_FRACTIONS:
+        factor = round(fraction * unpaced, 2)
+        if factor <= 1.0:
+            break
+        if bool(_serve(master, folder, seconds, factor)["kept_up"]):
+            return {"max_real_time_factor": factor, "max_real_time_factor_fraction": fraction}
+    return {"max_real_time_factor": 0.0, "max_real_time_factor_fraction": 0.0}
+
+
 def run(args: argparse.Namespace) -> dict[str, Any]:
     """Measure and return the figures (see the module doc)."""
     quick = bool(getattr(args, "quick", False))
@@ -157,11 +177,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 real = _serve(master, folder, seconds, None)
                 client.set_param("/use_sim_time", True)
                 fast = _serve(master, folder, seconds, UNPACED_FACTOR)
-                max_factor = float(fast["achieved_real_time_factor"])
-                out: dict[str, Any] = {}
+                unpaced = float(fast["achieved_real_time_factor"])
+                out: dict[str, Any] = {"unpaced_real_time_factor": unpaced}
                 if not quick:
-                    check = _serve(master, folder, seconds, round(0.8 * max_factor, 2))
-                    out["kept_up_at_80pct_of_max"] = bool(check["kept_up"])
+                    out.update(_highest_kept(master, folder, seconds, unpaced))
                 client.delete_param("/use_sim_time")
             finally:
                 _stop(rec)
@@ -178,7 +197,6 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         / float(real["sim_s"]),
         "cpu_share_target": TARGET_CPU_SHARE,
         "real_time_kept_up": bool(real["kept_up"]),
-        "max_real_time_factor": max_factor,
         **out,
         **latency,
         "serve_sim_s": seconds,

@@ -121,7 +121,7 @@ QUICK: dict[str, tuple[list[str], frozenset[str]]] = {
                 "cpu_share_real_time_2_drones",
                 "cpu_share_serve_process",
                 "cpu_share_bag_writer",
-                "max_real_time_factor",
+                "unpaced_real_time_factor",
                 "load_avg_1min",
             }
         ),
