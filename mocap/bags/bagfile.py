@@ -284,7 +284,7 @@ class BagWriter:
             store = self._ros1_typestore()
             missing = {
                 t: self.typestore.fielddefs[t]
-                for t in _closure(self.typestore, msgtype, known=store.fielddefs.keys())
+                for t in nested_types(self.typestore, msgtype, known=store.fielddefs.keys())
             }
             if missing:
                 store.register(missing)
@@ -381,7 +381,7 @@ def serialize_message(
     return b"\0\0\0\0" + raw if seq_prefix else raw
 
 
-def _closure(store: Typestore, msgtype: str, known: Iterable[str] = ()) -> set[str]:
+def nested_types(store: Typestore, msgtype: str, known: Iterable[str] = ()) -> set[str]:
     """``msgtype`` and every message type it nests, recursively, except those ``known``."""
     skip = set(known)
     seen: set[str] = set()
@@ -601,7 +601,7 @@ class BagReader:
         extra = {
             t: default.fielddefs[t]
             for m in wanted
-            for t in _closure(default, m, known=store.fielddefs.keys())
+            for t in nested_types(default, m, known=store.fielddefs.keys())
         }
         if extra:
             store.register(extra)

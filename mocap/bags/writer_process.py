@@ -47,9 +47,9 @@ from mocap.bags import messages as msgs
 from mocap.bags import writer_child as bag_child
 from mocap.bags.bagfile import (
     BagFormat,
-    _closure,
     check_format,
     header_first_only,
+    nested_types,
     serialize_message,
 )
 from scenarios import InputError
@@ -296,7 +296,7 @@ class ProcessBagWriter:
         take a third of its start-up.
         """
         fielddefs = self.typestore.fielddefs
-        new = {t: fielddefs[t] for t in _closure(self.typestore, msgtype, known=self._defined)}
+        new = {t: fielddefs[t] for t in nested_types(self.typestore, msgtype, known=self._defined)}
         self._defined.update(new)
         return new
 
