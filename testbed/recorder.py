@@ -41,7 +41,7 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import NDArray
 
 from mocap.bags import BAG_FORMATS, BagFormat, BagWriter, ProcessBagWriter, bag_path, check_format
 from mocap.bags import messages as msgs
@@ -95,16 +95,6 @@ def epoch_ns_of(recording: Recording) -> int:
 def _rows(n: int) -> list[int]:
     """``[0, 1, ..., n - 1]``: every row of a group (shared, never changed)."""
     return list(range(n))
-
-
-def _fresh(a: ArrayLike) -> FloatArray:
-    """``a`` as a new writable C-contiguous float64 array (a few floats a call).
-
-    The compiled packers get one array type whatever the caller's (a read-only view of the
-    world's state, a slice of the filters'), so numba has one specialisation to load before
-    the flight instead of compiling one in it.
-    """
-    return np.array(a, dtype=np.float64, order="C")
 
 
 class Recorder:
@@ -246,15 +236,21 @@ class Recorder:
         """
         if self.writer is None:
             return
-        c = _fresh  # as record_estimates and record_ground_truth pass them
+        c = np.ascontiguousarray  # as record_estimates passes them
         e = estimate
         estimate_values(
             c(e.position_m), c(e.yaw_rad), c(e.velocity_m_s), c(e.yaw_rate_rad_s), c(e.covariance)
         )
+        # Ground truth as the simulated world gives it (read-only views of its state) and as
+        # contiguous arrays: both specialisations loaded.
         n = len(e.bodies)
-        quat = np.zeros((n, 4))
-        quat[:, 3] = 1.0
-        odometry_values(c(np.zeros((n, 3))), c(quat), c(np.zeros((n, 3))), c(np.zeros((n, 3))))
+        rows = np.zeros((n, 13))
+        rows[:, 6] = 1.0
+        views = [rows[:, 0:3], rows[:, 3:7], rows[:, 7:10], rows[:, 10:13]]
+        odometry_values(*(np.ascontiguousarray(v) for v in views))
+        for v in views:
+            v.setflags(write=False)
+        odometry_values(*views)
 
     def record_estimates(self, t_s: float, estimate: Estimate) -> None:
         """The filter bank's estimates at ``t_s`` (bodies without an accepted frame skipped)."""
@@ -273,7 +269,7 @@ class Recorder:
             if not rows:
                 return
         # All bodies in one compiled call (the values of msgs.estimate_row, bit for bit).
-        c = _fresh  # one compiled specialisation, the one warm_up loaded
+        c = np.ascontiguousarray  # one compiled specialisation, the one warm_up loaded
         raw = estimate_values(
             c(estimate.position_m),
             c(estimate.yaw_rad),
@@ -315,12 +311,8 @@ class Recorder:
         # 1 us short of the threshold, far beyond the rounding of seconds to nanoseconds.
         self._gt_skip_below_s = (self._gt_next_ns - 2_000_000) / msgs.NS_PER_S - 1e-6
         # All bodies in one compiled call (the values of msgs.odometry_row, bit for bit).
-        c = _fresh  # one compiled specialisation, the one warm_up loaded
         raw = odometry_values(
-            c(state.position_m),
-            c(state.quaternion_xyzw),
-            c(state.velocity_m_s),
-            c(state.body_rates_rad_s),
+            state.position_m, state.quaternion_xyzw, state.velocity_m_s, state.body_rates_rad_s
         ).tobytes()
         bodies = state.names
         rows = _rows(len(bodies))
