@@ -29,10 +29,11 @@ too); the bag writer process's CPU (on the other core) is ``writer_cpu_ms_per_si
 A warm-up trial runs first. The full and the live trial then take turns :data:`LIVE_REPEATS`
 times, in alternating order, and each keeps its best; the other cases take turns
 :data:`REPEATS` times (once each with ``--quick``). Why so many turns for full and live: the
-live view costs a few per cent, while a flight of ~3 s on a machine shared with other work
-swings by a third from one run to the next (another process's burst of CPU lands on one
-flight and not the other); the best of four of each is the flight that such bursts missed,
-and the alternating order gives neither case the quieter end of a drifting load.
+live view costs a few per cent, while a flight of ~3 s on this virtual machine swings by
+10-30 % from one run to the next even when nothing else runs (three full flights in a row:
+40.8, 36.4 and 46.1x); the best of eight of each is the flight that such swings missed, and
+the alternating order gives neither case the quieter end of a drifting load. With four turns
+``live_cost_fraction`` ranged from -0.03 to 0.12 over runs minutes apart.
 Target: ``rtf_trial_full`` >= 40 on 2 cores.
 """
 
@@ -67,7 +68,7 @@ HELP = "real-time factor of the full two-drone HIL trial, without recording, and
 TARGET_RTF = 40.0
 REPEATS = 2
 # Turns of the full and the live trial (see the module doc), one with --quick.
-LIVE_REPEATS = 4
+LIVE_REPEATS = 8
 
 # (class, method, part) timed in the instrumented run.
 PARTS: tuple[tuple[type, str, str], ...] = (
