@@ -173,10 +173,26 @@ def expand_group(encoding: str, kind: str, payload: tuple[Any, ...]) -> GroupMes
 
 
 # -- the scene's packers ----------------------------------------------------------------------
-def _cdr_string(text: str, offset: int) -> bytes:
-    """A CDR string at ``offset`` (from the encapsulation's end): length, bytes, NUL."""
+def _cdr_string(text: str) -> bytes:
+    """A CDR string: length, bytes, NUL (aligned by the caller, :func:`_cdr_put_string`)."""
     raw = text.encode() + b"\0"
     return struct.pack("<I", len(raw)) + raw
+
+
+def _ros1_string(text: str) -> bytes:
+    """A ROS 1 string: length, bytes (no NUL)."""
+    raw = text.encode()
+    return struct.pack("<I", len(raw)) + raw
+
+
+def _cdr_align(out: bytearray, n: int) -> None:
+    """Pad ``out`` to a multiple of ``n`` counted from after the 4-byte encapsulation."""
+    out += b"\0" * (-(len(out) - 4) % n)
+
+
+def _cdr_put_string(out: bytearray, text: str) -> None:
+    _cdr_align(out, 4)
+    out += _cdr_string(text)
 
 
 def tf_packed(
@@ -189,23 +205,19 @@ def tf_packed(
     sec, nsec = divmod(int(stamp_ns), NS_PER_S)
     rows = [values[56 * i : 56 * i + 56] for i in range(len(children))]
     if encoding == "ros1":
-        p = parent.encode()
-        head = struct.pack("<III", 0, sec, nsec) + struct.pack("<I", len(p)) + p
+        head = struct.pack("<III", 0, sec, nsec) + _ros1_string(parent)
         parts = [struct.pack("<I", len(children))]
         for child, row in zip(children, rows, strict=True):
-            c = child.encode()
-            parts += [head, struct.pack("<I", len(c)), c, row]
+            parts += [head, _ros1_string(child), row]
         return b"".join(parts)
     out = bytearray(b"\x00\x01\x00\x00")
     out += struct.pack("<I", len(children))
     for child, row in zip(children, rows, strict=True):
-        # CDR aligns each field to its size, counted from after the 4-byte encapsulation.
-        out += b"\0" * (-(len(out) - 4) % 4)
+        _cdr_align(out, 4)
         out += struct.pack("<iI", sec, nsec)
-        out += _cdr_string(parent, len(out) - 4)
-        out += b"\0" * (-(len(out) - 4) % 4)
-        out += _cdr_string(child, len(out) - 4)
-        out += b"\0" * (-(len(out) - 4) % 8)
+        _cdr_put_string(out, parent)
+        _cdr_put_string(out, child)
+        _cdr_align(out, 8)
         out += row
     return bytes(out)
 
@@ -217,23 +229,7 @@ def _tf_group(
     return [(0, stamp_ns, tf_packed(encoding, stamp_ns, parent, children, values))]
 
 
-def _ros1_string(text: str) -> bytes:
-    """A ROS 1 string: length, bytes (no NUL)."""
-    raw = text.encode()
-    return struct.pack("<I", len(raw)) + raw
-
-
 _ZERO_STAMP = bytes(8)  # (sec, nanosec) 0: a marker's stamp before it is spliced in
-
-
-def _cdr_align(out: bytearray, n: int) -> None:
-    """Pad ``out`` to a multiple of ``n`` counted from after the 4-byte encapsulation."""
-    out += b"\0" * (-(len(out) - 4) % n)
-
-
-def _cdr_put_string(out: bytearray, text: str) -> None:
-    _cdr_align(out, 4)
-    out += _cdr_string(text, 0)
 
 
 @lru_cache(maxsize=1024)
