@@ -309,6 +309,24 @@ def tick_grid(
     return grid
 
 
+def tick_deadline_s(grid_s: float, lag_s: float, period_s: float) -> float:
+    """When the tick on ``grid_s`` gives up on its frames (plant seconds).
+
+    :data:`TICK_WINDOW` periods past their usual arrival, ``lag_s`` after their capture.
+    """
+    return grid_s + lag_s + TICK_WINDOW * period_s
+
+
+def usual_lag_s(lag_ring_s: FloatArray, frames: int) -> float:
+    """A frame's usual delay, arrival minus capture (plant s; 0 before any frame).
+
+    The :data:`LAG_QUANTILE` quantile of the ring of the last :data:`LAG_FRAMES` delays
+    (``lag_ring_s``), of which the first ``frames`` are filled.
+    """
+    n = min(frames, LAG_FRAMES)
+    return float(np.percentile(lag_ring_s[:n], LAG_QUANTILE)) if n else 0.0
+
+
 def capture_s(stamp_s: float, t0_s: float, arrival_s: float) -> float:
     """A frame's capture time in plant seconds: its stamp (ROS s) since ``t0_s``.
 
@@ -477,7 +495,7 @@ class RosPlant:
         """
         mail = self.mail
         now = self.clock.now()
-        lag = self._usual_lag_s()
+        lag = usual_lag_s(mail.lag_s, mail.frames)
         grid = tick_grid(
             self._grid,
             now,
@@ -490,16 +508,11 @@ class RosPlant:
         def frames_in(now: float) -> bool:
             return tick_ready(now, grid, mail.last_capture_s, mail.last_pose_s, self.period_s)
 
-        self._t = self.clock.wait_until(grid + lag + TICK_WINDOW * self.period_s, frames_in)
+        self._t = self.clock.wait_until(tick_deadline_s(grid, lag, self.period_s), frames_in)
         self._grid = grid
         self._event += 1
         self._check_alive()
         self._apply_safety()
-
-    def _usual_lag_s(self) -> float:
-        """A frame's usual delay, arrival minus capture (plant s; 0 before any frame)."""
-        n = min(self.mail.frames, LAG_FRAMES)
-        return float(np.percentile(self.mail.lag_s[:n], LAG_QUANTILE)) if n else 0.0
 
     def _check_alive(self) -> None:
         quiet = self._t - self.mail.last_navdata_s > NAVDATA_LOST_S

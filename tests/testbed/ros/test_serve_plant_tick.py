@@ -14,11 +14,12 @@ import pytest
 
 from testbed.ros.plant import (
     LAG_FRAMES,
-    LAG_QUANTILE,
     TICK_WINDOW,
     capture_s,
+    tick_deadline_s,
     tick_grid,
     tick_ready,
+    usual_lag_s,
 )
 
 PERIOD = 0.02  # 50 Hz control
@@ -112,10 +113,9 @@ def run_ticks(s: Stream, ticks: int, stall_at: int = -1, stall_s: float = 0.0) -
         if k:
             t += COMPUTE + (stall_s if k == stall_at else 0.0)
         absorb(t)
-        m = min(frames, LAG_FRAMES)
-        lag = float(np.percentile(lags[:m], LAG_QUANTILE)) if m else 0.0
+        lag = usual_lag_s(lags, frames)
         g = tick_grid(grid, t, lag, float(last_cap.max()), float(last_arr.max()), PERIOD)
-        timeout = g + lag + TICK_WINDOW * PERIOD
+        timeout = tick_deadline_s(g, lag, PERIOD)
         while True:
             absorb(t)
             if t >= timeout or tick_ready(t, g, last_cap, last_arr, PERIOD):
